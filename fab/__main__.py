@@ -1,0 +1,3 @@
+from fab.cli import main
+
+raise SystemExit(main())

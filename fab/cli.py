@@ -1,0 +1,67 @@
+"""The `fab` command: one subcommand per step, each in its own module under fab/commands/.
+
+Exit status: 0 success, 2 bad input (one line naming the file and the problem), 1 internal error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import os
+import sys
+import traceback
+
+from fab.errors import FabError
+
+# Order is the order `fab --help` lists them: the way from photos to a print.
+COMMANDS = ["demo", "depth", "relief", "mesh", "profiles", "slice", "simulate", "print", "tui"]
+
+log = logging.getLogger("fab")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse's own usage errors also exit 2, in one line
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="fab", description="From phone photos to a printed bas-relief.")
+    parser.add_argument("--version", action="version", version=_version())
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name in COMMANDS:
+        importlib.import_module(f"fab.commands.{name}").register(sub)
+    return parser
+
+
+def _version() -> str:
+    from fab import __version__
+
+    return f"fab {__version__}"
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser()
+    if not argv:
+        argv = ["tui"]
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except FabError as err:
+        print(f"fab: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("fab: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # an internal fault: one line for the operator, details on request
+        if os.environ.get("FAB_DEBUG"):
+            traceback.print_exc()
+        print(
+            f"fab: internal error: {type(err).__name__}: {err} (set FAB_DEBUG=1 for details)",
+            file=sys.stderr,
+        )
+        return 1

@@ -1,0 +1,12 @@
+"""`fab mesh` (not built yet)."""
+
+from fab.errors import FabError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("mesh", help="(not built yet)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    raise FabError("fab mesh", "not built yet")

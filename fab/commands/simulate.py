@@ -1,0 +1,12 @@
+"""`fab simulate` (not built yet)."""
+
+from fab.errors import FabError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("simulate", help="(not built yet)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    raise FabError("fab simulate", "not built yet")
