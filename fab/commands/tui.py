@@ -1,12 +1,22 @@
-"""`fab tui` (not built yet)."""
+"""`fab tui` (and `fab` alone): the terminal UI that walks from photos to a finished print."""
 
-from fab.errors import FabError
+from __future__ import annotations
+
+from pathlib import Path
 
 
 def register(sub) -> None:
-    p = sub.add_parser("tui", help="(not built yet)")
+    p = sub.add_parser("tui", help="the terminal UI: input → relief → mesh → slice → print")
+    p.add_argument("-o", "--out", type=Path, default=Path("fab-out/tui"), help="where outputs are written (default: fab-out/tui)")
+    p.add_argument("--dir", type=Path, default=None, help="folder the file tree starts in (default: the current one)")
+    p.add_argument("--sim-time-scale", type=float, default=1.0,
+                   help="the simulated printer runs this many times faster than real time (default: 1)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    raise FabError("fab tui", "not built yet")
+    from fab.tui.app import FabApp
+
+    app = FabApp(start_dir=args.dir, out_dir=args.out, sim_time_scale=args.sim_time_scale)
+    app.run()
+    return int(app.return_code or 0)

@@ -1,0 +1,227 @@
+"""The fab app: five steps in order, keyboard first, keys in the footer.
+
+Holds what the steps hand to each other (depth → relief maps → solid and mesh → sliced G-code) and
+what is remembered between runs; the steps themselves call the pipeline.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+
+from textual.app import App, ComposeResult
+from textual.binding import Binding
+from textual.widgets import Footer, TabbedContent, TabPane
+
+from fab.tui import config
+from fab.tui.errors import describe, setup_logging
+from fab.tui.steps.input import InputStep
+from fab.tui.steps.mesh import MeshStep
+from fab.tui.steps.print import PrintStep
+from fab.tui.steps.relief import ReliefStep
+from fab.tui.steps.slice import SliceStep
+from fab.tui.wiring import available
+
+log = logging.getLogger("fab.tui")
+
+STEPS = ("input", "relief", "mesh", "slice", "print")
+TITLES = {"input": "Input", "relief": "Relief", "mesh": "Mesh", "slice": "Slice", "print": "Print"}
+
+
+class FabApp(App):
+    TITLE = "fab"
+    ENABLE_COMMAND_PALETTE = False
+    CSS = """
+    Screen { layout: vertical; }
+    TabbedContent { height: 1fr; }
+    TabbedContent > ContentSwitcher { height: 1fr; }
+    TabPane { padding: 0; height: 1fr; }
+    """
+
+    BINDINGS = [
+        Binding("ctrl+n", "next", "Next step", priority=True),
+        Binding("ctrl+b", "back", "Back", priority=True),
+        *[Binding(f"f{i + 1}", f"goto('{name}')", TITLES[name], show=False, priority=True)
+          for i, name in enumerate(STEPS)],
+        Binding("ctrl+q", "quit", "Quit", priority=True),
+    ]
+
+    def __init__(self, *, start_dir: Path | None = None, out_dir: Path | None = None,
+                 sim_time_scale: float = 1.0):
+        super().__init__()
+        self.log_path = setup_logging()
+        self.start_dir = Path(start_dir or Path.cwd())
+        self.out_dir = Path(out_dir or Path.cwd() / "fab-out" / "tui")
+        self.sim_time_scale = sim_time_scale
+        self.settings = config.load()
+        self.written: list[Path] = []
+        # what the steps hand on
+        self.depth = None
+        self.preview_depth = None
+        self.params = None
+        self.maps = None
+        self.solid = None
+        self.solid_for = None
+        self.mesh = None
+        self.slice_result = None
+        self.slice_stats = None
+        self.gcode_path: Path | None = None
+        self.gcode_flavor: str | None = None
+        self.printer_name = self.settings.get("printer", "ultimaker2")
+        self.material_name = self.settings.get("material", "pla")
+        self._load_profiles()
+
+    def _load_profiles(self) -> None:
+        import profiles
+
+        if self.printer_name not in profiles.printer_names():
+            self.printer_name = "ultimaker2"
+        if self.material_name not in profiles.material_names():
+            self.material_name = "pla"
+        self.printer = profiles.load_printer(self.printer_name)
+        self.material = profiles.load_material(self.material_name)
+
+    def compose(self) -> ComposeResult:
+        with TabbedContent(initial="input", id="steps"):
+            for i, name in enumerate(STEPS):
+                cls = {"input": InputStep, "relief": ReliefStep, "mesh": MeshStep, "slice": SliceStep,
+                       "print": PrintStep}[name]
+                with TabPane(f"F{i + 1} {TITLES[name]}", id=name):
+                    yield cls(**({"start_dir": self.start_dir} if name == "input" else {}), id=f"step-{name}")
+        yield Footer()
+
+    async def on_mount(self) -> None:
+        await self.query_one(SliceStep).reset_params(self.printer)
+        self.query_one(InputStep).focus_home()
+
+    # -- moving between steps -------------------------------------------------------------------
+    @property
+    def current(self) -> str:
+        return self.query_one(TabbedContent).active
+
+    def step(self, name: str):
+        return self.query_one(f"#step-{name}")
+
+    def action_goto(self, name: str) -> None:
+        self.query_one(TabbedContent).active = name
+
+    def on_tabbed_content_tab_activated(self, event: TabbedContent.TabActivated) -> None:
+        name = event.pane.id
+        step = self.step(name)
+        if self.focused is None or step not in self.focused.ancestors_with_self:
+            step.focus_home()
+        try:
+            step.entered()
+        except Exception as err:
+            self.step(name).show_error(err)
+
+    def action_next(self) -> None:
+        name = self.current
+        index = STEPS.index(name)
+        if index + 1 >= len(STEPS):
+            return
+        try:
+            self.step(name).leave(lambda: self.action_goto(STEPS[index + 1]))
+        except Exception as err:
+            self.step(name).show_error(err)
+
+    def action_back(self) -> None:
+        index = STEPS.index(self.current)
+        if index:
+            self.action_goto(STEPS[index - 1])
+
+    # -- what the steps hand on -----------------------------------------------------------------
+    def set_depth(self, depth) -> None:
+        self.depth = depth
+        self.preview_depth = None
+        self.maps = self.solid = self.mesh = self.slice_result = None
+        self.run_worker(self._fresh_params(), exclusive=True, group="params")
+
+    async def _fresh_params(self) -> None:
+        if not available("fab.relief.params", "ReliefParams"):
+            self.step("relief").show_error("the relief stage is not in this build of fab yet (fab.relief.params)")
+            return
+        from fab.relief.params import ReliefParams
+
+        params = ReliefParams()
+        remembered = self.settings.get("relief", {})
+        names = {f.name for f in dataclasses.fields(params)}
+        try:
+            params = dataclasses.replace(params, **{k: v for k, v in remembered.items() if k in names})
+        except (TypeError, ValueError) as err:
+            log.warning("remembered relief parameters ignored: %s", err)
+        self.params = params
+        await self.step("relief").reset_params(params)
+        if self.current == "relief":
+            self.step("relief").entered()
+
+    def set_printer(self, name: str) -> None:
+        import profiles
+
+        self.printer = profiles.load_printer(name)
+        self.printer_name = name
+        self.solid = self.mesh = self.slice_result = None
+        self.remember()
+        self.run_worker(self.query_one(SliceStep).reset_params(self.printer), group="params")
+
+    def set_material(self, name: str) -> None:
+        import profiles
+
+        self.material = profiles.load_material(name)
+        self.material_name = name
+        self.slice_result = None
+        self.remember()
+
+    def set_solid(self, maps, solid, mesh) -> None:
+        self.solid_for, self.solid, self.mesh = maps, solid, mesh
+        self.slice_result = None
+
+    def set_sliced(self, result, stats, path: Path, flavor: str) -> None:
+        self.slice_result, self.slice_stats = result, stats
+        self.gcode_path, self.gcode_flavor = path, flavor
+        self.wrote([path])
+
+    def solid_summary(self) -> str:
+        solid = self.solid
+        return f"{solid.width_mm:.1f} × {solid.depth_mm:.1f} × {solid.height_mm:.2f} mm"
+
+    def slice_summary(self) -> str:
+        return str(self.slice_stats)
+
+    def layer_count(self) -> int:
+        return len(self.slice_result.layers)
+
+    def wrote(self, paths) -> None:
+        for path in paths:
+            self.written.append(Path(path))
+            log.info("wrote %s", path)
+
+    # -- memory ---------------------------------------------------------------------------------
+    def remember(self) -> None:
+        data = dict(self.settings)
+        data["printer"] = self.printer_name
+        data["material"] = self.material_name
+        if self.params is not None:
+            data["relief"] = {f.name: getattr(self.params, f.name) for f in dataclasses.fields(self.params)
+                              if isinstance(getattr(self.params, f.name), (int, float, bool, str))}
+        self.settings = data
+        try:
+            config.save(data)
+        except OSError as err:
+            log.warning("could not remember settings: %s", err)
+
+    # -- the end --------------------------------------------------------------------------------
+    async def action_quit(self) -> None:
+        self.query_one(PrintStep).stop_everything()
+        self.exit()
+
+    def _fatal_error(self) -> None:
+        """An internal fault: one readable line on exit, the traceback in the log (not on screen)."""
+        from rich.text import Text
+
+        error = self._exception
+        line = describe(error) if error is not None else "internal error"
+        self.bell()
+        self._exit_renderables.append(Text(f"fab: {line}"))
+        self._close_messages_no_wait()

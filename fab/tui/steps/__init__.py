@@ -1,0 +1,1 @@
+"""The five steps of the way, one module each."""

@@ -1,0 +1,179 @@
+"""What every step shares: a status line, a job line with progress, workers that can be cancelled."""
+
+from __future__ import annotations
+
+import functools
+import logging
+from typing import Callable
+
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import Horizontal, Vertical
+from textual.widgets import Label, ProgressBar
+from textual.worker import Worker, WorkerState, get_current_worker
+
+from fab.tui.errors import describe
+from fab.tui.jobs import Cancelled, worker_progress
+
+log = logging.getLogger("fab.tui")
+
+
+def guarded(method):
+    """A step's action or handler whose failure becomes the status line instead of ending the app."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        try:
+            return method(self, *args, **kwargs)
+        except Exception as err:
+            self.show_error(err)
+
+    return wrapper
+
+
+class JobLine(Horizontal):
+    """The running job: its stage, a progress bar, and how to cancel it."""
+
+    DEFAULT_CSS = """
+    JobLine { height: 1; display: none; }
+    JobLine.-busy { display: block; }
+    JobLine #job-stage { width: 1fr; text-wrap: nowrap; text-overflow: ellipsis; }
+    JobLine ProgressBar { width: auto; }
+    JobLine ProgressBar Bar { width: 16; }
+    """
+
+    def compose(self) -> ComposeResult:
+        yield Label("", id="job-stage")
+        yield ProgressBar(total=None, show_eta=False, id="job-bar")
+
+    def show(self, stage: str, fraction: float | None) -> None:
+        self.add_class("-busy")
+        self.query_one("#job-stage", Label).update(f"{stage} … (Esc cancels)")
+        bar = self.query_one("#job-bar", ProgressBar)
+        if fraction is None:
+            bar.update(total=None)
+        else:
+            bar.update(total=100, progress=100 * min(max(fraction, 0.0), 1.0))
+
+    def hide(self) -> None:
+        self.remove_class("-busy")
+
+
+class Step(Vertical):
+    """A step's panel. Subclasses compose ``self.body()`` and get ``run_job`` and a status line."""
+
+    DEFAULT_CSS = """
+    Step { height: 1fr; }
+    Step .step-body { height: 1fr; }
+    Step #status { height: auto; max-height: 3; padding: 0 1; }
+    Step #status.-error { color: $text; background: $error 60%; }
+    """
+
+    BINDINGS = [Binding("escape", "cancel_job", "Cancel", show=False)]
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._latest: dict[str, Worker] = {}
+
+    def compose(self) -> ComposeResult:
+        yield from self.body()
+        yield JobLine()
+        yield Label("", id="status")
+
+    def body(self) -> ComposeResult:
+        yield from ()
+
+    # -- messages to the person -----------------------------------------------------------------
+    def show_info(self, text: str) -> None:
+        status = self.query_one("#status", Label)
+        status.remove_class("-error")
+        status.update(text)
+
+    def show_error(self, err: BaseException | str) -> None:
+        text = err if isinstance(err, str) else describe(err)
+        status = self.query_one("#status", Label)
+        status.add_class("-error")
+        status.update(f"✖ {text}")
+
+    # -- long work ------------------------------------------------------------------------------
+    def run_job(self, name: str, work: Callable, done: Callable | None = None, *, group: str | None = None,
+                quiet: bool = False) -> Worker:
+        """Run ``work(progress)`` in a thread; ``done(result)`` on the UI thread when it returns.
+
+        A newer job in the same group cancels the older one. Errors become the status line.
+        """
+        job_line = self.query_one(JobLine)
+
+        def show(stage, fraction):
+            if not quiet:
+                job_line.show(stage, fraction)
+
+        def body():
+            me = get_current_worker()
+            progress = worker_progress(self.app, show)
+            try:
+                result = work(progress)
+            except Cancelled:
+                self.app.call_from_thread(self._job_ended, me, name, None, "cancelled")
+                return None
+            except BaseException as err:  # shown as a line, logged in full
+                self.app.call_from_thread(self._job_ended, me, name, None, err)
+                return None
+            self.app.call_from_thread(self._job_ended, me, name, done, None, result)
+            return result
+
+        if not quiet:
+            job_line.show(name, None)
+        worker = self.run_worker(body, name=name, group=group or f"{self.id}-job", exclusive=True, thread=True,
+                                 exit_on_error=False)
+        self._latest[worker.group] = worker
+        return worker
+
+    def _job_ended(self, worker, name, done, failure, result=None) -> None:
+        if self._latest.get(worker.group) is not worker:
+            return  # a newer job of the same kind replaced this one: its result is stale
+        del self._latest[worker.group]
+        if not self._latest:
+            self.query_one(JobLine).hide()
+        if failure == "cancelled" or worker.is_cancelled:
+            self.show_info(f"{name}: cancelled")
+            return
+        if failure is not None:
+            self.show_error(failure)
+            return
+        if done is not None:
+            try:
+                done(result)
+            except Exception as err:
+                self.show_error(err)
+
+    def busy(self) -> bool:
+        return bool(self._latest)
+
+    def action_cancel_job(self) -> None:
+        running = list(self._latest.values())
+        for worker in running:
+            worker.cancel()
+        self._latest.clear()
+        self.query_one(JobLine).hide()
+        if running:
+            self.show_info("cancelled")
+
+    HOME = None  # selector of the widget that takes the focus when the person arrives here
+
+    def focus_home(self) -> None:
+        targets = self.query(self.HOME) if self.HOME else []
+        target = targets.first() if targets else None
+        if target is None:
+            focusable = [w for w in self.query("*") if w.focusable]
+            target = focusable[0] if focusable else None
+        if target is not None:
+            target.focus()
+
+    # -- the way on -----------------------------------------------------------------------------
+    def entered(self) -> None:
+        """Called when the person arrives at this step."""
+
+    def leave(self, go_on: Callable[[], None]) -> None:
+        """Finish what this step owes the next one, then call ``go_on`` (default: at once)."""
+        go_on()

@@ -1,0 +1,151 @@
+"""Step 1: where the depth comes from — the sample, an image plus depth file, a phone depth photo, or
+a folder of photos — picked from a file tree; reconstruction runs in a worker with its steps listed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import Horizontal, Vertical
+from textual.widgets import DirectoryTree, Input, Label, RichLog, Switch
+
+from fab.errors import FabError
+from fab.tui.image import ImageView
+from fab.tui.steps.base import Step, guarded
+from fab.tui.wiring import need
+
+
+class InputStep(Step):
+    HOME = "#in-tree"
+    DEFAULT_CSS = """
+    InputStep #in-tree { width: 1fr; min-width: 24; height: 1fr; }
+    InputStep #in-right { width: 2fr; }
+    InputStep .in-row { height: 1; }
+    InputStep .in-row .in-key { width: 9; }
+    InputStep .in-row .in-note { width: 1fr; color: $text-muted; }
+    InputStep .in-row Input { width: 1fr; height: 1; border: none; padding: 0 1; }
+    InputStep .in-row Switch { height: 1; border: none; padding: 0; width: 6; }
+    InputStep #in-help { color: $text-muted; height: auto; width: 1fr; }
+    InputStep #in-previews { height: 1fr; }
+    InputStep #in-steps { height: 4; }
+    """
+
+    BINDINGS = [
+        Binding("s", "sample", "Sample"),
+        Binding("i", "use_as('image')", "As image"),
+        Binding("d", "use_as('depth')", "As depth"),
+        Binding("l", "load", "Load"),
+    ]
+
+    def __init__(self, start_dir: Path, **kwargs):
+        super().__init__(**kwargs)
+        self.start_dir = Path(start_dir)
+
+    def body(self) -> ComposeResult:
+        with Horizontal(classes="step-body"):
+            yield DirectoryTree(self.start_dir, id="in-tree")
+            with Vertical(id="in-right"):
+                yield Label(
+                    "s: the embedded sample · i/d: the file under the cursor as image/depth · "
+                    "l: load (image alone = phone depth photo, a folder = photo sequence)",
+                    id="in-help",
+                )
+                with Horizontal(classes="in-row"):
+                    yield Label("image", classes="in-key")
+                    yield Input(placeholder="photo, phone depth photo, or folder", id="in-image")
+                with Horizontal(classes="in-row"):
+                    yield Label("depth", classes="in-key")
+                    yield Input(placeholder="(optional) depth map file", id="in-depth")
+                with Horizontal(classes="in-row"):
+                    yield Label("distance", classes="in-key")
+                    yield Switch(False, id="in-distance")
+                    yield Label("the depth file holds distance (far = large)", classes="in-note")
+                with Horizontal(id="in-previews"):
+                    yield ImageView(placeholder="photo", id="in-photo")
+                    yield ImageView(placeholder="depth", id="in-depthview")
+                yield RichLog(id="in-steps", max_lines=200, wrap=False)
+
+    # -- choosing -------------------------------------------------------------------------------
+    def _cursor_path(self) -> Path | None:
+        node = self.query_one(DirectoryTree).cursor_node
+        return None if node is None or node.data is None else Path(node.data.path)
+
+    @guarded
+    def action_use_as(self, which: str) -> None:
+        path = self._cursor_path()
+        if path is not None:
+            self.query_one(f"#in-{which}", Input).value = str(path)
+
+    @guarded
+    def on_directory_tree_file_selected(self, event: DirectoryTree.FileSelected) -> None:
+        """Enter on a file: the first becomes the image, the next its depth map."""
+        event.stop()
+        image, depth = self.query_one("#in-image", Input), self.query_one("#in-depth", Input)
+        if image.value and not depth.value and Path(image.value) != event.path:
+            depth.value = str(event.path)
+        else:
+            image.value, depth.value = str(event.path), ""
+
+    # -- loading --------------------------------------------------------------------------------
+    @guarded
+    def action_sample(self) -> None:
+        sample_depth = need("fab.depth.files", "sample_depth", "sample input (issue 2)")
+        self.query_one("#in-image", Input).value = ""
+        self.query_one("#in-depth", Input).value = ""
+        self._load("embedded sample", lambda progress: sample_depth())
+
+    @guarded
+    def action_load(self) -> None:
+        image = self.query_one("#in-image", Input).value.strip()
+        depth = self.query_one("#in-depth", Input).value.strip()
+        distance = self.query_one("#in-distance", Switch).value
+        if not image:
+            self.show_error("choose an image (i), a phone depth photo or a photo folder first, or press s for the sample")
+            return
+        if depth:
+            load = need("fab.depth.files", "load_image_and_depth", "image + depth input (issue 2)")
+            self._load(f"{Path(image).name} + {Path(depth).name}",
+                       lambda progress: load(image, depth, depth_is_distance=distance))
+        else:
+            load = need("fab.depth.load", "load_inputs", "photo sequence / phone depth input (issue 3)")
+            path = Path(image)
+            paths = sorted(p for p in path.iterdir() if p.is_file()) if path.is_dir() else [path]
+            if not paths:
+                raise FabError(path, "the folder holds no files")
+            self._load(path.name, lambda progress: load(paths, progress=progress))
+
+    def _load(self, what: str, work) -> None:
+        steps = self.query_one("#in-steps", RichLog)
+        steps.clear()
+        steps.write(f"loading {what}")
+        seen = []
+
+        def tracked(progress):
+            def both(stage, fraction=None):
+                progress(stage, fraction)
+                if stage not in seen:
+                    seen.append(stage)
+                    self.app.call_from_thread(steps.write, f"· {stage}")
+            return work(both)
+
+        self.run_job(f"loading {what}", tracked, self._loaded)
+
+    def _loaded(self, depth) -> None:
+        self.app.set_depth(depth)
+        self.show_depth(depth)
+
+    def show_depth(self, depth) -> None:
+        self.query_one("#in-photo", ImageView).set_image(depth.image_gray)
+        self.query_one("#in-depthview", ImageView).set_image(depth.depth, colormap=cv2.COLORMAP_VIRIDIS)
+        rows, cols = depth.depth.shape
+        valid = 100.0 * float(depth.valid_mask.mean())
+        self.query_one("#in-steps", RichLog).write(f"✓ {depth.source or 'depth'}: {cols}×{rows} px, {valid:.0f} % measured")
+        self.show_info(f"{depth.source or 'depth'}: {cols}×{rows} px, {valid:.0f} % measured — Ctrl+N: on to the relief")
+
+    def leave(self, go_on) -> None:
+        if self.app.depth is None:
+            self.show_error("no depth yet: press s for the sample or load a file")
+            return
+        go_on()

@@ -1,0 +1,189 @@
+"""Step 2: the paper's parameters beside previews of D_orig, D_base, D_detail and D_final.
+
+A change re-renders the previews at preview resolution (a few hundred pixels across) in a worker that
+a newer change replaces; the full-resolution maps are computed, and written, when the person moves on.
+The focal depth is set by clicking D_orig or by moving the cursor there and pressing Enter.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import cv2
+import numpy as np
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import Grid, Horizontal, Vertical
+from textual.widgets import Label
+
+from fab.tui.image import ImageView
+from fab.tui.params import ParamPanel, ParamSpec
+from fab.tui.steps.base import Step, guarded
+from fab.tui.wiring import need
+
+MAPS = (("orig", "D_orig"), ("base", "D_base"), ("detail", "D_detail"), ("final", "D_final"))
+PREVIEW_MAX_PX = 192  # longest side of the preview maps: well inside the 200 ms budget on a small board
+
+
+def param_specs(params) -> list[ParamSpec]:
+    """One row per field of the pipeline's parameter dataclass, with its own meaning and unit."""
+    described = params.describe() if hasattr(params, "describe") else {}
+    specs = []
+    for f in dataclasses.fields(params):
+        value = getattr(params, f.name)
+        if not isinstance(value, (int, float, bool, str)):
+            continue
+        info = described.get(f.name, "")
+        if isinstance(info, str):
+            info = {"meaning": info}
+        elif isinstance(info, (tuple, list)):
+            info = dict(zip(("meaning", "unit"), info))
+        elif not isinstance(info, dict):
+            info = {k: getattr(info, k) for k in ("meaning", "unit", "label", "low", "high") if hasattr(info, k)}
+        specs.append(ParamSpec(
+            name=f.name,
+            value=value,
+            label=info.get("label") or info.get("symbol") or f.name,
+            unit=info.get("unit", "") or "",
+            meaning=info.get("meaning", "") or info.get("help", "") or "",
+            low=info.get("low", info.get("min")),
+            high=info.get("high", info.get("max")),
+        ))
+    return specs
+
+
+def shrink(depth, max_px: int):
+    """The inputs at preview resolution (area-averaged photo and depth, nearest-neighbour mask)."""
+    rows, cols = depth.depth.shape
+    factor = min(1.0, max_px / max(rows, cols))
+    if factor >= 1.0:
+        return depth.image_gray, depth.depth, depth.valid_mask, 1.0
+    size = (max(1, round(cols * factor)), max(1, round(rows * factor)))
+    image = cv2.resize(depth.image_gray, size, interpolation=cv2.INTER_AREA)
+    d = cv2.resize(depth.depth, size, interpolation=cv2.INTER_AREA)
+    mask = cv2.resize(depth.valid_mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool)
+    return image, d, mask, factor
+
+
+class ReliefStep(Step):
+    HOME = "#rf-orig"
+    DEFAULT_CSS = """
+    ReliefStep #rf-left { width: 1fr; min-width: 38; }
+    ReliefStep #rf-maps { width: 1fr; grid-size: 2 2; grid-gutter: 0; }
+    ReliefStep ImageView { border: round $surface-lighten-2; }
+    ReliefStep ImageView:focus { border: round $accent; }
+    ReliefStep #rf-help { height: auto; color: $text-muted; }
+    ReliefStep #rf-timing { height: 1; color: $text-muted; }
+    """
+
+    BINDINGS = [Binding("f", "focus_picker", "Pick focus")]
+
+    def body(self) -> ComposeResult:
+        with Horizontal(classes="step-body"):
+            with Vertical(id="rf-left"):
+                yield Vertical(id="rf-params")
+                yield Label("Focal depth: click D_orig, or f then arrows and Enter.", id="rf-help")
+                yield Label("", id="rf-timing")
+            with Grid(id="rf-maps"):
+                for key, title in MAPS:
+                    view = ImageView(placeholder=title, pickable=(key == "orig"), id=f"rf-{key}")
+                    view.border_title = title
+                    yield view
+
+    # -- parameters -----------------------------------------------------------------------------
+    def entered(self) -> None:
+        if self.app.depth is not None and self.app.preview_depth is not self.app.depth:
+            self._preview()
+
+    async def reset_params(self, params) -> None:
+        """Show a fresh panel for ``params`` (new input, or remembered values)."""
+        holder = self.query_one("#rf-params")
+        await holder.remove_children()
+        await holder.mount(ParamPanel(param_specs(params), id="rf-panel"))
+
+    @guarded
+    def on_param_panel_changed(self, event: ParamPanel.Changed) -> None:
+        if event.panel.id != "rf-panel":
+            return
+        try:
+            self.app.params = dataclasses.replace(self.app.params, **{event.name: event.value})
+        except (ValueError, TypeError) as err:  # the dataclass's own checks
+            self.show_error(str(err))
+            return
+        self.app.remember()
+        self._preview()
+
+    @guarded
+    def on_image_view_picked(self, event: ImageView.Picked) -> None:
+        if event.view.id != "rf-orig" or self.app.depth is None:
+            return
+        focus_at = need("fab.relief.pipeline", "focal_depth_at", "relief (issue 2)")
+        image, depth, mask, factor = shrink(self.app.depth, PREVIEW_MAX_PX)
+        # the view shows the full-resolution D_orig; the pick is in its pixels
+        name, value = focus_at(self.app.depth.depth, event.x_px, event.y_px, self.app.params)
+        self.query_one("#rf-panel", ParamPanel).set_value(name, value, notify=True)
+        self.show_info(f"focus at ({event.x_px}, {event.y_px}) px: {name} = {value:.4g}")
+
+    def action_focus_picker(self) -> None:
+        view = self.query_one("#rf-orig", ImageView)
+        view.focus()
+        if view.cursor is None:
+            view.action_move(0, 0)
+
+    # -- previews and the full maps -------------------------------------------------------------
+    @guarded
+    def _preview(self) -> None:
+        depth = self.app.depth
+        if depth is None:
+            return
+        compute = need("fab.relief.pipeline", "compute_relief", "relief (issue 2)")
+        params = self.app.params
+        image, d, mask, factor = shrink(depth, PREVIEW_MAX_PX)
+        preview_params = params.at_scale(factor) if hasattr(params, "at_scale") else params
+
+        def work(progress):
+            t0 = time.perf_counter()
+            maps = compute(image, d, preview_params, valid_mask=mask, progress=progress)
+            return maps, time.perf_counter() - t0, d.shape
+
+        def done(result):
+            maps, seconds, shape = result
+            self.app.preview_depth = depth
+            self.show_maps(maps)
+            self.query_one("#rf-timing", Label).update(
+                f"preview {shape[1]}×{shape[0]} px in {seconds * 1000:.0f} ms")
+
+        self.run_job("preview", work, done, group="preview", quiet=True)
+
+    def show_maps(self, maps) -> None:
+        for key, _ in MAPS:
+            self.query_one(f"#rf-{key}", ImageView).set_image(getattr(maps, key))
+
+    def show_full_orig(self) -> None:
+        if self.app.depth is not None:
+            self.query_one("#rf-orig", ImageView).set_image(self.app.depth.depth)
+
+    def leave(self, go_on) -> None:
+        depth = self.app.depth
+        if depth is None:
+            self.show_error("no depth yet: go back to Input (F1)")
+            return
+        compute = need("fab.relief.pipeline", "compute_relief", "relief (issue 2)")
+        write = need("fab.relief.io", "write_relief_outputs", "relief (issue 2)")
+        params = self.app.params
+        out_dir = self.app.out_dir / "relief"
+
+        def work(progress):
+            maps = compute(depth.image_gray, depth.depth, params, valid_mask=depth.valid_mask, progress=progress)
+            written = write(out_dir, depth, maps, params)
+            return maps, written
+
+        def done(result):
+            maps, written = result
+            self.app.maps = maps
+            self.app.wrote(written)
+            self.show_info(f"full-resolution maps written to {out_dir}")
+            go_on()
+
+        self.run_job("relief at full resolution", work, done)
