@@ -12,13 +12,26 @@ Geometry (millimetres, object coordinates; placing it on the bed is the slicer's
   cylinders through the whole solid), with vertical side walls and a flat bottom at z = 0.
 - A ``frame`` (optional) is a raised border of ``width_mm`` along the outer edge whose top is at
   ``top_mm`` above the bed; the solid there is max(surface, frame top).
+
+``make_solid`` builds one from a relief map and a printer profile; ``solid_warnings`` says what the
+printer will make of it.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from fab.errors import FabError
+from fab.progress import Progress, no_progress
+
+# Fewer layers than this across the relief and the print shows terraces rather than a surface.
+MIN_RELIEF_LAYERS = 10
+DEFAULT_WIDTH_MM = 100.0
+DEFAULT_MARGIN_MM = 10.0  # keeps --fit clear of the UM2 family's clipped bed corners
+HOLE_EDGE_MM = 2.0  # least material between a hanging hole and the solid's edge
 
 
 @dataclass(frozen=True)
@@ -62,3 +75,209 @@ class Solid:
     def height_mm(self) -> float:
         top = float(np.max(self.top_mm))
         return max(top, self.frame.top_mm) if self.frame else top
+
+    def node_xy_mm(self) -> tuple[np.ndarray, np.ndarray]:
+        """x (per column) and y (per row) of the grid nodes, in mm."""
+        x = np.arange(self.cols) * self.pitch_mm
+        y = (self.rows - 1 - np.arange(self.rows)) * self.pitch_mm
+        return x, y
+
+
+def make_solid(
+    relief: np.ndarray,
+    printer,
+    *,
+    width_mm: float | None = None,
+    fit: bool = False,
+    margin_mm: float = DEFAULT_MARGIN_MM,
+    relief_mm: float = 3.0,
+    base_mm: float = 2.0,
+    frame_width_mm: float = 0,
+    frame_height_mm: float = 0,
+    hole_diameter_mm: float = 0,
+    pitch_mm: float | None = None,
+    layer_mm: float | None = None,
+    progress: Progress = no_progress,
+) -> Solid:
+    """A relief map (float, 0 = base level … 1 = ``relief_mm`` above the base; NaN = unknown, filled
+    from the nearest known pixel) as a solid sized for ``printer`` (a ``profiles`` printer).
+
+    Size: ``width_mm`` (default 100 mm) or ``fit`` = as large as the bed allows less ``margin_mm``
+    on every side; the depth (Y) follows the map's aspect ratio. With a frame the map fills the
+    inside of the frame and the frame adds ``frame_width_mm`` on every side of it, within the
+    requested width; the frame's top is ``frame_height_mm`` above the base. A hanging hole of
+    ``hole_diameter_mm`` goes through the solid at the top middle (in the frame if it is wide enough).
+
+    The map is resampled so the node spacing is no finer than ``pitch_mm`` (default: half the
+    nozzle width, the finest detail the nozzle can draw) and never upsampled. A solid that does not
+    fit the build volume is a ``FabError`` saying by how much on which axis. ``layer_mm`` (default:
+    the profile's) is only checked here; ``solid_warnings`` reports what it means for the print.
+    """
+    progress("sizing the solid", None)
+    relief = _checked_relief(relief)
+    _check_positive("relief_mm", relief_mm, allow_zero=True)
+    _check_positive("base_mm", base_mm)
+    _check_positive("margin_mm", margin_mm, allow_zero=True)
+    if frame_width_mm < 0 or frame_height_mm < 0 or (frame_width_mm > 0) != (frame_height_mm > 0):
+        raise FabError("--frame-mm", f"frame {frame_width_mm:g},{frame_height_mm:g} mm: give a positive width and height (W,H), or neither")
+    _check_positive("hole_diameter_mm", hole_diameter_mm, allow_zero=True)
+    layer_mm = _checked_layer(printer, layer_mm)
+    machine = printer.machine
+    pitch_min_mm = machine.nozzle_mm / 2 if pitch_mm is None else pitch_mm
+    _check_positive("pitch_mm", pitch_min_mm)
+
+    src_rows, src_cols = relief.shape
+    aspect = (src_rows - 1) / (src_cols - 1)  # depth / width of the picture, node to node
+    fw = float(frame_width_mm)
+    if fit and width_mm is not None:
+        raise FabError("--fit", "give either a width (--width-mm) or --fit, not both")
+    if fit:
+        free_w = machine.width_mm - 2 * margin_mm - 2 * fw
+        free_d = machine.depth_mm - 2 * margin_mm - 2 * fw
+        if free_w <= 0 or free_d <= 0:
+            raise FabError("--fit", f"no room on the {machine.width_mm:g}×{machine.depth_mm:g} mm bed with a {margin_mm:g} mm margin and a {fw:g} mm frame")
+        width_mm = min(free_w, free_d / aspect) + 2 * fw
+    elif width_mm is None:
+        width_mm = DEFAULT_WIDTH_MM
+    _check_positive("width_mm", width_mm)
+    if width_mm - 2 * fw <= 0:
+        raise FabError("--frame-mm", f"a {fw:g} mm frame on both sides leaves nothing of a {width_mm:g} mm wide solid")
+
+    inner_cols, frame_nodes, pitch = _grid_across(src_cols, width_mm, fw, pitch_min_mm)
+    inner_rows = max(2, round((inner_cols - 1) * aspect) + 1)
+    rows, cols = inner_rows + 2 * frame_nodes, inner_cols + 2 * frame_nodes
+
+    progress("sizing the solid", 0.3)
+    filled = _fill_unknown(relief)
+    inner = _resample(filled, inner_rows, inner_cols)
+    level = np.zeros((rows, cols), np.float32)
+    level[frame_nodes:rows - frame_nodes, frame_nodes:cols - frame_nodes] = inner
+    top = (base_mm + relief_mm * np.clip(level, 0.0, 1.0)).astype(np.float64)
+    frame = Frame(width_mm=fw, top_mm=base_mm + frame_height_mm) if fw > 0 else None
+    solid = Solid(top_mm=top, pitch_mm=pitch, base_mm=float(base_mm), frame=frame)
+    if hole_diameter_mm > 0:
+        solid = Solid(top_mm=top, pitch_mm=pitch, base_mm=float(base_mm), frame=frame,
+                      holes=(_hanging_hole(solid, hole_diameter_mm),))
+    _check_fits(solid, printer)
+    progress("sizing the solid", 1.0)
+    return solid
+
+
+def solid_warnings(solid: Solid, printer, layer_mm: float | None = None) -> list[str]:
+    """What will not print as the solid says, one sentence each (empty when all is well)."""
+    layer_mm = _checked_layer(printer, layer_mm)
+    warnings = []
+    span_mm = float(np.max(solid.top_mm) - np.min(solid.top_mm))
+    layers = span_mm / layer_mm
+    if layers < MIN_RELIEF_LAYERS:
+        warnings.append(
+            f"relief spans only {layers:.1f} layers at {layer_mm:g} mm (fewer than {MIN_RELIEF_LAYERS}): "
+            f"it will print as terraces; use a thinner layer (the printer goes down to {printer.layers.min_mm:g} mm) or a deeper relief")
+    first_mm = max(printer.layers.first_mm, layer_mm)
+    if solid.base_mm < first_mm + layer_mm:
+        warnings.append(f"base of {solid.base_mm:g} mm is less than the first layer ({first_mm:g} mm) and one more layer: the relief starts on a bare first layer")
+    nozzle = printer.machine.nozzle_mm
+    if solid.frame and solid.frame.width_mm < 2 * nozzle:
+        warnings.append(f"frame of {solid.frame.width_mm:g} mm is narrower than two nozzle widths ({2 * nozzle:g} mm): it prints as a single weak wall")
+    if solid.frame and solid.frame.top_mm < float(np.max(solid.top_mm)):
+        warnings.append(f"frame top ({solid.frame.top_mm:g} mm) is below the relief's highest point ({float(np.max(solid.top_mm)):g} mm)")
+    return warnings
+
+
+def _checked_relief(relief) -> np.ndarray:
+    relief = np.asarray(relief)
+    if relief.ndim != 2 or min(relief.shape) < 2:
+        raise FabError("relief", f"a relief map must be a 2-D array of at least 2×2 pixels, not shape {relief.shape}")
+    if not np.issubdtype(relief.dtype, np.floating):
+        raise FabError("relief", f"a relief map must be floats in [0, 1], not {relief.dtype}")
+    known = np.isfinite(relief)
+    if not known.any():
+        raise FabError("relief", "the relief map has no known pixels (all NaN)")
+    lo, hi = float(relief[known].min()), float(relief[known].max())
+    if lo < -1e-6 or hi > 1 + 1e-6:
+        raise FabError("relief", f"relief values run from {lo:g} to {hi:g}; they must lie in [0, 1]")
+    return relief.astype(np.float32)
+
+
+def _check_positive(name: str, value, allow_zero: bool = False) -> None:
+    ok = value is not None and math.isfinite(value) and (value >= 0 if allow_zero else value > 0)
+    if not ok:
+        raise FabError(f"--{name.replace('_', '-')}", f"{value!r} mm: must be {'zero or more' if allow_zero else 'more than zero'}")
+
+
+def _checked_layer(printer, layer_mm) -> float:
+    layers = printer.layers
+    if layer_mm is None:
+        return float(layers.default_mm)
+    if not layers.min_mm - 1e-9 <= layer_mm <= layers.max_mm + 1e-9:
+        raise FabError("--layer-mm", f"{layer_mm:g} mm: {printer.printer.display_name} prints layers from {layers.min_mm:g} to {layers.max_mm:g} mm")
+    return float(layer_mm)
+
+
+def _fill_unknown(relief: np.ndarray) -> np.ndarray:
+    """Unknown (non-finite) pixels take the value of the nearest known pixel."""
+    import cv2
+
+    unknown = ~np.isfinite(relief)
+    if not unknown.any():
+        return relief
+    # distance to the nearest zero pixel (= known); its label tells which one it is
+    _, labels = cv2.distanceTransformWithLabels(unknown.astype(np.uint8), cv2.DIST_L2, 5,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    values = np.zeros(int(labels.max()) + 1, np.float32)
+    values[labels[~unknown]] = relief[~unknown]
+    return values[labels]
+
+
+def _grid_across(src_cols: int, width_mm: float, frame_mm: float, pitch_min_mm: float) -> tuple[int, int, float]:
+    """(picture nodes, frame nodes on each side, pitch) across the solid: exactly ``width_mm`` wide,
+    pitch no finer than ``pitch_min_mm``, no more picture nodes than the map has (no upsampling),
+    and the frame's nodes covering at least ``frame_mm`` so the frame hides none of the picture."""
+    inner_w = width_mm - 2 * frame_mm
+    n = min(src_cols, max(2, math.floor(inner_w / pitch_min_mm + 1e-9) + 1))
+    while True:
+        pitch = inner_w / (n - 1)
+        k = 0
+        for _ in range(64):  # k and the pitch settle in a step or two
+            k = math.ceil(frame_mm / pitch - 1e-9) if frame_mm > 0 else 0
+            pitch = width_mm / (n - 1 + 2 * k)
+            if k * pitch >= frame_mm - 1e-9:
+                break
+        if pitch >= pitch_min_mm * (1 - 1e-9) or n == 2:
+            return n, k, pitch
+        n -= 1
+
+
+def _resample(image: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    import cv2
+
+    if image.shape == (rows, cols):
+        return image
+    shrinking = rows < image.shape[0] or cols < image.shape[1]
+    # INTER_AREA averages the pixels each node stands for, so detail finer than the nozzle does
+    # not alias into false texture.
+    return cv2.resize(image, (cols, rows), interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR)
+
+
+def _hanging_hole(solid: Solid, diameter_mm: float) -> Hole:
+    r = diameter_mm / 2
+    fw = solid.frame.width_mm if solid.frame else 0.0
+    if solid.frame and fw >= diameter_mm + 2 * HOLE_EDGE_MM:
+        edge_to_center = fw / 2  # in the middle of the frame's band
+    else:
+        edge_to_center = r + max(HOLE_EDGE_MM, r)
+    if 2 * edge_to_center > solid.depth_mm or diameter_mm + 2 * HOLE_EDGE_MM > solid.width_mm:
+        raise FabError("--hole-mm", f"a {diameter_mm:g} mm hole does not fit in a {solid.width_mm:.1f}×{solid.depth_mm:.1f} mm solid with {HOLE_EDGE_MM:g} mm of material around it")
+    return Hole(center_x_mm=solid.width_mm / 2, center_y_mm=solid.depth_mm - edge_to_center, radius_mm=r)
+
+
+def _check_fits(solid: Solid, printer) -> None:
+    m = printer.machine
+    over = []
+    for axis, size, room in (("X", solid.width_mm, m.width_mm), ("Y", solid.depth_mm, m.depth_mm),
+                             ("Z", solid.height_mm, m.height_mm)):
+        if size > room + 1e-6:
+            over.append(f"{size - room:.2f} mm too {'tall' if axis == 'Z' else 'large'} on {axis} ({size:.2f} > {room:g} mm)")
+    if over:
+        raise FabError(printer.path, f"the solid ({solid.width_mm:.2f}×{solid.depth_mm:.2f}×{solid.height_mm:.2f} mm) does not fit the build volume of the {printer.printer.display_name}: "
+                       + "; ".join(over) + " — choose a smaller --width-mm, or --fit")

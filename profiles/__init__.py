@@ -32,7 +32,7 @@ def _section_class(kind: str, section: str, keys: dict) -> type:
 
 
 def _python_type(t):
-    return tuple if get_origin(t) is list else t
+    return tuple if get_origin(t) in (list, tuple) else t
 
 
 def _profile_class(kind: str, spec: dict) -> type:
@@ -57,7 +57,7 @@ def _describe(spec) -> str:
         return "one of " + ", ".join(repr(v) for v in rest[0])
     low, high = rest[0], rest[1]
     if get_origin(t) is list:
-        return f"a list of {low} to {high} {get_args(t)[0].__name__} values"
+        return f"a list of {low} to {high} {_item_name(get_args(t)[0])}"
     if t is bool:
         return "true or false"
     if t is str:
@@ -65,41 +65,52 @@ def _describe(spec) -> str:
     return f"a number from {low} to {high}"
 
 
+def _item_name(t) -> str:
+    if t in (float, int, str):
+        return f"{t.__name__} values"
+    if get_origin(t) is tuple:
+        return "[x, y] points"
+    return "lists of " + _item_name(get_args(t)[0])  # list[list[...]]
+
+
+def _conform(value: Any, t) -> Any:
+    """``value`` as type ``t`` (lists become tuples), or ValueError."""
+    if t is float or t is int:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or (t is int and not isinstance(value, int)):
+            raise ValueError
+        return t(value)
+    if t is str or t is bool:
+        if not isinstance(value, t):
+            raise ValueError
+        return value
+    if not isinstance(value, (list, tuple)):
+        raise ValueError
+    args = get_args(t)
+    if get_origin(t) is tuple:
+        if len(value) != len(args):
+            raise ValueError
+        return tuple(_conform(v, a) for v, a in zip(value, args))
+    return tuple(_conform(v, args[0]) for v in value)
+
+
 def _check_value(where: str, key: str, value: Any, spec) -> Any:
     t, *rest = spec
     bad = FabError(where, f"key '{key}' = {value!r}: must be {_describe(spec)}")
+    try:
+        value = _conform(value, t)
+    except ValueError:
+        raise bad from None
     if t is bool:
-        if not isinstance(value, bool):
+        return value
+    if t is str and rest and isinstance(rest[0], list):
+        if value not in rest[0]:
             raise bad
         return value
-    if t is str:
-        if not isinstance(value, str):
-            raise bad
-        if rest and isinstance(rest[0], list):
-            if value not in rest[0]:
-                raise bad
-        elif not rest[0] <= len(value) <= rest[1]:
-            raise bad
-        return value
-    if get_origin(t) is list:
-        item = get_args(t)[0]
-        if not isinstance(value, list) or not rest[0] <= len(value) <= rest[1]:
-            raise bad
-        if item is float:
-            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-                raise bad
-            return tuple(float(v) for v in value)
-        if not all(isinstance(v, item) for v in value):
-            raise bad
-        return tuple(value)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise bad
-    if t is int and not isinstance(value, int):
-        raise bad
     low, high = rest[0], rest[1]
-    if (low is not None and value < low) or (high is not None and value > high):
+    size = len(value) if t is str or get_origin(t) is list else value
+    if (low is not None and size < low) or (high is not None and size > high):
         raise bad
-    return t(value)
+    return value
 
 
 def _build(cls, data: dict, where: str, overrides: dict | None = None):
@@ -108,7 +119,8 @@ def _build(cls, data: dict, where: str, overrides: dict | None = None):
     for dotted, value in (overrides or {}).items():
         section, _, key = dotted.partition(".")
         if section not in spec or key not in spec[section]:
-            raise FabError(where, f"unknown override '{dotted}' (sections: {', '.join(spec)})")
+            known = ", ".join(f"{section}.{k}" for k in spec[section]) if section in spec else ", ".join(spec)
+            raise FabError(f"--set {dotted}", f"no such key in {where} (allowed: {known})")
         data.setdefault(section, {})[key] = value
     for section in data:
         if section not in spec:
@@ -126,12 +138,34 @@ def _build(cls, data: dict, where: str, overrides: dict | None = None):
             has_default = len(kspec) == 4
             if key not in given:
                 if has_default:
-                    values[key] = kspec[3]
+                    values[key] = _conform(kspec[3], kspec[0])
                     continue
                 raise FabError(where, f"missing key '{section}.{key}' ({_describe(kspec)})")
-            values[key] = _check_value(where, f"{section}.{key}", given[key], kspec[:3] if has_default else kspec)
+            dotted = f"{section}.{key}"
+            source = f"--set {dotted} (over {where})" if dotted in (overrides or {}) else where
+            values[key] = _check_value(source, dotted, given[key], kspec[:3] if has_default else kspec)
         sections[section] = cls._sections[section](**values)
     return cls(**sections, path=where)
+
+
+def parse_overrides(assignments) -> tuple[dict, dict]:
+    """``["machine.nozzle_mm=0.6", "material.hotend_c=215"]`` -> (printer overrides, material overrides).
+
+    Values are read as TOML values (numbers, true/false, [lists], "text"); a bare word is text.
+    Keys of the ``material`` section go to the material, all others to the printer.
+    """
+    printer, material = {}, {}
+    for text in assignments or ():
+        dotted, eq, raw = text.partition("=")
+        dotted = dotted.strip()
+        if not eq or "." not in dotted:
+            raise FabError(f"--set {text}", "expected SECTION.KEY=VALUE, for example machine.nozzle_mm=0.6")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        (material if dotted.partition(".")[0] in schema.MATERIAL else printer)[dotted] = value
+    return printer, material
 
 
 def _read_toml(path: Path) -> dict:
@@ -144,6 +178,35 @@ def _read_toml(path: Path) -> dict:
         raise FabError(path, f"not valid TOML: {err}") from None
     except OSError as err:
         raise FabError(path, f"cannot read: {err.strerror}") from None
+
+
+def _read_inherited(path: Path, directory: Path, kind: str, seen=()) -> dict:
+    """The file's tables laid over those of the profile its ``inherits`` key names (a variant of a
+    machine says only what differs). The child's value of a key replaces the parent's whole."""
+    data = _read_toml(path)
+    head = data.get(kind)
+    parent = head.get("inherits") if isinstance(head, dict) else None
+    if not parent:
+        return data
+    if not isinstance(parent, str):
+        raise FabError(path, f"key '{kind}.inherits' = {parent!r}: must be the name of another {kind} profile")
+    seen = seen + (str(path),)
+    if str(parent) in seen or Path(str(path)).stem == parent:
+        raise FabError(path, f"key '{kind}.inherits' = {parent!r}: profiles inherit from each other in a loop")
+    try:
+        parent_path = _resolve(parent, directory, kind)
+    except FabError as err:
+        raise FabError(path, f"key '{kind}.inherits' = {parent!r}: {err.problem}") from None
+    if str(parent_path) in seen:
+        raise FabError(path, f"key '{kind}.inherits' = {parent!r}: profiles inherit from each other in a loop")
+    merged = _read_inherited(parent_path, directory, kind, seen)
+    for section, table in data.items():
+        if isinstance(table, dict) and isinstance(merged.get(section), dict):
+            merged[section] = {**merged[section], **table}
+        else:
+            merged[section] = table
+    merged[kind]["inherits"] = parent
+    return merged
 
 
 def _resolve(name_or_path, directory: Path, kind: str) -> Path:
@@ -167,7 +230,7 @@ def load_printer(name_or_path="ultimaker2", overrides: dict | None = None):
     ``overrides`` maps ``"section.key"`` to a value, checked like the file's own values.
     """
     path = _resolve(name_or_path, PRINTERS_DIR, "printer")
-    profile = _build(Printer, _read_toml(path), str(path), overrides)
+    profile = _build(Printer, _read_inherited(path, PRINTERS_DIR, "printer"), str(path), overrides)
     _check_printer(profile)
     return profile
 
@@ -183,7 +246,18 @@ def _check_printer(p) -> None:
 def load_material(name_or_path="pla", overrides: dict | None = None):
     """A material profile by name (``profiles/materials/NAME.toml``) or by path."""
     path = _resolve(name_or_path, MATERIALS_DIR, "material")
-    return _build(Material, _read_toml(path), str(path), overrides)
+    return _build(Material, _read_inherited(path, MATERIALS_DIR, "material"), str(path), overrides)
+
+
+def check_material(printer, material) -> None:
+    """A material the printer cannot reach is an error naming both files."""
+    m, lim = material.material, printer.limits
+    hot = max(m.hotend_c, m.first_layer_hotend_c)
+    if hot > lim.max_hotend_c:
+        raise FabError(material.path, f"needs a {hot:g} °C hot end; {printer.printer.display_name} reaches {lim.max_hotend_c:g} °C ({printer.path})")
+    bed = max(m.bed_c, m.first_layer_bed_c)
+    if printer.machine.heated_bed and bed > lim.max_bed_c:
+        raise FabError(material.path, f"needs a {bed:g} °C bed; {printer.printer.display_name} reaches {lim.max_bed_c:g} °C ({printer.path})")
 
 
 def printer_names() -> list[str]:

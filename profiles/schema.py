@@ -1,13 +1,19 @@
 """What a printer or material profile must say, as data: section -> key -> (type, low, high).
 
 ``low``/``high`` bound numbers (inclusive) and the length of lists; ``None`` means unbounded.
-A key whose type is ``list[str]`` holds G-code lines. Optional keys have a default as a 4th item.
+A key whose type is ``list[str]`` holds G-code lines; ``POINTS`` is a polygon of [x, y] points in
+millimetres. Optional keys have a default as a 4th item: keys added after the first profiles were
+written are optional, so existing files stay valid.
 """
+
+POINTS = list[tuple[float, float]]
 
 PRINTER = {
     "printer": {
         "name": (str, 1, 64),
         "display_name": (str, 1, 80),
+        # another printer profile this one starts from; its own tables override the parent's keys
+        "inherits": (str, 0, 64, ""),
     },
     "machine": {
         "width_mm": (float, 10, 2000),
@@ -18,6 +24,14 @@ PRINTER = {
         "nozzle_options_mm": (list[float], 1, 16),
         "filament_mm": (float, 1.0, 3.2),
         "origin_at_center": (bool, None, None, False),
+        # Cura's gantry_height: the tallest object printable one-at-a-time under the X/Y gantry
+        # (0: not given).
+        "gantry_height_mm": (float, 0, 2000, 0.0),
+        # Print head with fans around the nozzle (Cura's machine_head_with_fans_polygon).
+        "head_polygon_mm": (POINTS, 0, 64, []),
+        # Bed regions the nozzle must not print on (clips, screws), in bed-centre coordinates
+        # (Cura's machine_disallowed_areas).
+        "disallowed_areas_mm": (list[POINTS], 0, 32, []),
     },
     "layers": {
         "min_mm": (float, 0.01, 1.0),
@@ -28,6 +42,8 @@ PRINTER = {
     "limits": {
         "max_hotend_c": (float, 100, 500),
         "max_bed_c": (float, 0, 200),
+        # the firmware refuses to extrude below this (PREVENT_COLD_EXTRUSION)
+        "min_extrude_c": (float, 0, 400, 170.0),
     },
     "motion": {
         "max_feedrate_x_mm_s": (float, 1, 2000),
@@ -38,6 +54,9 @@ PRINTER = {
         "jerk_xy_mm_s": (float, 0, 100),
         "jerk_z_mm_s": (float, 0, 100),
         "jerk_e_mm_s": (float, 0, 100),
+        # firmware per-axis limits and resolution, X, Y, Z, E (empty: not given)
+        "max_acceleration_mm_s2": (list[float], 0, 4, []),
+        "steps_per_mm": (list[float], 0, 4, []),
     },
     "speeds": {
         "print_mm_s": (float, 1, 1000),
@@ -61,6 +80,9 @@ PRINTER = {
         "rx_buffer_bytes": (int, 16, 65536),
         "command_slots": (int, 1, 256),
         "dialect": (str, ["um2", "marlin2"]),
+        "max_command_bytes": (int, 16, 1024, 96),  # MAX_CMD_SIZE: longer lines are cut
+        "planner_blocks": (int, 1, 256, 16),  # BLOCK_BUFFER_SIZE
+        "min_segment_time_s": (float, 0, 1, 0.02),  # the firmware slows moves shorter than this
     },
     "gcode": {
         "usb_flavor": (str, ["marlin"]),
@@ -74,6 +96,7 @@ MATERIAL = {
     "material": {
         "name": (str, 1, 64),
         "display_name": (str, 1, 80),
+        "inherits": (str, 0, 64, ""),
         "hotend_c": (float, 150, 400),
         "bed_c": (float, 0, 150),
         "first_layer_hotend_c": (float, 150, 400),

@@ -1,12 +1,126 @@
-"""`fab profiles` (not built yet)."""
+"""`fab profiles [NAME]`: list the printer and material profiles, or show one with its overrides.
+
+Other commands take the same three options through ``add_arguments`` / ``from_args``:
+``--profile NAME|FILE``, ``--material NAME|FILE`` and ``--set SECTION.KEY=VALUE`` (repeatable).
+"""
+
+from __future__ import annotations
+
+import dataclasses
 
 from fab.errors import FabError
 
 
+def add_arguments(p, material: bool = True) -> None:
+    """The printer/material options every command that needs a printer shares."""
+    p.add_argument("--profile", default="ultimaker2", metavar="NAME|FILE",
+                   help="printer profile (default: %(default)s; `fab profiles` lists them)")
+    if material:
+        p.add_argument("--material", default="pla", metavar="NAME|FILE",
+                       help="material profile (default: %(default)s)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one profile value, e.g. machine.nozzle_mm=0.6 or material.hotend_c=215 (repeatable)")
+
+
+def from_args(args):
+    """(printer, material) from the options of ``add_arguments``; material is None without --material."""
+    import profiles
+
+    printer_overrides, material_overrides = profiles.parse_overrides(args.set)
+    printer = profiles.load_printer(args.profile, printer_overrides)
+    name = getattr(args, "material", None)
+    if name is None:
+        if material_overrides:
+            raise FabError("--set", "material.* overrides need a --material")
+        return printer, None
+    material = profiles.load_material(name, material_overrides)
+    profiles.check_material(printer, material)
+    return printer, material
+
+
 def register(sub) -> None:
-    p = sub.add_parser("profiles", help="(not built yet)")
+    p = sub.add_parser("profiles", help="list the printer and material profiles, or show one")
+    p.add_argument("name", nargs="?", help="a printer or material to show in full (with any --set applied)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a value of the profile shown")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    raise FabError("fab profiles", "not built yet")
+    import profiles
+
+    if args.name:
+        printer_overrides, material_overrides = profiles.parse_overrides(args.set)
+        if _is_material(args.name):
+            print(_as_toml(profiles.load_material(args.name, material_overrides)))
+        else:
+            print(_as_toml(profiles.load_printer(args.name, printer_overrides)))
+        return 0
+    print("printers (--profile NAME):")
+    rows = []
+    for name in profiles.printer_names():
+        p = profiles.load_printer(name)
+        m = p.machine
+        nozzles = "/".join(f"{n:g}" for n in m.nozzle_options_mm)
+        rows.append((name, p.printer.display_name,
+                     f"{m.width_mm:g}×{m.depth_mm:g}×{m.height_mm:g} mm",
+                     f"nozzle {nozzles} mm", f"{m.filament_mm:g} mm filament",
+                     f"layers {p.layers.min_mm:g}–{p.layers.max_mm:g} mm",
+                     "heated bed" if m.heated_bed else "no heated bed",
+                     f"{p.link.baud} baud {p.link.dialect}"))
+    _table(rows)
+    print("materials (--material NAME):")
+    rows = []
+    for name in profiles.material_names():
+        m = profiles.load_material(name).material
+        rows.append((name, m.display_name, f"hot end {m.hotend_c:g} °C", f"bed {m.bed_c:g} °C",
+                     f"fan {m.fan_percent:g} %", f"{m.density_g_cm3:g} g/cm³"))
+    _table(rows)
+    print("override any value with --set SECTION.KEY=VALUE; `fab profiles NAME` shows every key")
+    return 0
+
+
+def _is_material(name: str) -> bool:
+    import tomllib
+
+    import profiles
+
+    if name in profiles.material_names() or name in profiles.printer_names():
+        return name in profiles.material_names()
+    if name.endswith(".toml"):
+        try:
+            with open(name, "rb") as f:
+                return "material" in tomllib.load(f)
+        except (OSError, tomllib.TOMLDecodeError):
+            return False  # the printer loader reports the file's problem
+    raise FabError(name, "no printer or material profile of that name (`fab profiles` lists them)")
+
+
+def _table(rows) -> None:
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    for r in rows:
+        print("  " + "  ".join(cell.ljust(w) for cell, w in zip(r, widths)).rstrip())
+
+
+def _as_toml(profile) -> str:
+    lines = [f"# {profile.path}"]
+    for f in dataclasses.fields(profile):
+        if f.name == "path":
+            continue
+        lines.append(f"[{f.name}]")
+        for key, value in dataclasses.asdict(getattr(profile, f.name)).items():
+            lines.append(f"{key} = {_toml_value(value)}")
+        lines.append("")
+    return "\n".join(lines).rstrip()
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, float):
+        return f"{value:g}" if value == int(value) and abs(value) < 1e15 else repr(value)
+    return str(value)
