@@ -63,10 +63,11 @@ class ParamRow(Horizontal):
     ParamRow { height: 1; width: 1fr; }
     ParamRow .p-label { width: 9; }
     ParamRow Input { width: 10; height: 1; border: none; padding: 0 1; }
+    ParamRow Input:focus { border: none; background: $accent 30%; }
     ParamRow Input.-invalid { background: $error 40%; }
     ParamRow Select { width: 16; height: 1; }
-    ParamRow Select > SelectCurrent { border: none; height: 1; padding: 0 1; }
-    ParamRow Switch { height: 1; border: none; padding: 0; width: 6; }
+    ParamRow Switch, ParamRow Switch:focus { height: 1; border: none; padding: 0; width: 6; }
+    ParamRow Switch:focus { background: $accent 30%; }
     ParamRow .p-unit { width: 5; padding: 0 0 0 1; color: $text-muted; }
     ParamRow .p-meaning { width: 1fr; color: $text-muted; text-wrap: nowrap; text-overflow: ellipsis; }
     """
@@ -79,11 +80,11 @@ class ParamRow(Horizontal):
         spec = self.spec
         yield Label(spec.label or spec.name, classes="p-label")
         if spec.choices:
-            yield Select([(str(c), c) for c in spec.choices], value=spec.value, allow_blank=False, id=f"p-{spec.name}")
+            yield Select([(str(c), c) for c in spec.choices], compact=True, value=spec.value, allow_blank=False, id=f"p-{spec.name}")
         elif spec.kind is bool:
             yield Switch(value=bool(spec.value), id=f"p-{spec.name}")
         else:
-            yield Input(format_value(spec.value), id=f"p-{spec.name}", select_on_focus=True)
+            yield Input(format_value(spec.value), compact=True, id=f"p-{spec.name}", select_on_focus=True)
         yield Label(spec.unit, classes="p-unit")
         yield Label(spec.meaning, classes="p-meaning")
 

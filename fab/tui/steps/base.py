@@ -65,7 +65,7 @@ class Step(Vertical):
     DEFAULT_CSS = """
     Step { height: 1fr; }
     Step .step-body { height: 1fr; }
-    Step #status { height: auto; max-height: 3; padding: 0 1; }
+    Step #status { height: auto; max-height: 3; width: 1fr; padding: 0 1; }
     Step #status.-error { color: $text; background: $error 60%; }
     """
 

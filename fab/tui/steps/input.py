@@ -25,8 +25,9 @@ class InputStep(Step):
     InputStep .in-row { height: 1; }
     InputStep .in-row .in-key { width: 9; }
     InputStep .in-row .in-note { width: 1fr; color: $text-muted; }
-    InputStep .in-row Input { width: 1fr; height: 1; border: none; padding: 0 1; }
-    InputStep .in-row Switch { height: 1; border: none; padding: 0; width: 6; }
+    InputStep .in-row Input, InputStep .in-row Input:focus { width: 1fr; height: 1; border: none; padding: 0 1; }
+    InputStep .in-row Input:focus { background: $accent 30%; }
+    InputStep .in-row Switch, InputStep .in-row Switch:focus { height: 1; border: none; padding: 0; width: 6; }
     InputStep #in-help { color: $text-muted; height: auto; width: 1fr; }
     InputStep #in-previews { height: 1fr; }
     InputStep #in-steps { height: 4; }
@@ -54,10 +55,10 @@ class InputStep(Step):
                 )
                 with Horizontal(classes="in-row"):
                     yield Label("image", classes="in-key")
-                    yield Input(placeholder="photo, phone depth photo, or folder", id="in-image")
+                    yield Input(compact=True, placeholder="photo, phone depth photo, or folder", id="in-image")
                 with Horizontal(classes="in-row"):
                     yield Label("depth", classes="in-key")
-                    yield Input(placeholder="(optional) depth map file", id="in-depth")
+                    yield Input(compact=True, placeholder="(optional) depth map file", id="in-depth")
                 with Horizontal(classes="in-row"):
                     yield Label("distance", classes="in-key")
                     yield Switch(False, id="in-distance")

@@ -32,7 +32,6 @@ class MeshStep(Step):
     MeshStep .ms-row { height: 1; }
     MeshStep .ms-row Label { width: 9; }
     MeshStep .ms-row Select { width: 1fr; height: 1; }
-    MeshStep .ms-row Select > SelectCurrent { border: none; height: 1; padding: 0 1; }
     MeshStep #ms-info { height: auto; padding: 1 0 0 0; }
     MeshStep #ms-preview { width: 1fr; border: round $surface-lighten-2; }
     """
@@ -47,11 +46,11 @@ class MeshStep(Step):
             with Vertical(id="ms-left"):
                 with Horizontal(classes="ms-row"):
                     yield Label("printer")
-                    yield Select([(n, n) for n in profiles.printer_names()], value=app.printer_name,
+                    yield Select([(n, n) for n in profiles.printer_names()], compact=True, value=app.printer_name,
                                  allow_blank=False, id="ms-printer")
                 with Horizontal(classes="ms-row"):
                     yield Label("material")
-                    yield Select([(n, n) for n in profiles.material_names()], value=app.material_name,
+                    yield Select([(n, n) for n in profiles.material_names()], compact=True, value=app.material_name,
                                  allow_blank=False, id="ms-material")
                 remembered = app.settings.get("mesh", {})
                 specs = [ParamSpec(**{**s.__dict__, "value": type(s.value)(remembered.get(s.name, s.value))})

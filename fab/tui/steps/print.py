@@ -39,14 +39,14 @@ class PrintStep(Step):
     PrintStep .pr-row { height: 1; }
     PrintStep .pr-row Label { width: 9; }
     PrintStep .pr-row Select { width: 1fr; height: 1; }
-    PrintStep .pr-row Select > SelectCurrent { border: none; height: 1; padding: 0 1; }
     PrintStep .pr-temp { height: 1; }
     PrintStep Sparkline { height: 2; margin: 0 0 1 0; }
     PrintStep #pr-state { height: auto; text-style: bold; }
     PrintStep #pr-progress-text { height: 1; }
     PrintStep #pr-offer { height: auto; color: $warning; }
     PrintStep #pr-terminal { height: 1fr; border: round $surface-lighten-2; }
-    PrintStep #pr-send { height: 1; border: none; padding: 0 1; }
+    PrintStep #pr-send, PrintStep #pr-send:focus { height: 1; border: none; padding: 0 1; }
+    PrintStep #pr-send:focus { background: $accent 30%; }
     """
 
     BINDINGS = [
@@ -75,7 +75,7 @@ class PrintStep(Step):
             with Vertical(id="pr-left"):
                 with Horizontal(classes="pr-row"):
                     yield Label("port")
-                    yield Select(self._port_options(), value=self._remembered_port(), allow_blank=False, id="pr-port")
+                    yield Select(self._port_options(), compact=True, value=self._remembered_port(), allow_blank=False, id="pr-port")
                 yield Label("", id="pr-state")
                 yield Label("hot end  –", id="pr-hotend", classes="pr-temp")
                 yield Sparkline([], id="pr-hotend-graph")
@@ -88,7 +88,7 @@ class PrintStep(Step):
                 terminal = RichLog(id="pr-terminal", max_lines=500, wrap=False)
                 terminal.border_title = "printer"
                 yield terminal
-                yield Input(placeholder="G-code to send (g), Enter sends", id="pr-send")
+                yield Input(compact=True, placeholder="G-code to send (g), Enter sends", id="pr-send")
 
     # -- ports ----------------------------------------------------------------------------------
     def _port_options(self):
