@@ -26,15 +26,19 @@ class ParamSpec:
     low: float | None = None
     high: float | None = None
     choices: tuple = field(default_factory=tuple)
+    optional: bool = False  # empty means None ("automatic"), e.g. a focal depth left to the pipeline
+    type_: type | None = None  # the value's type when the value is None
 
     @property
     def kind(self) -> type:
-        return type(self.value)
+        return self.type_ or type(self.value)
 
 
 def parse_value(spec: ParamSpec, text: str):
     """The typed value of ``text`` for ``spec``; ValueError with a readable reason if it is not one."""
     text = text.strip()
+    if spec.optional and not text:
+        return None
     if spec.kind is bool:
         return text.lower() in ("1", "true", "yes", "on")
     if spec.kind is str:
@@ -53,6 +57,8 @@ def parse_value(spec: ParamSpec, text: str):
 
 
 def format_value(value) -> str:
+    if value is None:
+        return ""
     if isinstance(value, float):
         return f"{value:.6g}"
     return str(value)
@@ -61,7 +67,7 @@ def format_value(value) -> str:
 class ParamRow(Horizontal):
     DEFAULT_CSS = """
     ParamRow { height: 1; width: 1fr; }
-    ParamRow .p-label { width: 9; }
+    ParamRow .p-label { width: 10; }
     ParamRow Input { width: 10; height: 1; border: none; padding: 0 1; }
     ParamRow Input:focus { border: none; background: $accent 30%; }
     ParamRow Input.-invalid { background: $error 40%; }
@@ -84,7 +90,8 @@ class ParamRow(Horizontal):
         elif spec.kind is bool:
             yield Switch(value=bool(spec.value), id=f"p-{spec.name}")
         else:
-            yield Input(format_value(spec.value), compact=True, id=f"p-{spec.name}", select_on_focus=True)
+            yield Input(format_value(spec.value), compact=True, id=f"p-{spec.name}", select_on_focus=True,
+                        placeholder="auto" if spec.optional else "")
         yield Label(spec.unit, classes="p-unit")
         yield Label(spec.meaning, classes="p-meaning")
 
@@ -119,6 +126,20 @@ class ParamPanel(VerticalScroll):
         for spec in self.specs.values():
             yield ParamRow(spec)
         yield Label("", classes="p-error")
+        yield Label("", classes="p-help")
+
+    def on_mount(self) -> None:
+        width = min(18, 1 + max((len(s.label or s.name) for s in self.specs.values()), default=8))
+        for label in self.query(".p-label"):
+            label.styles.width = width
+
+    def on_descendant_focus(self, event) -> None:
+        """The focused parameter's meaning in full (the row may be too narrow for it)."""
+        name = self._name_of(event.widget)
+        if name:
+            spec = self.specs[name]
+            unit = f" [{spec.unit}]" if spec.unit else ""
+            self.query_one(".p-help", Label).update(f"{spec.label or spec.name}: {spec.meaning}{unit}")
 
     def set_value(self, name: str, value, *, notify: bool = False) -> None:
         """Show ``value`` for ``name`` (e.g. a focal depth picked on the image)."""

@@ -26,13 +26,22 @@ MAPS = (("orig", "D_orig"), ("base", "D_base"), ("detail", "D_detail"), ("final"
 PREVIEW_MAX_PX = 192  # longest side of the preview maps: well inside the 200 ms budget on a small board
 
 
+# The paper's symbols for the parameters that have one.
+SYMBOLS = {"alpha": "α", "beta": "β", "gamma": "γ", "clip": "θ", "spread_k": "k", "dof_mu_px": "μ",
+           "edge_sigma_px": "σ", "edge_tau": "τ", "bins": "B", "d_max": "D'max"}
+
+
 def param_specs(params) -> list[ParamSpec]:
     """One row per field of the pipeline's parameter dataclass, with its own meaning and unit."""
     described = params.describe() if hasattr(params, "describe") else {}
     specs = []
     for f in dataclasses.fields(params):
         value = getattr(params, f.name)
-        if not isinstance(value, (int, float, bool, str)):
+        optional = value is None or "Optional" in str(f.type) or "None" in str(f.type)
+        type_ = None
+        if value is None:
+            type_ = int if "int" in str(f.type) else float
+        elif not isinstance(value, (int, float, bool, str)):
             continue
         info = described.get(f.name, "")
         if isinstance(info, str):
@@ -44,11 +53,13 @@ def param_specs(params) -> list[ParamSpec]:
         specs.append(ParamSpec(
             name=f.name,
             value=value,
-            label=info.get("label") or info.get("symbol") or f.name,
+            label=info.get("label") or " ".join(filter(None, (SYMBOLS.get(f.name), f.name))),
             unit=info.get("unit", "") or "",
             meaning=info.get("meaning", "") or info.get("help", "") or "",
             low=info.get("low", info.get("min")),
             high=info.get("high", info.get("max")),
+            optional=optional,
+            type_=type_,
         ))
     return specs
 
@@ -69,7 +80,7 @@ def shrink(depth, max_px: int):
 class ReliefStep(Step):
     HOME = "#rf-orig"
     DEFAULT_CSS = """
-    ReliefStep #rf-left { width: 1fr; min-width: 38; }
+    ReliefStep #rf-left { width: 1fr; min-width: 44; }
     ReliefStep #rf-maps { width: 1fr; grid-size: 2 2; grid-gutter: 0; }
     ReliefStep ImageView { border: round $surface-lighten-2; }
     ReliefStep ImageView:focus { border: round $accent; }
