@@ -132,6 +132,9 @@ class ParamPanel(VerticalScroll):
         width = min(18, 1 + max((len(s.label or s.name) for s in self.specs.values()), default=8))
         for label in self.query(".p-label"):
             label.styles.width = width
+        unit_width = min(10, 2 + max((len(s.unit) for s in self.specs.values()), default=0))
+        for label in self.query(".p-unit"):
+            label.styles.width = unit_width
 
     def on_descendant_focus(self, event) -> None:
         """The focused parameter's meaning in full (the row may be too narrow for it)."""

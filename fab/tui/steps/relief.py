@@ -127,14 +127,27 @@ class ReliefStep(Step):
 
     @guarded
     def on_image_view_picked(self, event: ImageView.Picked) -> None:
+        """A point of the D_orig preview: its depth becomes the focal depth."""
         if event.view.id != "rf-orig" or self.app.depth is None:
             return
-        focus_at = need("fab.relief.pipeline", "focal_depth_at", "relief (issue 2)")
-        image, depth, mask, factor = shrink(self.app.depth, PREVIEW_MAX_PX)
-        # the view shows the full-resolution D_orig; the pick is in its pixels
-        name, value = focus_at(self.app.depth.depth, event.x_px, event.y_px, self.app.params)
-        self.query_one("#rf-panel", ParamPanel).set_value(name, value, notify=True)
-        self.show_info(f"focus at ({event.x_px}, {event.y_px}) px: {name} = {value:.4g}")
+        focal_depth_at = need("fab.relief.pipeline", "focal_depth_at", "relief (issue 2)")
+        depth01 = self.full_depth01()
+        rows, cols = depth01.shape
+        shown_cols, shown_rows = event.view.image_size
+        x_px = min(cols - 1, int((event.x_px + 0.5) * cols / shown_cols))
+        y_px = min(rows - 1, int((event.y_px + 0.5) * rows / shown_rows))
+        value = focal_depth_at(depth01, x_px, y_px)
+        self.query_one("#rf-panel", ParamPanel).set_value("focal_depth", value, notify=True)
+        self.show_info(f"focus at ({x_px}, {y_px}) px of the photo: focal depth {value:.3f}")
+
+    def full_depth01(self):
+        """D_orig at full resolution (0 = farthest, 1 = nearest), once per input."""
+        depth = self.app.depth
+        if getattr(self, "_depth01_for", None) is not depth:
+            normalize_depth = need("fab.relief.pipeline", "normalize_depth", "relief (issue 2)")
+            self._depth01 = normalize_depth(depth.depth, depth.valid_mask)
+            self._depth01_for = depth
+        return self._depth01
 
     def action_focus_picker(self) -> None:
         view = self.query_one("#rf-orig", ImageView)
@@ -151,11 +164,10 @@ class ReliefStep(Step):
         compute = need("fab.relief.pipeline", "compute_relief", "relief (issue 2)")
         params = self.app.params
         image, d, mask, factor = shrink(depth, PREVIEW_MAX_PX)
-        preview_params = params.at_scale(factor) if hasattr(params, "at_scale") else params
 
         def work(progress):
             t0 = time.perf_counter()
-            maps = compute(image, d, preview_params, valid_mask=mask, progress=progress)
+            maps = compute(image, d, params, valid_mask=mask, progress=progress)
             return maps, time.perf_counter() - t0, d.shape
 
         def done(result):
@@ -170,10 +182,6 @@ class ReliefStep(Step):
     def show_maps(self, maps) -> None:
         for key, _ in MAPS:
             self.query_one(f"#rf-{key}", ImageView).set_image(getattr(maps, key))
-
-    def show_full_orig(self) -> None:
-        if self.app.depth is not None:
-            self.query_one("#rf-orig", ImageView).set_image(self.app.depth.depth)
 
     def leave(self, go_on) -> None:
         depth = self.app.depth

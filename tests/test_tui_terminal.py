@@ -1,0 +1,92 @@
+"""The real-terminal check: `fab tui` under tmux, typed through the sample flow with send-keys and read
+back with capture-pane."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+import uuid
+
+import pytest
+
+from tests.conftest import REPO
+
+pytestmark = pytest.mark.skipif(shutil.which("tmux") is None,
+                                reason="tmux is not installed (CI installs it: .ci/run); the real-terminal check needs it")
+
+NEEDS = [("fab.depth.files", "sample input, issue 2"), ("fab.relief.pipeline", "relief, issue 2"),
+         ("fab.relief.io", "relief outputs, issue 2"), ("fab.mesh", "mesh, issue 4"),
+         ("slicer", "slicer, issue 6"), ("printer.stream", "printer link, issue 5"),
+         ("printer.simulator", "simulated printer, issue 5")]
+
+
+def _need_pipeline():
+    for module, what in NEEDS:
+        pytest.importorskip(module, reason=f"waiting for {module} ({what})")
+
+
+class Tmux:
+    """One tmux server of our own (its own socket), so nothing else's sessions are touched."""
+
+    def __init__(self, width: int, height: int, command: list[str], env: dict, cwd):
+        self.socket = f"fab-test-{uuid.uuid4().hex[:8]}"
+        self.env = {**os.environ, **env}
+        exports = " ".join(f"{k}={v!s}" for k, v in env.items())
+        shell_cmd = f"cd {cwd} && env {exports} {' '.join(command)}; echo FAB-EXITED $?; sleep 30"
+        self._tmux("new-session", "-d", "-s", "fab", "-x", str(width), "-y", str(height), shell_cmd)
+
+    def _tmux(self, *args) -> str:
+        out = subprocess.run(["tmux", "-L", self.socket, *args], capture_output=True, text=True, timeout=20)
+        if out.returncode != 0:
+            raise AssertionError(f"tmux {' '.join(args)}: {out.stderr}")
+        return out.stdout
+
+    def keys(self, *keys: str) -> None:
+        for key in keys:
+            self._tmux("send-keys", "-t", "fab", key)
+            time.sleep(0.15)
+
+    def screen(self) -> str:
+        return self._tmux("capture-pane", "-p", "-t", "fab")
+
+    def wait_for(self, text: str, timeout_s: float = 60.0) -> str:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            screen = self.screen()
+            if text in screen:
+                return screen
+            time.sleep(0.2)
+        raise AssertionError(f"'{text}' never appeared; the terminal shows:\n{self.screen()}")
+
+    def close(self) -> None:
+        subprocess.run(["tmux", "-L", self.socket, "kill-server"], capture_output=True, timeout=20)
+
+
+@pytest.fixture
+def terminal(tmp_path):
+    sessions = []
+
+    def start(width=100, height=30):
+        (tmp_path / "photos").mkdir(exist_ok=True)
+        env = {"XDG_CONFIG_HOME": tmp_path / "config", "XDG_STATE_HOME": tmp_path / "state",
+               "PYTHONPATH": REPO, "TERM": "xterm-256color"}
+        command = [sys.executable, "-m", "fab", "tui", "-o", str(tmp_path / "out"), "--dir", str(tmp_path / "photos"),
+                   "--sim-time-scale", "1000"]
+        session = Tmux(width, height, command, env, tmp_path)
+        sessions.append(session)
+        return session
+
+    yield start
+    for session in sessions:
+        session.close()
+
+
+def test_fab_tui_opens_and_quits_in_a_real_80x24_terminal(terminal):
+    term = terminal(80, 24)
+    screen = term.wait_for("s Sample", timeout_s=30)  # the footer shows the step's keys
+    assert "F1 Input" in screen and "F5 Print" in screen and "^n Next step" in screen
+    term.keys("C-q")
+    assert "FAB-EXITED 0" in term.wait_for("FAB-EXITED", timeout_s=20)
