@@ -182,9 +182,24 @@ class FabApp(App):
         self.gcode_path, self.gcode_flavor = path, flavor
         self.wrote([path])
 
+    def layer_mm(self) -> float:
+        return self.settings.get("slice", {}).get("layer_mm") or self.printer.layers.default_mm
+
     def solid_summary(self) -> str:
-        solid = self.solid
-        return f"{solid.width_mm:.1f} × {solid.depth_mm:.1f} × {solid.height_mm:.2f} mm"
+        """Size and fit, layers spanned, triangles, and the mesher's warnings."""
+        from fab.solid import solid_warnings
+
+        solid, m = self.solid, self.printer.machine
+        layer_mm = self.layer_mm()
+        span_mm = float(solid.top_mm.max() - solid.top_mm.min())
+        lines = [
+            f"{solid.width_mm:.1f} × {solid.depth_mm:.1f} × {solid.height_mm:.2f} mm: fits the "
+            f"{m.width_mm:g} × {m.depth_mm:g} × {m.height_mm:g} mm build volume",
+            f"relief spans {span_mm / layer_mm:.0f} layers at {layer_mm:g} mm",
+            f"{len(self.mesh.triangles):,} triangles",
+        ]
+        lines += [f"⚠ {w}" for w in solid_warnings(solid, self.printer, layer_mm)]
+        return "\n".join(lines)
 
     def slice_summary(self) -> str:
         return str(self.slice_stats)

@@ -97,7 +97,7 @@ class Step(Vertical):
 
     # -- long work ------------------------------------------------------------------------------
     def run_job(self, name: str, work: Callable, done: Callable | None = None, *, group: str | None = None,
-                quiet: bool = False) -> Worker:
+                quiet: bool = False, failed: Callable | None = None) -> Worker:
         """Run ``work(progress)`` in a thread; ``done(result)`` on the UI thread when it returns.
 
         A newer job in the same group cancels the older one. Errors become the status line.
@@ -117,7 +117,7 @@ class Step(Vertical):
                 self.app.call_from_thread(self._job_ended, me, name, None, "cancelled")
                 return None
             except BaseException as err:  # shown as a line, logged in full
-                self.app.call_from_thread(self._job_ended, me, name, None, err)
+                self.app.call_from_thread(self._job_ended, me, name, failed, err)
                 return None
             self.app.call_from_thread(self._job_ended, me, name, done, None, result)
             return result
@@ -140,6 +140,8 @@ class Step(Vertical):
             return
         if failure is not None:
             self.show_error(failure)
+            if done is not None:  # the job's own clean-up after a failure
+                done(failure)
             return
         if done is not None:
             try:

@@ -11,7 +11,6 @@ from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
 from textual.widgets import DirectoryTree, Input, Label, RichLog, Switch
 
-from fab.errors import FabError
 from fab.tui.image import ImageView
 from fab.tui.steps.base import Step, guarded
 from fab.tui.wiring import need
@@ -110,12 +109,9 @@ class InputStep(Step):
             self._load(f"{Path(image).name} + {Path(depth).name}",
                        lambda progress: load(image, depth, depth_is_distance=distance))
         else:
-            load = need("fab.depth.load", "load_inputs", "photo sequence / phone depth input (issue 3)")
+            load = need("fab.depth", "load_inputs", "photo sequence / phone depth input (issue 3)")
             path = Path(image)
-            paths = sorted(p for p in path.iterdir() if p.is_file()) if path.is_dir() else [path]
-            if not paths:
-                raise FabError(path, "the folder holds no files")
-            self._load(path.name, lambda progress: load(paths, progress=progress))
+            self._load(path.name, lambda progress: load([path], progress=progress))
 
     def _load(self, what: str, work) -> None:
         steps = self.query_one("#in-steps", RichLog)

@@ -91,36 +91,52 @@ class MeshStep(Step):
             self.show_error("no relief yet: go back to Relief (F2) and move on with Ctrl+N")
             return
         make_solid = need("fab.solid", "make_solid", "mesh (issue 4)")
-        build_mesh = need("fab.mesh", "build_mesh", "mesh (issue 4)")
-        render = need("fab.mesh", "render_preview", "mesh (issue 4)")
+        relief_mesh = need("fab.mesh", "relief_mesh", "mesh (issue 4)")
+        max_error_mm = need("fab.mesh", "default_max_error_mm", "mesh (issue 4)")
+        render = need("fab.mesh_preview", "render_preview", "mesh preview (issue 4)")
         printer = self.app.printer
         values = self.mesh_values()
         fit = values.pop("fit")
+        width_mm = values.pop("width_mm")
+        preview_px = max(160, 2 * self.query_one("#ms-preview").content_size.width)
 
         def work(progress):
-            solid = make_solid(maps.final, printer, width_mm=None if fit else values["width_mm"], fit=fit,
-                               **{k: v for k, v in values.items() if k != "width_mm"})
-            mesh = build_mesh(solid, progress=progress)
-            return solid, mesh, render(mesh)
+            solid = make_solid(maps.final, printer, width_mm=None if fit else width_mm, fit=fit, progress=progress,
+                               **values)
+            mesh = relief_mesh(solid, max_error_mm(printer), progress=progress)
+            picture = render(mesh.vertices, mesh.triangles, width_px=preview_px)
+            return solid, mesh, picture[..., ::-1]  # BGR → RGB
 
         def done(result):
             solid, mesh, picture = result
             self.app.set_solid(maps, solid, mesh)
             self.query_one("#ms-preview", ImageView).set_image(picture)
             self.query_one("#ms-info", Label).update(self.app.solid_summary())
+            self.show_info("w writes STL and 3MF · Ctrl+N: on to slicing")
 
-        self.run_job("building the mesh", work, done)
+        def failed(err):
+            self.app.set_solid(maps, None, None)
+            self.query_one("#ms-info", Label).update("")
+            self.query_one("#ms-preview", ImageView).set_image(None)
+
+        self.run_job("building the mesh", work, done, failed=failed)
 
     @guarded
     def action_write(self) -> None:
         if self.app.mesh is None:
             self.show_error("no mesh yet")
             return
-        export = need("fab.mesh", "export_mesh", "mesh (issue 4)")
-        mesh, out = self.app.mesh, self.app.out_dir / "mesh"
+        write_mesh = need("fab.mesh", "write_mesh", "mesh (issue 4)")
+        from fab.outputs import OutputSet
+
+        mesh, folder = self.app.mesh, self.app.out_dir / "mesh"
 
         def work(progress):
-            return [export(mesh, out / f"relief.{fmt}") for fmt in ("stl", "3mf")]
+            progress("writing STL and 3MF", None)
+            with OutputSet(folder) as out:
+                for name in ("relief.stl", "relief.3mf"):
+                    write_mesh(mesh, out, name)
+            return out.finals
 
         def done(paths):
             self.app.wrote(paths)
