@@ -1,0 +1,227 @@
+"""Camera poses of a short phone sweep: structure from motion with pycolmap on the CPU.
+
+One shared pinhole camera (one focal length) for all photos, SIFT features, exhaustive matching
+(sequential for long sequences), incremental mapping with options relaxed for small baselines, and
+pycolmap's global mapper when the incremental one gives up.
+
+Why the relaxed options (found by trying on phone sweeps): with COLMAP's defaults two-view tracks are
+ignored, so two photos never initialise; the initial pair needs a 16° triangulation angle, while a
+15 cm sweep at 2–5 m gives 2–4°; and models smaller than 10 photos are thrown away.
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from fab.errors import FabError
+from fab.progress import Progress, no_progress
+
+log = logging.getLogger(__name__)
+
+# Beyond this many photos, match each photo only with its neighbours in the sequence.
+EXHAUSTIVE_MAX_PHOTOS = 12
+SEQUENTIAL_OVERLAP = 8
+# Without an EXIF prior, COLMAP's own guess: f = 1.2 · max(w, h) (a ~53° field of view).
+DEFAULT_FOCAL_FACTOR = 1.2
+
+NOT_PLACED_HINT = "move the phone sideways or upward by a few centimetres between shots"
+
+
+@dataclass(frozen=True)
+class Poses:
+    """The camera of every photo, in the pixel grid of the images given to :func:`reconstruct`.
+
+    ``K``: (3, 3) shared intrinsics. ``rotations[i]``/``translations[i]``: camera-from-world of photo
+    ``i`` (``None`` where the photo could not be placed). ``points_world``: (N, 3) sparse 3-D points,
+    ``point_views``: for each point, the indices of the photos that see it. The scale is arbitrary.
+    """
+
+    K: np.ndarray
+    rotations: tuple
+    translations: tuple
+    points_world: np.ndarray
+    point_views: tuple
+    size_px: tuple  # (width, height)
+    mapper: str = "incremental"
+
+    @property
+    def placed(self) -> list[int]:
+        return [i for i, r in enumerate(self.rotations) if r is not None]
+
+    def relative(self, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """Pose of photo ``j`` relative to photo ``i``: x_j = R · x_i + t."""
+        Ri, ti = self.rotations[i], self.translations[i]
+        Rj, tj = self.rotations[j], self.translations[j]
+        R = Rj @ Ri.T
+        return R, tj - R @ ti
+
+    def centre(self, i: int) -> np.ndarray:
+        return -self.rotations[i].T @ self.translations[i]
+
+    def depths_in(self, i: int) -> np.ndarray:
+        """Depths (along the optical axis) of the sparse points seen by photo ``i``."""
+        seen = np.array([i in views for views in self.point_views], bool)
+        if not seen.any():
+            return np.zeros(0)
+        cam = self.points_world[seen] @ self.rotations[i].T + self.translations[i]
+        return cam[:, 2]
+
+
+def focal_prior_px(width_px: int, height_px: int, focal_35mm: float | None) -> float:
+    """The focal-length prior from EXIF FocalLengthIn35mmFilm (36 mm across the long side)."""
+    if focal_35mm and focal_35mm > 0:
+        return float(focal_35mm) / 36.0 * max(width_px, height_px)
+    return DEFAULT_FOCAL_FACTOR * max(width_px, height_px)
+
+
+def mapper_options(pycolmap, n_photos: int, seed: int = 0):
+    """Incremental-mapper options relaxed for a short sweep of a few photos."""
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.min_model_size = 2
+    opts.multiple_models = False
+    opts.extract_colors = False
+    opts.random_seed = seed
+    opts.ba_refine_principal_point = False
+    opts.ba_refine_extra_params = False
+    opts.mapper.init_min_tri_angle = 1.0  # default 16°: a hand sweep gives 2–4°
+    opts.mapper.init_min_num_inliers = 50
+    opts.mapper.filter_min_tri_angle = 0.25
+    opts.mapper.ba_local_min_tri_angle = 1.0
+    opts.mapper.random_seed = seed
+    opts.triangulation.ignore_two_view_tracks = False  # else two photos never initialise
+    opts.triangulation.min_angle = 0.25
+    opts.triangulation.random_seed = seed
+    return opts
+
+
+def global_options(pycolmap, seed: int = 0):
+    opts = pycolmap.GlobalPipelineOptions()
+    opts.min_model_size = 2
+    opts.multiple_models = False
+    opts.random_seed = seed
+    opts.mapper.bundle_adjustment.refine_principal_point = False
+    opts.mapper.bundle_adjustment.refine_extra_params = False
+    opts.mapper.bundle_adjustment.min_track_length = 2
+    opts.mapper.global_positioning.min_num_view_per_track = 2
+    return opts
+
+
+def reconstruct(
+    images_bgr: list[np.ndarray],
+    names: list[str] | None = None,
+    focal_35mm: float | None = None,
+    max_features: int = 4096,
+    progress: Progress = no_progress,
+    seed: int = 0,
+) -> Poses:
+    """Poses of ``images_bgr`` (all the same size, photo 0 the reference) in one shared camera.
+
+    Raises :class:`FabError` when fewer than 2 photos (or not the reference) can be placed.
+    """
+    import pycolmap
+
+    n = len(images_bgr)
+    names = names or [f"photo {i + 1}" for i in range(n)]
+    if n < 2:
+        raise FabError(names[0] if names else None, "need at least 2 photos for depth from photos")
+    h, w = images_bgr[0].shape[:2]
+    f0 = focal_prior_px(w, h, focal_35mm)
+    pycolmap.set_random_seed(seed)
+    with tempfile.TemporaryDirectory(prefix="fab-sfm-") as tmp:
+        tmp = Path(tmp)
+        image_dir = tmp / "images"
+        image_dir.mkdir()
+        files = []
+        for i, img in enumerate(images_bgr):
+            name = f"{i:03d}.png"  # lossless, and the index gives the sequence order
+            cv2.imwrite(str(image_dir / name), img)
+            files.append(name)
+        db = tmp / "database.db"
+
+        progress("finding features", None)
+        reader = pycolmap.ImageReaderOptions()
+        reader.camera_model = "SIMPLE_PINHOLE"
+        reader.camera_params = f"{f0},{w / 2},{h / 2}"
+        extraction = pycolmap.FeatureExtractionOptions()
+        extraction.sift.max_num_features = max_features
+        extraction.use_gpu = False
+        pycolmap.extract_features(
+            db, image_dir, image_names=files, camera_mode=pycolmap.CameraMode.SINGLE,
+            reader_options=reader, extraction_options=extraction, device=pycolmap.Device.cpu,
+        )
+        progress("matching features", None)
+        matching = pycolmap.FeatureMatchingOptions()
+        matching.use_gpu = False
+        if n <= EXHAUSTIVE_MAX_PHOTOS:
+            pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
+        else:
+            pairing = pycolmap.SequentialPairingOptions()
+            pairing.overlap = SEQUENTIAL_OVERLAP
+            pycolmap.match_sequential(db, matching_options=matching, pairing_options=pairing,
+                                      device=pycolmap.Device.cpu)
+
+        progress("placing the cameras", None)
+        out = tmp / "sparse"
+        out.mkdir()
+        models, mapper = {}, "incremental"
+        try:
+            models = pycolmap.incremental_mapping(db, image_dir, out, options=mapper_options(pycolmap, n, seed))
+        except Exception as err:  # pycolmap raises plain RuntimeErrors on degenerate input
+            log.info("incremental mapping failed: %s", err)
+        best = _best_model(models, files)
+        if best is None or best.num_reg_images() < n:
+            try:
+                fallback = pycolmap.global_mapping(db, image_dir, tmp / "global", options=global_options(pycolmap, seed))
+            except Exception as err:
+                log.info("global mapping failed: %s", err)
+                fallback = {}
+            other = _best_model(fallback, files)
+            if other is not None and (best is None or other.num_reg_images() > best.num_reg_images()):
+                best, mapper = other, "global"
+        progress("placing the cameras", 1.0)
+        return _poses(best, files, names, (w, h), mapper)
+
+
+def _best_model(models, files):
+    """The reconstruction that contains the reference photo and places the most photos."""
+    best = None
+    for rec in (models or {}).values():
+        if rec.find_image_with_name(files[0]) is None:
+            continue
+        if best is None or rec.num_reg_images() > best.num_reg_images():
+            best = rec
+    return best
+
+
+def _poses(rec, files, names, size_px, mapper) -> Poses:
+    n = len(files)
+    placed = 0 if rec is None else rec.num_reg_images()
+    if rec is None or placed < 2:
+        raise FabError(
+            names[0],
+            f"only {min(placed, 1) if rec is None else placed} of {n} photos could be placed: {NOT_PLACED_HINT}",
+        )
+    rotations, translations = [None] * n, [None] * n
+    image_index = {}
+    for image_id in rec.reg_image_ids():
+        image = rec.image(image_id)
+        i = files.index(image.name)
+        pose = image.cam_from_world()
+        rotations[i] = np.asarray(pose.rotation.matrix(), float)
+        translations[i] = np.asarray(pose.translation, float)
+        image_index[image_id] = i
+    camera = rec.cameras[rec.image(next(iter(image_index))).camera_id]
+    K = np.asarray(camera.calibration_matrix(), float)
+    ids = list(rec.points3D.keys())
+    points = np.array([rec.points3D[p].xyz for p in ids], float).reshape(-1, 3)
+    views = tuple(
+        frozenset(image_index[el.image_id] for el in rec.points3D[p].track.elements) for p in ids
+    )
+    return Poses(K=K, rotations=tuple(rotations), translations=tuple(translations),
+                 points_world=points, point_views=views, size_px=tuple(size_px), mapper=mapper)
