@@ -1,12 +1,82 @@
-"""`fab depth` (not built yet)."""
+"""`fab depth INPUTS... -o DEPTH.png`: the depth map of a phone depth photo or a photo sequence.
+
+Writes DEPTH.png (16-bit, larger = nearer), DEPTH-confidence.png (16-bit, 0 = none, 65535 = sure)
+and DEPTH-image.png (the reference photo on the same grid, for `fab relief IMAGE --depth DEPTH`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
 
 from fab.errors import FabError
 
+DEPTH_SUFFIXES = {".png", ".tif", ".tiff"}
+
 
 def register(sub) -> None:
-    p = sub.add_parser("depth", help="(not built yet)")
+    p = sub.add_parser(
+        "depth",
+        help="depth map from a phone depth photo, or from 2–30 photos (or a folder of them)",
+        description="Depth of one phone depth photo (Lens Blur GDepth, Android Dynamic Depth, iPhone "
+        "Portrait HEIC), or of the first of 2–30 photos taken a few centimetres apart.",
+    )
+    p.add_argument("inputs", nargs="+", metavar="INPUTS", help="photos, or a folder of photos")
+    p.add_argument("-o", "--out", required=True, metavar="DEPTH.png", help="16-bit depth map to write")
+    p.add_argument("--max-side-px", type=int, default=1600, help="work at most at this long side (default: %(default)s)")
     p.set_defaults(func=run)
 
 
+def sidecar_paths(out: Path) -> tuple[Path, Path]:
+    """Where the confidence map and the reference image go, beside the depth map."""
+    return out.with_name(f"{out.stem}-confidence.png"), out.with_name(f"{out.stem}-image.png")
+
+
+def depth_to_u16(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Full 16-bit range over the measured depths (filled pixels clipped into it); larger = nearer."""
+    ref = depth[valid] if valid.any() else depth.ravel()
+    lo, hi = float(ref.min()), float(ref.max())
+    scaled = (depth - lo) / (hi - lo) if hi > lo else np.zeros_like(depth)
+    return np.round(np.clip(scaled, 0, 1) * 65535).astype(np.uint16)
+
+
+def write_depth(depth, out: Path) -> list[Path]:
+    """Write the depth map, its confidence and its reference image, all or none."""
+    import cv2
+
+    from fab.outputs import OutputSet
+
+    conf_path, image_path = sidecar_paths(out)
+    with OutputSet(out.parent) as outputs:
+        for name, array in (
+            (out.name, depth_to_u16(depth.depth, depth.valid_mask)),
+            (conf_path.name, np.round(np.clip(depth.confidence, 0, 1) * 65535).astype(np.uint16)),
+            (image_path.name, np.round(np.clip(depth.image_gray, 0, 1) * 255).astype(np.uint8)),
+        ):
+            tmp = outputs.path(name)
+            if not cv2.imwrite(str(tmp), array):
+                raise FabError(out.parent / name, "could not write the file (is the folder writable?)")
+        return outputs.finals
+
+
 def run(args) -> int:
-    raise FabError("fab depth", "not built yet")
+    from fab.depth import load_inputs
+    from fab.progress import TextProgress
+
+    out = Path(args.out)
+    if out.suffix.lower() not in DEPTH_SUFFIXES:
+        raise FabError(out, "the depth map is written as 16-bit PNG or TIFF: name it DEPTH.png")
+    if args.max_side_px < 64:
+        raise FabError("--max-side-px", f"{args.max_side_px} px is too small to match photos: use 600 or more")
+    progress = TextProgress()
+    try:
+        depth = load_inputs(args.inputs, progress=progress, max_side_px=args.max_side_px)
+    finally:
+        progress.close()
+    written = write_depth(depth, out)
+    h, w = depth.depth.shape
+    print(f"depth of {depth.source}: {w}×{h} px, {100 * depth.valid_mask.mean():.1f} % measured")
+    for path in written:
+        print(f"  {path}")
+    return 0

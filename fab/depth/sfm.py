@@ -12,6 +12,7 @@ ignored, so two photos never initialise; the initial pair needs a 16° triangula
 from __future__ import annotations
 
 import logging
+import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -133,6 +134,8 @@ def reconstruct(
     h, w = images_bgr[0].shape[:2]
     f0 = focal_prior_px(w, h, focal_35mm)
     pycolmap.set_random_seed(seed)
+    if not os.environ.get("FAB_DEBUG"):
+        pycolmap.logging.minloglevel = 2  # COLMAP's info log would bury the operator's progress bar
     with tempfile.TemporaryDirectory(prefix="fab-sfm-") as tmp:
         tmp = Path(tmp)
         image_dir = tmp / "images"

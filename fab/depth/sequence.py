@@ -1,0 +1,124 @@
+"""Depth of the first photo of a short phone sequence (2–30 photos): SfM poses, then CPU stereo."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from fab.depth import sfm, stereo
+from fab.depth.model import Depth
+from fab.errors import FabError
+from fab.progress import Progress, no_progress
+
+MAX_PHOTOS = 30
+PHOTO_SUFFIXES = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp", ".heic", ".heif"}
+
+# EXIF tags (TIFF/EXIF 2.3): Make, Model, the Exif sub-IFD pointer, FocalLengthIn35mmFilm.
+_MAKE, _MODEL, _EXIF_IFD, _FOCAL_35MM = 0x010F, 0x0110, 0x8769, 0xA405
+
+
+def camera_info(path) -> tuple[str | None, float | None]:
+    """(camera "make model", EXIF FocalLengthIn35mmFilm in mm) of a photo, None where absent."""
+    try:
+        from PIL import Image  # Pillow comes with scikit-image; it reads EXIF of JPEG, PNG, TIFF, WebP
+
+        with Image.open(path) as im:
+            exif = im.getexif()
+            camera = " ".join(str(exif.get(t, "")).strip("\x00 ") for t in (_MAKE, _MODEL)).strip() or None
+            focal = exif.get_ifd(_EXIF_IFD).get(_FOCAL_35MM)
+            return camera, (float(focal) if focal else None)
+    except Exception:  # no EXIF, or a format Pillow does not know: no prior, no camera check
+        return None, None
+
+
+def read_photo(path) -> np.ndarray:
+    """A photo as BGR uint8, turned upright by its EXIF orientation (OpenCV's default)."""
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        if not Path(path).exists():
+            raise FabError(path, "no such file")
+        raise FabError(path, "not a readable photo (JPEG, PNG, TIFF, BMP or WebP expected)")
+    return image
+
+
+def downscale(image: np.ndarray, max_side_px: int) -> np.ndarray:
+    h, w = image.shape[:2]
+    scale = max_side_px / max(h, w)
+    if scale >= 1:
+        return image
+    return cv2.resize(image, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA)
+
+
+def depth_from_images(images_bgr: list[np.ndarray], names: list[str] | None = None, focal_35mm: float | None = None,
+                      progress: Progress = no_progress, max_side_px: int = 1600, source: str = "") -> Depth:
+    """Depth of ``images_bgr[0]`` from the sequence (arrays in, :class:`Depth` out, at ≤ max_side_px)."""
+    names = names or [f"photo {i + 1}" for i in range(len(images_bgr))]
+    if len(images_bgr) < 2:
+        raise FabError(names[0] if names else None, "need at least 2 photos of the scene, taken a few centimetres apart")
+    if len(images_bgr) > MAX_PHOTOS:
+        raise FabError(names[0], f"{len(images_bgr)} photos given; at most {MAX_PHOTOS} are used: pick fewer")
+    sizes = {img.shape[:2] for img in images_bgr}
+    if len(sizes) > 1:
+        odd = next(n for n, img in zip(names, images_bgr) if img.shape[:2] != images_bgr[0].shape[:2])
+        raise FabError(odd, f"photo is {_size(images_bgr, names, odd)} but {names[0]} is "
+                            f"{images_bgr[0].shape[1]}×{images_bgr[0].shape[0]}: take all photos with the same camera and size")
+    small = [downscale(img, max_side_px) for img in images_bgr]
+    poses = sfm.reconstruct(small, names, focal_35mm=focal_35mm, progress=progress)
+    result = stereo.reference_depth(small, poses, progress=progress)
+    if result is None:
+        raise FabError(names[0], "no pixel could be matched between the photos: "
+                                 "photograph a textured scene and " + sfm.NOT_PLACED_HINT)
+    inverse_depth, measured, confidence = result
+    # SfM has no scale: 1.0 is the median depth of the measured pixels, larger = nearer.
+    depth = (inverse_depth / np.median(inverse_depth[measured])).astype(np.float32)
+    gray = cv2.cvtColor(small[0], cv2.COLOR_BGR2GRAY).astype(np.float32) / 255.0
+    placed = len(poses.placed)
+    source = source or f"{placed} of {len(images_bgr)} photos, reference {names[0]}"
+    return Depth(image_gray=gray, depth=depth, valid_mask=measured, confidence=confidence, source=source)
+
+
+def _size(images, names, name):
+    img = images[names.index(name)]
+    return f"{img.shape[1]}×{img.shape[0]}"
+
+
+def photos_in(paths) -> list[Path]:
+    """The photo files named by ``paths`` (files, or folders whose photos are taken in name order)."""
+    out = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(q for q in p.iterdir() if q.suffix.lower() in PHOTO_SUFFIXES and not q.name.startswith("."))
+            if not found:
+                raise FabError(p, "folder holds no photos (JPEG, PNG, TIFF, BMP or WebP)")
+            out.extend(found)
+        else:
+            out.append(p)
+    return out
+
+
+def depth_from_photos(paths, progress: Progress = no_progress, max_side_px: int = 1600) -> Depth:
+    """Depth of the first of 2–30 photos (files or a folder), from their own SfM and stereo."""
+    files = photos_in(paths)
+    if len(files) < 2:
+        raise FabError(files[0] if files else None,
+                       "need at least 2 photos of the scene, taken a few centimetres apart")
+    progress("reading photos", 0.0)
+    images, cameras, focals = [], set(), []
+    for k, f in enumerate(files):
+        images.append(read_photo(f))
+        camera, focal = camera_info(f)
+        if camera:
+            cameras.add(camera)
+        focals.append(focal)
+        progress("reading photos", (k + 1) / len(files))
+    if len(cameras) > 1:
+        raise FabError(files[0], f"photos come from different cameras ({', '.join(sorted(cameras))}): "
+                                 "take the whole sequence with one phone and one lens")
+    if len({f for f in focals if f}) > 1:
+        raise FabError(files[0], "photos were taken at different zoom settings (EXIF focal lengths differ): "
+                                 "keep the zoom fixed for the whole sequence")
+    focal_35mm = focals[0] if focals[0] and all(f == focals[0] for f in focals) else None
+    return depth_from_images(images, [str(f) for f in files], focal_35mm, progress, max_side_px,
+                             source=f"{len(files)} photos from {files[0].name}")
