@@ -6,6 +6,7 @@ and DEPTH-image.png (the reference photo on the same grid, for `fab relief IMAGE
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -62,18 +63,20 @@ def write_depth(depth, out: Path) -> list[Path]:
 
 def run(args) -> int:
     from fab.depth import load_inputs
-    from fab.progress import TextProgress
+    from fab.progress import TextProgress, no_progress
 
     out = Path(args.out)
     if out.suffix.lower() not in DEPTH_SUFFIXES:
         raise FabError(out, "the depth map is written as 16-bit PNG or TIFF: name it DEPTH.png")
     if args.max_side_px < 64:
         raise FabError("--max-side-px", f"{args.max_side_px} px is too small to match photos: use 600 or more")
-    progress = TextProgress()
+    # A bar on a terminal; nothing when piped, so a failure stays one line on stderr.
+    progress = TextProgress() if sys.stderr.isatty() else no_progress
     try:
         depth = load_inputs(args.inputs, progress=progress, max_side_px=args.max_side_px)
     finally:
-        progress.close()
+        if isinstance(progress, TextProgress):
+            progress.close()
     written = write_depth(depth, out)
     h, w = depth.depth.shape
     print(f"depth of {depth.source}: {w}×{h} px, {100 * depth.valid_mask.mean():.1f} % measured")

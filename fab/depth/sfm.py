@@ -135,7 +135,7 @@ def reconstruct(
     f0 = focal_prior_px(w, h, focal_35mm)
     pycolmap.set_random_seed(seed)
     if not os.environ.get("FAB_DEBUG"):
-        pycolmap.logging.minloglevel = 2  # COLMAP's info log would bury the operator's progress bar
+        pycolmap.logging.minloglevel = 3  # COLMAP's log would bury the operator's progress bar
     with tempfile.TemporaryDirectory(prefix="fab-sfm-") as tmp:
         tmp = Path(tmp)
         image_dir = tmp / "images"
@@ -204,12 +204,9 @@ def _best_model(models, files):
 
 def _poses(rec, files, names, size_px, mapper) -> Poses:
     n = len(files)
-    placed = 0 if rec is None else rec.num_reg_images()
+    placed = 1 if rec is None else rec.num_reg_images()  # the reference is where everything starts
     if rec is None or placed < 2:
-        raise FabError(
-            names[0],
-            f"only {min(placed, 1) if rec is None else placed} of {n} photos could be placed: {NOT_PLACED_HINT}",
-        )
+        raise FabError(names[0], f"only {placed} of {n} photos could be placed: {NOT_PLACED_HINT}")
     rotations, translations = [None] * n, [None] * n
     image_index = {}
     for image_id in rec.reg_image_ids():

@@ -61,8 +61,8 @@ def rectify_pair(K: np.ndarray, R: np.ndarray, t: np.ndarray, size_px: tuple, ma
     out_w = int(min(np.ceil(hi[0] - lo[0]), max_growth * w))
     out_h = int(min(np.ceil(hi[1] - lo[1]), max_growth * h))
     # Whole-pixel principal point: a pair that is already rectified is then copied, not resampled.
-    cx = np.round(-lo[0] - max(0.0, (hi[0] - lo[0]) - out_w) / 2)
-    cy = np.round(-lo[1] - max(0.0, (hi[1] - lo[1]) - out_h) / 2)
+    cx = K[0, 2] + np.round(-lo[0] - max(0.0, (hi[0] - lo[0]) - out_w) / 2 - K[0, 2])
+    cy = K[1, 2] + np.round(-lo[1] - max(0.0, (hi[1] - lo[1]) - out_h) / 2 - K[1, 2])
     K_new = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1]])
     H_ref = K_new @ R_rect @ K_inv
     H_nb = K_new @ R_rect @ R.T @ K_inv

@@ -1,0 +1,135 @@
+"""Depth from photos: SfM on the Motorcycle pair, the stereo stages against slow references, errors."""
+
+import cv2
+import numpy as np
+import pytest
+
+from fab.depth import sfm, stereo
+from fab.depth.sequence import depth_from_images
+from fab.errors import FabError
+from fab.sample import motorcycle
+
+
+@pytest.fixture(scope="module")
+def pair():
+    s = motorcycle()
+    return s
+
+
+@pytest.fixture(scope="module")
+def poses(pair):
+    return sfm.reconstruct([pair.left_bgr, pair.right_bgr], ["left", "right"])
+
+
+def rotation_deg(R):
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+
+
+def test_sfm_registers_both_photos_with_identity_rotation(poses):
+    assert poses.placed == [0, 1]
+    R, t = poses.relative(0, 1)
+    assert rotation_deg(R) < 0.5  # the pair is rectified: the true relative rotation is identity
+    direction = -R.T @ t / np.linalg.norm(t)  # the right camera's centre seen from the left one
+    assert direction[0] > 0.99  # ... lies along +x
+    assert len(poses.points_world) > 200
+
+
+def test_focal_prior_from_35mm_equivalent():
+    assert sfm.focal_prior_px(4000, 3000, 26.0) == pytest.approx(26 / 36 * 4000)
+    assert sfm.focal_prior_px(3000, 4000, None) == pytest.approx(1.2 * 4000)
+
+
+def test_rectification_of_a_rectified_pair_is_a_pure_shift():
+    K = np.array([[900.0, 0, 370.5], [0, 900.0, 250], [0, 0, 1]])
+    rect = stereo.rectify_pair(K, np.eye(3), np.array([-1.0, 0, 0]), (741, 500))
+    H = rect.H_ref / rect.H_ref[2, 2]
+    assert np.allclose(H[:2, :2], np.eye(2)) and np.allclose(H[2, :2], 0)
+    assert np.allclose(H[:2, 2], np.round(H[:2, 2]))  # whole pixels: no resampling
+
+
+def test_rectification_makes_epipolar_lines_rows():
+    rng = np.random.default_rng(3)
+    K = np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]])
+    R = cv2.Rodrigues(np.array([0.02, -0.05, 0.01]))[0]
+    centre = np.array([0.3, 0.1, 0.02])  # neighbour up and to the right
+    t = -R @ centre
+    X = rng.uniform([-2, -2, 4], [2, 2, 9], (50, 3))
+    rect = stereo.rectify_pair(K, R, t, (640, 480))
+
+    def project(H, Xc):
+        p = K @ Xc.T
+        p = p / p[2]
+        q = H @ p
+        return (q[:2] / q[2]).T
+
+    a = project(rect.H_ref, X)
+    b = project(rect.H_nb, X @ R.T + t)
+    assert np.abs(a[:, 1] - b[:, 1]).max() < 1e-6  # same row
+    d = a[:, 0] - b[:, 0]
+    z_rect = (X @ rect.R_rect.T)[:, 2]
+    assert np.allclose(d, rect.K[0, 0] * rect.baseline / z_rect)  # disparity = f·B/Z, positive
+
+
+def test_left_right_check_matches_a_slow_reference():
+    rng = np.random.default_rng(0)
+    dl = rng.uniform(0, 6, (12, 20)).astype(np.float32)
+    dr = rng.uniform(0, 6, (12, 20)).astype(np.float32)
+    dl[rng.random(dl.shape) < 0.2] = np.nan
+    dr[rng.random(dr.shape) < 0.2] = np.nan
+    dr = np.where(rng.random(dr.shape) < 0.5, np.roll(dl, -3, axis=1), dr)
+    fast = stereo.left_right_check(dl, dr, 1.0)
+    slow = np.zeros_like(fast)
+    for y in range(12):
+        for x in range(20):
+            if np.isnan(dl[y, x]):
+                continue
+            xr = int(round(x - dl[y, x]))
+            if 0 <= xr < 20 and not np.isnan(dr[y, xr]):
+                slow[y, x] = abs(dr[y, xr] - dl[y, x]) <= 1.0
+    assert fast.sum() > 10 and np.array_equal(fast, slow)
+
+
+def test_background_fill_matches_a_slow_reference():
+    rng = np.random.default_rng(1)
+    d = rng.uniform(1, 9, (8, 30)).astype(np.float32)
+    valid = rng.random(d.shape) > 0.4
+    valid[3] = False  # a row with nothing measured stays unknown
+    fast = stereo.background_fill(d, valid)
+    for y in range(8):
+        for x in range(30):
+            if valid[y, x]:
+                assert fast[y, x] == d[y, x]
+                continue
+            left = [d[y, i] for i in range(x - 1, -1, -1) if valid[y, i]][:1]
+            right = [d[y, i] for i in range(x + 1, 30) if valid[y, i]][:1]
+            if not left and not right:
+                assert np.isnan(fast[y, x])
+            else:
+                assert fast[y, x] == min(left + right)
+
+
+def test_sequence_depth_scores_against_ground_truth(pair):
+    depth = depth_from_images([pair.left_bgr, pair.right_bgr], ["left", "right"])
+    gt, valid = pair.disparity_px, pair.valid
+    m = valid & depth.valid_mask
+    a, b = np.polyfit(depth.depth[m], gt[m], 1)  # SfM has no scale: disparity is affine in fab's depth
+    err = np.abs(a * depth.depth + b - gt)[valid]
+    assert (err > 2).mean() < 0.12 and depth.valid_mask[valid].mean() > 0.8
+    assert a > 0  # larger = nearer
+    assert depth.confidence[depth.valid_mask].mean() > depth.confidence[~depth.valid_mask].mean()
+
+
+def test_errors_for_too_few_and_mismatched_photos(pair):
+    with pytest.raises(FabError, match="at least 2 photos"):
+        depth_from_images([pair.left_bgr], ["a.jpg"])
+    with pytest.raises(FabError, match="same camera and size") as info:
+        depth_from_images([pair.left_bgr, pair.right_bgr[:400]], ["a.jpg", "b.jpg"])
+    assert "b.jpg" in str(info.value)
+
+
+def test_photos_that_do_not_register(pair):
+    rng = np.random.default_rng(5)
+    noise = cv2.GaussianBlur(rng.integers(0, 255, (300, 400, 3), dtype=np.uint8), (3, 3), 0)
+    left = cv2.resize(pair.left_bgr, (400, 300))
+    with pytest.raises(FabError, match="only 1 of 2 photos could be placed: move the phone sideways"):
+        sfm.reconstruct([left, noise], ["a.jpg", "b.jpg"])
