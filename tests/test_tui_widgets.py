@@ -212,8 +212,7 @@ async def test_long_work_runs_in_a_worker_that_escape_cancels(isolated):
     async with app.run_test(size=(80, 24)) as pilot:
         step = app.step("input")
         step.run_job("counting", slow, lambda result: step.show_info(result))
-        await wait_for(pilot, lambda: len(steps) > 5)
-        assert "counting … (Esc cancels)" in screen_text(app)
+        await wait_for(pilot, lambda: len(steps) > 5 and "counting … (Esc cancels)" in screen_text(app))
         await pilot.press("f2")  # the UI answers while the job runs
         assert app.current == "relief"
         await pilot.press("f1", "escape")
