@@ -202,10 +202,17 @@ class FabApp(App):
         return "\n".join(lines)
 
     def slice_summary(self) -> str:
-        return str(self.slice_stats)
+        from slicer.estimate import format_duration
+
+        st = self.slice_stats
+        return "\n".join([
+            f"{st.layer_count} layers, {st.lines:,} G-code lines ({self.gcode_flavor})",
+            f"estimated time {format_duration(st.time_s)}",
+            f"filament {st.filament_mm / 1000:.2f} m, {st.mass_g:.1f} g of {self.material.material.display_name}",
+        ])
 
     def layer_count(self) -> int:
-        return len(self.slice_result.layers)
+        return self.slice_result.layer_count
 
     def wrote(self, paths) -> None:
         for path in paths:

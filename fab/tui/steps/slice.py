@@ -14,15 +14,37 @@ from fab.tui.steps.base import Step, guarded
 from fab.tui.wiring import need
 
 
+# The slicer's choices shown here, with the words a person at the printer reads; their defaults and
+# checks are the slicer's own (slicer.SliceSettings).
+SHOWN = {
+    "layer_mm": ("layer", "mm", "layer height (the relief's steps)"),
+    "walls": ("walls", "", "perimeters around every region"),
+    "infill_percent": ("infill", "%", "density inside the base"),
+    "variable_layers": ("variable", "", "thick layers in the flat base, thin in the relief"),
+    "adhesion": ("adhesion", "", "skirt, brim or none", ("skirt", "brim", "none")),
+}
+
+
 def slice_specs(printer, remembered: dict) -> list[ParamSpec]:
+    settings_cls = need("slicer", "SliceSettings", "slicer (issue 6)")
+    defaults = settings_cls()
     layers = printer.layers
-    specs = [
-        ParamSpec("layer_mm", layers.default_mm, "layer", "mm", "layer height", layers.min_mm, layers.max_mm),
-        ParamSpec("walls", 2, "walls", "", "perimeters around every region", 0, 20),
-        ParamSpec("infill_percent", 20.0, "infill", "%", "inside the base and relief", 0, 100),
-        ParamSpec("flavor", "usb", "flavour", "", "usb: streamed by fab; sd: a file for the card", choices=("usb", "sd")),
-    ]
-    return [ParamSpec(**{**s.__dict__, "value": type(s.value)(remembered.get(s.name, s.value))}) for s in specs]
+    specs = []
+    for name, (label, unit, meaning, *choices) in SHOWN.items():
+        value = getattr(defaults, name)
+        low = high = None
+        if name == "layer_mm":
+            value, low, high = value or layers.default_mm, layers.min_mm, layers.max_mm
+        elif name == "walls":
+            low, high = 0, 20
+        elif name == "infill_percent":
+            low, high = 1, 100
+        value = remembered.get(name, value)
+        specs.append(ParamSpec(name, value, label, unit, meaning, low, high, tuple(choices[0]) if choices else ()))
+    flavor = remembered.get("flavor", "usb")
+    specs.append(ParamSpec("flavor", flavor, "flavour", "", "usb: streamed by fab · sd: a file for the card",
+                           choices=("usb", "sd")))
+    return specs
 
 
 class SliceStep(Step):
@@ -61,10 +83,16 @@ class SliceStep(Step):
     async def reset_params(self, printer) -> None:
         holder = self.query_one("#sl-params")
         await holder.remove_children()
-        await holder.mount(ParamPanel(slice_specs(printer, self.app.settings.get("slice", {})), id="sl-panel"))
+        try:
+            specs = slice_specs(printer, self.app.settings.get("slice", {}))
+        except Exception as err:
+            self.show_error(err)
+            return
+        await holder.mount(ParamPanel(specs, id="sl-panel"))
 
     def values(self) -> dict:
-        return dict(self.query_one("#sl-panel", ParamPanel).values)
+        panels = self.query("#sl-panel")
+        return dict(panels.first().values) if panels else {}
 
     def on_param_panel_changed(self, event: ParamPanel.Changed) -> None:
         self.app.settings["slice"] = self.values()
@@ -88,8 +116,15 @@ class SliceStep(Step):
         solid, printer, material = self.app.solid, self.app.printer, self.app.material
         path = self.app.out_dir / f"relief-{flavor}.gcode"
 
+        try:
+            settings = settings_cls(**values)
+        except (TypeError, ValueError) as err:
+            self.show_error(f"slice settings: {err}")
+            return
+
         def work(progress):
-            result = slice_solid(solid, printer, material, settings=settings_cls(**values), progress=progress)
+            result = slice_solid(solid, printer, material, settings=settings, progress=progress)
+            progress("writing G-code", None)
             stats = write_gcode(result, path, flavor)
             return result, stats
 
@@ -114,9 +149,10 @@ class SliceStep(Step):
 
     @guarded
     def show_layer(self) -> None:
-        draw = need("slicer.preview", "render_layer", "slicer (issue 6)")
-        result = self.app.slice_result
-        self.query_one("#sl-view", ImageView).set_image(draw(result, self.layer_index))
+        layer_image = need("slicer.preview", "layer_image", "slicer previews (issue 6)")
+        view = self.query_one("#sl-view", ImageView)
+        picture = layer_image(self.app.slice_result, self.layer_index, max_px=max(160, 2 * view.content_size.width))
+        view.set_image(picture[..., ::-1])  # BGR → RGB
         self.query_one("#sl-layer", Label).update(
             f"layer {self.layer_index + 1}/{self.app.layer_count()}  ([ ] or PgUp/PgDn)")
 
