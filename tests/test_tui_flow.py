@@ -99,13 +99,13 @@ async def test_the_whole_way_on_the_sample(isolated):
         step = app.step("print")
         await pilot.press("c")
         await wait_for(pilot, lambda: step.state == "printing" and step.progress_fraction > 0.05, timeout_s=60)
-        await pilot.press("space")
+        await pilot.press("p")
         await wait_for(pilot, lambda: step.state == "paused")
         assert "PAUSED" in screen_text(app)
         paused_at = step.progress_fraction
         await pilot.pause(0.3)
         assert step.progress_fraction == pytest.approx(paused_at, abs=0.01)
-        await pilot.press("space")
+        await pilot.press("p")
         await wait_for(pilot, lambda: step.state == "done", timeout_s=120)
         text = screen_text(app)
         assert "DONE" in text and "100 %" in text

@@ -186,8 +186,10 @@ class ParamPanel(VerticalScroll):
             self._accept(name, event.value, event.input)
 
     def on_input_submitted(self, event: Input.Submitted) -> None:
+        """Enter: on to the next parameter, as in a form."""
         if self._name_of(event.input):
             event.stop()
+            self.screen.focus_next()
 
     def on_switch_changed(self, event: Switch.Changed) -> None:
         name = self._name_of(event.switch)

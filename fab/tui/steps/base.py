@@ -161,6 +161,24 @@ class Step(Vertical):
         if running:
             self.show_info("cancelled")
 
+    def debounce(self, delay_s: float, callback) -> None:
+        """Call ``callback`` once typing has paused for ``delay_s`` (a newer call replaces this one)."""
+        self.flush_debounce()
+
+        def fire():
+            self._debounced = None
+            callback()
+
+        self._debounced = self.set_timer(delay_s, fire)
+
+    def flush_debounce(self) -> bool:
+        """Drop a pending debounced call; True if there was one."""
+        timer, self._debounced = getattr(self, "_debounced", None), None
+        if timer is None:
+            return False
+        timer.stop()
+        return True
+
     HOME = None  # selector of the widget that takes the focus when the person arrives here
 
     def focus_home(self) -> None:

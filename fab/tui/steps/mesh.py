@@ -70,22 +70,23 @@ class MeshStep(Step):
 
     @guarded
     def on_select_changed(self, event: Select.Changed) -> None:
-        if event.select.id == "ms-printer":
+        if event.select.id == "ms-printer" and event.value != self.app.printer_name:
             self.app.set_printer(event.value)
-        elif event.select.id == "ms-material":
+        elif event.select.id == "ms-material" and event.value != self.app.material_name:
             self.app.set_material(event.value)
         else:
             return
-        self._build()
+        if self.app.maps is not None:
+            self._build()
 
     @guarded
     def on_param_panel_changed(self, event: ParamPanel.Changed) -> None:
         self.app.settings["mesh"] = self.mesh_values()
         self.app.remember()
-        self._build()
+        self.debounce(0.3, self._build)
 
     @guarded
-    def _build(self) -> None:
+    def _build(self, then=None) -> None:
         maps = self.app.maps
         if maps is None:
             self.show_error("no relief yet: go back to Relief (F2) and move on with Ctrl+N")
@@ -107,12 +108,17 @@ class MeshStep(Step):
             picture = render(mesh.vertices, mesh.triangles, width_px=preview_px)
             return solid, mesh, picture[..., ::-1]  # BGR → RGB
 
+        built_for = self._inputs()
+
         def done(result):
             solid, mesh, picture = result
+            self._built_for = built_for
             self.app.set_solid(maps, solid, mesh)
             self.query_one("#ms-preview", ImageView).set_image(picture)
             self.query_one("#ms-info", Label).update(self.app.solid_summary())
             self.show_info("w writes STL and 3MF · Ctrl+N: on to slicing")
+            if then:
+                then()
 
         def failed(err):
             self.app.set_solid(maps, None, None)
@@ -144,8 +150,13 @@ class MeshStep(Step):
 
         self.run_job("writing STL and 3MF", work, done)
 
+    def _inputs(self):
+        return (self.app.maps, self.app.printer_name, tuple(sorted(self.mesh_values().items())))
+
     def leave(self, go_on) -> None:
-        if self.app.solid is None:
-            self.show_error("no solid yet: wait for the mesh or fix the size")
+        """Move on with the solid of the values on screen (building it first if a change is pending)."""
+        self.flush_debounce()
+        if self.app.solid is None or self.busy() or getattr(self, "_built_for", None) != self._inputs():
+            self._build(then=go_on)
             return
         go_on()

@@ -19,6 +19,7 @@ from fab.tui.steps.base import Step, guarded
 from fab.tui.wiring import need
 
 log = logging.getLogger("fab.tui")
+TERMINAL = ("idle", "done", "cancelled", "stopped", "halted", "reset", "disconnected", "failed")
 HISTORY = 60  # temperature samples kept for the graphs
 CONFIRM_S = 5.0  # how long "press y to confirm" stays armed
 
@@ -51,13 +52,14 @@ class PrintStep(Step):
 
     BINDINGS = [
         Binding("c", "connect", "Connect+print"),
-        Binding("space", "pause_resume", "Pause/resume"),
+        Binding("p", "pause_resume", "Pause/resume"),
+        Binding("space", "pause_resume", show=False),
         Binding("x", "cancel_print", "Cancel"),
         Binding("exclamation_mark", "emergency", "E-stop"),
         Binding("y", "confirm", "Confirm", show=False),
         Binding("r", "resume_from_layer", "Resume at layer", show=False),
         Binding("g", "focus_send", "G-code"),
-        Binding("p", "refresh_ports", "Ports", show=False),
+        Binding("o", "refresh_ports", "Ports", show=False),
     ]
 
     def __init__(self, **kwargs):
@@ -69,6 +71,7 @@ class PrintStep(Step):
         self.armed: tuple[str, float] | None = None
         self.resume_layer: int | None = None
         self.state = "idle"
+        self.progress_fraction = 0.0
 
     def body(self) -> ComposeResult:
         with Horizontal(classes="step-body"):
@@ -111,11 +114,25 @@ class PrintStep(Step):
 
     # -- the job --------------------------------------------------------------------------------
     def _post(self, event) -> None:
-        self.post_message(PrinterEvent(event))
+        """From the job's thread. Progress comes with every acknowledged line (thousands a second on
+        a fast link): only the newest is kept and drawn ten times a second; the rest go at once."""
+        if type(event).__name__ == "Progress":
+            self._pending_progress = event
+        else:
+            self.post_message(PrinterEvent(event))
+
+    def on_mount(self) -> None:
+        self._pending_progress = None
+        self.set_interval(0.1, self._draw_progress)
+
+    def _draw_progress(self) -> None:
+        event, self._pending_progress = self._pending_progress, None
+        if event is not None:
+            self.handle_event(event)
 
     @guarded
     def action_connect(self, from_layer: int | None = None) -> None:
-        if self.job is not None and self.state not in ("done", "cancelled", "error", "stopped", "reset", "disconnected"):
+        if self.job is not None and self.state not in TERMINAL:
             self.show_error("a job is running: pause (space) or cancel (x) it first")
             return
         if self.app.gcode_path is None:
@@ -132,17 +149,18 @@ class PrintStep(Step):
         lines = self.app.gcode_path.read_text().splitlines()
         self.resume_layer = None
         self.query_one("#pr-offer", Label).update("")
+        self.progress_fraction = 0.0
         self._write(f"connecting to {port}")
+        if from_layer is not None and self.job is not None:
+            self.job.resume_from(layer=from_layer, port=port)
+            return
         self.job = PrintJob(port, profile, lines, on_event=self._post)
-        if from_layer is None:
-            self.job.start()
-        else:
-            self.job.start(from_layer=from_layer)
+        self.job.start()
 
     def _start_simulator(self, profile) -> str:
         if self.simulator is None:
             Simulator = need("printer.simulator", "Simulator", "simulated printer (issue 5)")
-            self.simulator = Simulator(profile, time_scale=self.app.sim_time_scale)
+            self.simulator = Simulator(profile, **self.app.simulator_options)
             path = self.simulator.start()
             self._write(f"simulated printer on {path}")
             self.simulator_path = path
@@ -155,7 +173,7 @@ class PrintStep(Step):
         if self.state == "paused":
             self.job.resume()
         elif self.state == "printing":
-            self.job.pause()
+            self.job.pause(park=True)
 
     @guarded
     def action_cancel_print(self) -> None:
@@ -215,8 +233,29 @@ class PrintStep(Step):
         self.handle_event(message.event)
 
     def handle_event(self, event) -> None:
-        """One event of printer.stream, shown where it belongs (wired to its event types)."""
-        self._write(str(event))
+        """One event of printer.stream, shown where it belongs."""
+        kind = type(event).__name__
+        if kind == "Progress":
+            self.progress_fraction = event.percent / 100.0
+            self.show_progress(self.progress_fraction, event.layer, event.layer_count, event.eta_s)
+        elif kind == "TemperatureUpdate":
+            self.show_temperatures(event.hotend_c, event.hotend_target_c, event.bed_c, event.bed_target_c)
+        elif kind == "PrinterMessage":
+            self._write(event.text)
+        elif kind == "StateChanged":
+            self._draw_progress()  # the last line's progress before the new state
+            self.show_state(event.state, event.reason)
+            self._write(f"[{event.state}]" + (f" {event.reason}" if event.reason else ""))
+            if event.state == "done":
+                self.progress_fraction = 1.0
+                self.query_one("#pr-bar", ProgressBar).update(total=100, progress=100)
+                self.show_info("print finished")
+            elif event.state in ("reset", "disconnected", "failed", "halted") and event.resume_layer is not None:
+                self.offer_resume(event.resume_layer, event.reason or f"printer {event.state}")
+            elif event.state in ("halted", "failed", "stopped"):
+                self.show_error(event.reason or f"printer {event.state}")
+        else:
+            log.info("print event %r", event)
 
     def show_temperatures(self, hotend_c, hotend_target_c, bed_c, bed_target_c) -> None:
         if hotend_c is not None:
@@ -248,11 +287,13 @@ class PrintStep(Step):
         self.show_info(f"{why}: press r to resume from layer {layer}")
 
     def stop_everything(self) -> None:
-        if self.job is not None:
+        """On quit: a running print is cancelled (heaters off), the simulator stopped."""
+        if self.job is not None and self.job.state not in TERMINAL:
             try:
-                self.job.close()
+                self.job.cancel()
+                self.job.wait(10)
             except Exception:
-                log.exception("closing the print job")
+                log.exception("cancelling the print job")
         if self.simulator is not None:
             try:
                 self.simulator.stop()

@@ -195,7 +195,7 @@ class ReliefStep(Step):
 
         def work(progress):
             maps = compute(depth.image_gray, depth.depth, params, valid_mask=depth.valid_mask, progress=progress)
-            written = write(out_dir, depth, maps, params)
+            written = write(depth, maps, params, out_dir)
             return maps, written
 
         def done(result):

@@ -98,6 +98,8 @@ class SliceStep(Step):
         self.app.settings["slice"] = self.values()
         self.app.remember()
         self.app.slice_result = None
+        if self.app.solid is not None:
+            self.debounce(0.4, self.action_slice)
 
     def entered(self) -> None:
         if self.app.solid is not None and self.app.slice_result is None:
@@ -157,7 +159,7 @@ class SliceStep(Step):
             f"layer {self.layer_index + 1}/{self.app.layer_count()}  ([ ] or PgUp/PgDn)")
 
     def leave(self, go_on) -> None:
-        if self.app.slice_result is None:
+        if self.flush_debounce() or self.busy() or self.app.slice_result is None:
             self.action_slice(then=go_on)
             return
         go_on()
