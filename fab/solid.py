@@ -279,5 +279,6 @@ def _check_fits(solid: Solid, printer) -> None:
         if size > room + 1e-6:
             over.append(f"{size - room:.2f} mm too {'tall' if axis == 'Z' else 'large'} on {axis} ({size:.2f} > {room:g} mm)")
     if over:
-        raise FabError(printer.path, f"the solid ({solid.width_mm:.2f}×{solid.depth_mm:.2f}×{solid.height_mm:.2f} mm) does not fit the build volume of the {printer.printer.display_name}: "
-                       + "; ".join(over) + " — choose a smaller --width-mm, or --fit")
+        culprit = "--width-mm" if len(over) > 1 or "on Z" not in over[0] else "--relief-mm/--base-mm"
+        raise FabError(culprit, f"the solid ({solid.width_mm:.2f}×{solid.depth_mm:.2f}×{solid.height_mm:.2f} mm) does not fit the build volume of the {printer.printer.display_name}: "
+                       + "; ".join(over) + " — choose a smaller size, or --fit")

@@ -1,12 +1,139 @@
-"""`fab mesh` (not built yet)."""
+"""`fab mesh RELIEF.png -o relief.stl`: a relief map as a watertight solid sized to the printer.
 
+Writes the mesh (.stl binary, .3mf, .obj; -o may be repeated) and a preview PNG beside the first
+output, all or nothing.
+"""
+
+from __future__ import annotations
+
+import sys
+from contextlib import ExitStack
+from pathlib import Path
+
+from fab.commands import profiles as profile_options
 from fab.errors import FabError
 
 
 def register(sub) -> None:
-    p = sub.add_parser("mesh", help="(not built yet)")
+    p = sub.add_parser("mesh", help="a relief map as a watertight solid (STL/3MF/OBJ) sized to the printer")
+    p.add_argument("relief", help="relief map: 8/16-bit PNG (0 = base, white = full relief), float TIFF or .npy in [0, 1]")
+    p.add_argument("-o", "--out", action="append", required=True, metavar="FILE",
+                   help="mesh file, .stl (binary), .3mf or .obj; repeat for several formats")
+    profile_options.add_arguments(p, material=False)
+    size = p.add_mutually_exclusive_group()
+    size.add_argument("--width-mm", type=float, help="width (X); the depth follows the map's aspect ratio (default 100)")
+    size.add_argument("--fit", action="store_true", help="as large as the bed allows, less --margin-mm on every side")
+    p.add_argument("--margin-mm", type=float, default=10.0, help="free border on the bed with --fit (default: %(default)s)")
+    p.add_argument("--relief-mm", type=float, default=3.0, help="height of the relief above the base (default: %(default)s)")
+    p.add_argument("--base-mm", type=float, default=2.0, help="thickness of the flat base (default: %(default)s)")
+    p.add_argument("--frame-mm", metavar="W,H", help="a raised frame W mm wide, its top H mm above the base")
+    p.add_argument("--hole-mm", type=float, default=0.0, metavar="D", help="a hanging hole of diameter D at the top middle")
+    p.add_argument("--layer-mm", type=float, help="layer height the print will use, for the warnings (default: the profile's)")
+    p.add_argument("--pitch-mm", type=float, help="finest grid spacing (default: half the nozzle width)")
+    p.add_argument("--max-error-mm", type=float,
+                   help="largest vertical deviation of the mesh from the relief (default: half the profile's thinnest layer)")
+    p.add_argument("--preview", metavar="FILE.png", help="preview image (default: beside the first output, NAME.preview.png)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    raise FabError("fab mesh", "not built yet")
+    from fab.mesh import FORMATS, default_max_error_mm, relief_mesh, write_mesh
+    from fab.mesh_preview import render_preview
+    from fab.outputs import OutputSet
+    from fab.progress import TextProgress
+    from fab.solid import make_solid, solid_warnings
+
+    outs = [Path(o) for o in args.out]
+    for o in outs:
+        if o.suffix.lower().lstrip(".") not in FORMATS:
+            raise FabError(o, "unknown mesh format (use .stl, .3mf or .obj)")
+    preview = Path(args.preview) if args.preview else outs[0].with_name(outs[0].stem + ".preview.png")
+    if preview.suffix.lower() != ".png":
+        raise FabError(preview, "the preview is a .png")
+    frame_w, frame_h = _frame(args.frame_mm)
+    printer, _ = profile_options.from_args(args)
+    relief = read_relief(args.relief)
+    # sizing first: a request that cannot be met stops here, before any progress output
+    solid = make_solid(relief, printer, width_mm=args.width_mm, fit=args.fit, margin_mm=args.margin_mm,
+                       relief_mm=args.relief_mm, base_mm=args.base_mm, frame_width_mm=frame_w,
+                       frame_height_mm=frame_h, hole_diameter_mm=args.hole_mm, pitch_mm=args.pitch_mm,
+                       layer_mm=args.layer_mm)
+    max_error = args.max_error_mm if args.max_error_mm is not None else default_max_error_mm(printer)
+    if not max_error > 0:
+        raise FabError("--max-error-mm", f"{max_error!r}: must be more than zero")
+    progress = TextProgress()
+    try:
+        mesh = relief_mesh(solid, max_error, progress=progress)
+        progress("writing", None)
+        import cv2
+
+        with ExitStack() as stack:  # every file appears only when all are complete
+            sets = {d: stack.enter_context(OutputSet(d)) for d in {o.parent for o in outs} | {preview.parent}}
+            for o in outs:
+                write_mesh(mesh, sets[o.parent], o.name)
+            image = render_preview(mesh.vertices, mesh.triangles, title=Path(args.relief).name)
+            if not cv2.imwrite(str(sets[preview.parent].path(preview.name)), image):
+                raise FabError(preview, "could not write the preview image")
+    finally:
+        progress.close()
+    for warning in solid_warnings(solid, printer, args.layer_mm):
+        print(f"fab: warning: {warning}", file=sys.stderr)
+    print(f"{solid.width_mm:.2f} × {solid.depth_mm:.2f} × {solid.height_mm:.2f} mm on the {printer.printer.display_name}, "
+          f"grid {solid.cols}×{solid.rows} at {solid.pitch_mm:.3f} mm, {len(mesh.triangles):,} triangles "
+          f"(vertical error ≤ {max_error * 1000:.0f} µm), {mesh.volume_mm3 / 1000:.1f} cm³")
+    for path in outs + [preview]:
+        print(f"  {path}")
+    return 0
+
+
+def _frame(text):
+    if not text:
+        return 0.0, 0.0
+    try:
+        w, h = (float(v) for v in text.split(","))
+    except ValueError:
+        raise FabError("--frame-mm", f"{text!r}: give the frame as WIDTH,HEIGHT in mm, e.g. 5,4") from None
+    return w, h
+
+
+def read_relief(path):
+    """A relief map file as float32 in [0, 1] (NaN where the alpha channel is 0)."""
+    try:
+        from fab.relief.io import read_relief_map  # issue 2's reader, once it exists
+    except ImportError:
+        return _read_relief_image(path)
+    return read_relief_map(path)
+
+
+def _read_relief_image(path):
+    import cv2
+    import numpy as np
+
+    path = Path(path)
+    if not path.exists():
+        raise FabError(path, "no such file")
+    if path.suffix.lower() == ".npy":
+        try:
+            image = np.load(path, allow_pickle=False)
+        except ValueError as err:
+            raise FabError(path, f"not a numeric .npy array: {err}") from None
+    else:
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if image is None:
+            raise FabError(path, "cannot be read as an image (8/16-bit PNG, TIFF or .npy expected)")
+    alpha = None
+    if image.ndim == 3:
+        if image.shape[2] == 4:
+            alpha = image[..., 3]
+        image = cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_BGR2GRAY)
+    if image.dtype == np.uint8:
+        relief = image.astype(np.float32) / 255.0
+    elif image.dtype == np.uint16:
+        relief = image.astype(np.float32) / 65535.0
+    elif np.issubdtype(image.dtype, np.floating):
+        relief = image.astype(np.float32)
+    else:
+        raise FabError(path, f"pixel type {image.dtype} is not a relief map (8/16-bit or float expected)")
+    if alpha is not None:
+        relief[alpha == 0] = np.nan
+    return relief

@@ -1,0 +1,211 @@
+"""A ``Solid`` as a watertight triangle mesh: adaptive top surface, walls, flat bottom, frame, hole.
+
+The top surface is triangulated adaptively with hmm's greedy insertion (pydelatin): vertices are
+grid nodes, added where the surface is farthest from the current triangulation until every grid node
+is within ``max_error_mm`` of it vertically. The walls go straight down from the top's border to the
+bottom corners and the bottom is one flat rectangle. Frame and hanging hole are manifold3d booleans.
+Every mesh is checked as a closed, oriented 2-manifold by manifold3d and as a volume by trimesh
+before anyone may write it. ``grid_mesh`` (two triangles per grid cell) is the reference.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fab.errors import FabError
+from fab.progress import Progress, no_progress
+from fab.solid import Solid
+
+FORMATS = ("stl", "3mf", "obj")
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """A checked closed 2-manifold in millimetres (vertices (N, 3) float64, triangles (M, 3) int64)."""
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+
+    @property
+    def volume_mm3(self) -> float:
+        a, b, c = (self.vertices[self.triangles[:, i]] for i in range(3))
+        return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+    def to_trimesh(self):
+        import trimesh
+
+        return trimesh.Trimesh(self.vertices, self.triangles, process=False)
+
+
+def default_max_error_mm(printer) -> float:
+    """Half the printer's thinnest layer: finer than that no print can show (10 µm on the UM2)."""
+    return printer.layers.min_mm / 2
+
+
+def top_surface(solid: Solid, max_error_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Adaptive triangulation of ``solid.top_mm``: (vertices (N, 3) mm, triangles (M, 3)), CCW from above.
+
+    Every grid node is within ``max_error_mm`` (vertically) of the triangulated surface.
+    """
+    from pydelatin import Delatin
+
+    if not max_error_mm > 0:
+        raise FabError("--max-error-mm", f"{max_error_mm!r}: must be more than zero")
+    tin = Delatin(np.ascontiguousarray(solid.top_mm, dtype=np.float64), max_error=float(max_error_mm))
+    # hmm reports x = column and y = rows-1-row, the Solid's own axes in grid steps.
+    xy = np.rint(tin.vertices[:, :2]).astype(np.int64)
+    col, row = xy[:, 0], solid.rows - 1 - xy[:, 1]
+    return _node_vertices(solid, row, col), tin.triangles.astype(np.int64)
+
+
+def grid_top_surface(solid: Solid) -> tuple[np.ndarray, np.ndarray]:
+    """The reference: every grid node a vertex, two triangles per cell (CCW from above)."""
+    rows, cols = solid.rows, solid.cols
+    row, col = np.divmod(np.arange(rows * cols), cols)
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    a, b, c, d = idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:], idx[:-1, :-1]  # a at lower-left (row+1)
+    tris = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return _node_vertices(solid, row, col), tris
+
+
+def _node_vertices(solid: Solid, row: np.ndarray, col: np.ndarray) -> np.ndarray:
+    return np.column_stack([col * solid.pitch_mm, (solid.rows - 1 - row) * solid.pitch_mm, solid.top_mm[row, col]])
+
+
+def close_top(solid: Solid, vertices: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Walls straight down from the top surface's border and a flat bottom at z = 0.
+
+    The top must cover the rectangle [0, width] × [0, depth] with its border vertices on its sides.
+    Each wall is the polygon (top border chain, two bottom corners), triangulated in its own plane.
+    """
+    import manifold3d
+
+    w, d = solid.width_mm, solid.depth_mm
+    n = len(vertices)
+    corners = np.array([[0, 0, 0], [w, 0, 0], [w, d, 0], [0, d, 0]], dtype=np.float64)
+    eps = solid.pitch_mm * 1e-6
+    x, y = vertices[:, 0], vertices[:, 1]
+    # (side's points, coordinate along the side, 2-D axis flip): walk each side CCW seen from outside
+    # (the side's top vertices, coordinate along the side, its bottom corners), each side walked
+    # so that its polygon in (along, z) is CCW seen from outside the solid
+    sides = [
+        (np.flatnonzero(np.abs(y) < eps), x, 0, 1),  # front, y = 0: along +x
+        (np.flatnonzero(np.abs(x - w) < eps), y, 1, 2),  # right, x = w: along +y
+        (np.flatnonzero(np.abs(y - d) < eps), -x, 2, 3),  # back, y = d: along -x
+        (np.flatnonzero(np.abs(x) < eps), -y, 3, 0),  # left, x = 0: along -y
+    ]
+    walls = []
+    for on_side, along, c0, c1 in sides:
+        chain = on_side[np.argsort(along[on_side])]
+        if len(chain) < 2:
+            raise RuntimeError("the top surface does not reach the solid's corners")
+        # polygon CCW seen from outside: bottom corner c0, bottom corner c1, then the top chain back
+        s = along[chain] - along[chain[0]]
+        poly = np.concatenate([[[0.0, 0.0], [s[-1], 0.0]], np.column_stack([s, vertices[chain, 2]])[::-1]])
+        ids = np.concatenate([[n + c0, n + c1], chain[::-1]])
+        tri = manifold3d.triangulate([poly])
+        walls.append(ids[np.asarray(tri, dtype=np.int64)])
+    bottom = np.array([[n + 0, n + 2, n + 1], [n + 0, n + 3, n + 2]])  # facing down
+    all_v = np.concatenate([vertices, corners])
+    return all_v, np.concatenate([triangles, *walls, bottom])
+
+
+def relief_mesh(solid: Solid, max_error_mm: float, *, adaptive: bool = True, progress: Progress = no_progress) -> Mesh:
+    """The solid as a checked closed mesh: adaptive top (or the grid with ``adaptive=False``)."""
+    import manifold3d
+
+    progress("triangulating the relief", None)
+    top = top_surface(solid, max_error_mm) if adaptive else grid_top_surface(solid)
+    v, t = close_top(solid, *top)
+    progress("triangulating the relief", 0.5)
+    body = _manifold(v, t, "the relief body")
+    if solid.frame is not None:
+        f = solid.frame
+        outer = manifold3d.Manifold.cube([solid.width_mm, solid.depth_mm, f.top_mm])
+        inner = manifold3d.Manifold.cube([solid.width_mm - 2 * f.width_mm, solid.depth_mm - 2 * f.width_mm, f.top_mm + 2])
+        body = body + (outer - inner.translate([f.width_mm, f.width_mm, -1]))
+    for hole in solid.holes:
+        cylinder = manifold3d.Manifold.cylinder(
+            solid.height_mm + 2, hole.radius_mm, circular_segments=circle_segments(hole.radius_mm, max_error_mm))
+        body = body - cylinder.translate([hole.center_x_mm, hole.center_y_mm, -1])
+    progress("triangulating the relief", 0.8)
+    mesh = checked_mesh(body, "the relief mesh")
+    progress("triangulating the relief", 1.0)
+    return mesh
+
+
+def grid_mesh(solid: Solid) -> Mesh:
+    """The reference mesh: every grid node a vertex (no frame or hole)."""
+    v, t = close_top(solid, *grid_top_surface(solid))
+    return checked_mesh(_manifold(v, t, "the grid mesh"), "the grid mesh")
+
+
+def circle_segments(radius_mm: float, max_error_mm: float) -> int:
+    """Sides of a polygon whose flats stay within ``max_error_mm`` of the circle (at least 12)."""
+    if radius_mm <= max_error_mm:
+        return 12
+    return int(min(1024, max(12, math.ceil(math.pi / math.acos(1 - max_error_mm / radius_mm)))))
+
+
+def _manifold(vertices: np.ndarray, triangles: np.ndarray, what: str):
+    import manifold3d
+
+    m = manifold3d.Manifold(manifold3d.Mesh64(
+        vert_properties=np.ascontiguousarray(vertices, dtype=np.float64),
+        tri_verts=np.ascontiguousarray(triangles, dtype=np.uint64)))
+    if m.status() != manifold3d.Error.NoError:
+        raise RuntimeError(f"{what} is not a closed 2-manifold: manifold3d says {m.status().name}")
+    return m
+
+
+def checked_mesh(manifold, what: str) -> Mesh:
+    """The manifold's mesh, after manifold3d and trimesh both agree it is a closed solid."""
+    import manifold3d
+    import trimesh
+
+    if manifold.status() != manifold3d.Error.NoError or manifold.is_empty():
+        raise RuntimeError(f"{what} is not a closed 2-manifold: manifold3d says {manifold.status().name}")
+    out = manifold.to_mesh64()
+    mesh = Mesh(np.asarray(out.vert_properties)[:, :3].astype(np.float64), np.asarray(out.tri_verts).astype(np.int64))
+    tm = trimesh.Trimesh(mesh.vertices, mesh.triangles, process=False)
+    if not tm.is_volume:
+        raise RuntimeError(f"{what} is not a volume by trimesh (watertight {tm.is_watertight}, winding {tm.is_winding_consistent})")
+    return mesh
+
+
+def write_mesh(mesh: Mesh, out, name: str) -> Path:
+    """Write ``mesh`` as ``name`` (format by suffix: .stl binary, .3mf in millimetres, .obj) into the
+    ``fab.outputs.OutputSet`` ``out``; the file appears only when the whole set is complete."""
+    fmt = Path(name).suffix.lower().lstrip(".")
+    if fmt not in FORMATS:
+        raise FabError(name, f"unknown mesh format '.{fmt}' (use .stl, .3mf or .obj)")
+    tmp = out.path(name)
+    tm = mesh.to_trimesh()
+    data = tm.export(file_type=fmt)
+    (tmp.write_bytes if isinstance(data, bytes) else tmp.write_text)(data)
+    return tmp
+
+
+def surface_at_nodes(vertices: np.ndarray, triangles: np.ndarray, solid: Solid) -> np.ndarray:
+    """The height of a top-surface triangulation (vertices in mm) at every grid node of ``solid``.
+
+    Used to measure the vertical error against the grid; NaN where no triangle covers a node.
+    """
+    from fab.raster import rasterize
+
+    cols_f = vertices[:, 0] / solid.pitch_mm
+    rows_f = (solid.rows - 1) - vertices[:, 1] / solid.pitch_mm
+    z = rasterize(np.column_stack([cols_f, rows_f]), vertices[:, 2], triangles, (solid.rows, solid.cols), nearest="max")
+    return z
+
+
+def max_vertical_error_mm(vertices: np.ndarray, triangles: np.ndarray, solid: Solid) -> float:
+    """Largest |mesh - grid| over the grid nodes (the grid mesh is exact at the nodes)."""
+    z = surface_at_nodes(vertices, triangles, solid)
+    if np.isnan(z).any():
+        raise RuntimeError("the triangulation leaves grid nodes uncovered")
+    return float(np.max(np.abs(z - solid.top_mm)))
