@@ -133,3 +133,15 @@ def test_photos_that_do_not_register(pair):
     left = cv2.resize(pair.left_bgr, (400, 300))
     with pytest.raises(FabError, match="only 1 of 2 photos could be placed: move the phone sideways"):
         sfm.reconstruct([left, noise], ["a.jpg", "b.jpg"])
+
+
+def test_neighbours_skip_near_duplicate_shots():
+    rng = np.random.default_rng(4)
+    points = rng.uniform([-1, -1, 4], [1, 1, 6], (100, 3))
+    centres = [np.zeros(3), np.array([0.3, 0, 0]), np.array([0.005, 0, 0]), np.array([0, 0.25, 0])]
+    poses = sfm.Poses(
+        K=np.eye(3), rotations=tuple(np.eye(3) for _ in centres), translations=tuple(-c for c in centres),
+        points_world=points, point_views=tuple(frozenset(range(4)) for _ in points), size_px=(640, 480),
+    )
+    assert stereo.choose_neighbours(poses) == [1, 3]  # photo 2 is a near-duplicate of the reference
+    assert stereo.choose_neighbours(poses, max_neighbours=1) == [1]

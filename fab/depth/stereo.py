@@ -195,9 +195,11 @@ def choose_neighbours(poses, ref: int = 0, max_neighbours: int = 4) -> list[int]
         ratio = np.linalg.norm(poses.centre(j) - poses.centre(ref)) / max(depth_ref, 1e-9)
         # Baselines of 2–20 % of the depth triangulate well; shorter ones are noisy, longer ones occlude.
         usefulness = min(1.0, ratio / 0.02) * min(1.0, 0.2 / max(ratio, 1e-9))
-        scores.append((shared * usefulness, j))
-    scores.sort(reverse=True)
-    return [j for s, j in scores[:max_neighbours] if s > 0] or [j for _, j in scores[:1]]
+        scores.append((shared * usefulness, ratio, j))
+    longest = max(r for _, r, _ in scores)
+    # A near-duplicate shot (baseline a small part of the longest) only adds noise to the median.
+    useful = sorted((s for s in scores if s[1] >= 0.25 * longest and s[0] > 0), reverse=True)
+    return [j for _, _, j in useful[:max_neighbours]] or [max(scores, key=lambda s: s[1])[2]]
 
 
 def reference_depth(images_bgr, poses, ref: int = 0, max_neighbours: int = 4, block_px: int = 3,
