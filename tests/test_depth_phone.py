@@ -137,3 +137,17 @@ def test_heic_without_depth_is_a_clear_error(tmp_path):
         path.write_bytes(b"\x00\x00\x00\x18ftypheic" + bytes(64))
     with pytest.raises(FabError, match="HEIC"):
         phone.read_phone_depth(path)
+
+
+def test_heic_photo_reads_for_a_sequence(tmp_path):
+    pillow_heif = pytest.importorskip("pillow_heif")
+    from fab.depth.sequence import read_photo
+
+    image, _ = scene(120, 160)
+    path = tmp_path / "IMG_0002.heic"
+    try:
+        pillow_heif.from_bytes(mode="RGB", size=(160, 120), data=image[..., ::-1].tobytes()).save(str(path), quality=95)
+    except Exception:
+        pytest.skip("libheif has no HEVC encoder here")
+    back = read_photo(path)
+    assert back.shape == image.shape and np.abs(back.astype(int) - image).mean() < 8

@@ -94,6 +94,17 @@ def _float(props: dict, key: str, path, what: str) -> float:
         raise FabError(path, f"{what} has an unreadable {key} ({props[key]!r})") from None
 
 
+def _distance(depth_image, props: dict, default_format: str, path, what: str):
+    """Distances from a stored depth image and its Format/Near/Far properties (GDepth and DepthMap)."""
+    fmt = props.get("Format", default_format)
+    if fmt.lower() not in ("rangeinverse", "rangelinear"):
+        raise FabError(path, f"{what} has an unknown Format {fmt!r} (expected RangeInverse or RangeLinear)")
+    near, far = _float(props, "Near", path, what), _float(props, "Far", path, what)
+    if not (0 < near < far) and fmt.lower() == "rangeinverse":
+        raise FabError(path, f"{what} has Near={near}, Far={far}: need 0 < Near < Far")
+    return range_to_distance(_normalised(depth_image), fmt, near, far), fmt
+
+
 def _to_depth(image_bgr, distance_m, confidence, source, valid=None) -> Depth:
     """Inverse distance on the reference photo's grid."""
     h, w = image_bgr.shape[:2]
@@ -145,14 +156,8 @@ def read_gdepth(data: bytes, path, root=None, extended=None) -> Depth | None:
     what = "GDepth depth map"
     if "Data" not in props:
         raise FabError(path, f"{what} has no Data (its extended XMP is missing): the file is truncated")
-    fmt = props.get("Format", "")
-    if fmt.lower() not in ("rangeinverse", "rangelinear"):
-        raise FabError(path, f"{what} has an unknown Format {fmt!r} (expected RangeInverse or RangeLinear)")
-    near, far = _float(props, "Near", path, what), _float(props, "Far", path, what)
-    if not (0 < near < far) and fmt.lower() == "rangeinverse":
-        raise FabError(path, f"{what} has Near={near}, Far={far}: need 0 < Near < Far")
     depth_image = _decode_image(_b64(props["Data"], path, "GDepth:Data"), path, "GDepth:Data")
-    distance = range_to_distance(_normalised(depth_image), fmt, near, far)
+    distance, fmt = _distance(depth_image, props, "", path, what)
     confidence = None
     if props.get("Confidence"):
         confidence = _normalised(_decode_image(_b64(props["Confidence"], path, "GDepth:Confidence"), path,
@@ -245,13 +250,7 @@ def read_dynamic_depth(data: bytes, path, root=None) -> Depth | None:
     blob = find(props.get("DepthURI"), "Depth")
     if blob is None:
         raise FabError(path, f"{what} names item {props.get('DepthURI')!r}, which the Container directory does not list")
-    fmt = props.get("Format", "RangeInverse")
-    if fmt.lower() not in ("rangeinverse", "rangelinear"):
-        raise FabError(path, f"{what} has an unknown Format {fmt!r} (expected RangeInverse or RangeLinear)")
-    near, far = _float(props, "Near", path, what), _float(props, "Far", path, what)
-    if not (0 < near < far) and fmt.lower() == "rangeinverse":
-        raise FabError(path, f"{what} has Near={near}, Far={far}: need 0 < Near < Far")
-    distance = range_to_distance(_normalised(_decode_image(blob, path, "the depth item")), fmt, near, far)
+    distance, fmt = _distance(_decode_image(blob, path, "the depth item"), props, "RangeInverse", path, what)
     if props.get("Units", "Meters").lower() == "diopters":  # values are 1/m already
         distance = 1.0 / np.maximum(distance, 1e-9)
     confidence = None

@@ -24,6 +24,8 @@ def camera_info(path) -> tuple[str | None, float | None]:
     try:
         from PIL import Image  # Pillow comes with scikit-image; it reads EXIF of JPEG, PNG, TIFF, WebP
 
+        if Path(path).suffix.lower() in {".heic", ".heif"}:
+            _heif_opener()
         with Image.open(path) as im:
             exif = im.getexif()
             camera = " ".join(str(exif.get(t, "")).strip("\x00 ") for t in (_MAKE, _MODEL)).strip() or None
@@ -33,8 +35,28 @@ def camera_info(path) -> tuple[str | None, float | None]:
         return None, None
 
 
+def _heif_opener():
+    """Let Pillow open HEIC (iPhone photos) when the optional extra is installed."""
+    try:
+        import pillow_heif
+    except ImportError:
+        return None
+    pillow_heif.register_heif_opener()
+    return pillow_heif
+
+
 def read_photo(path) -> np.ndarray:
     """A photo as BGR uint8, turned upright by its EXIF orientation (OpenCV's default)."""
+    if Path(path).suffix.lower() in {".heic", ".heif"}:
+        if _heif_opener() is None:
+            raise FabError(path, "reading HEIC photos needs the optional extra: pip install 'fab[heic]'")
+        from PIL import Image, ImageOps
+
+        try:
+            with Image.open(path) as im:
+                return np.asarray(ImageOps.exif_transpose(im).convert("RGB"))[..., ::-1].copy()
+        except Exception as err:
+            raise FabError(path, f"not a readable HEIC photo ({err})") from None
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
         if not Path(path).exists():
