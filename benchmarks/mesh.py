@@ -1,0 +1,88 @@
+"""`python -m benchmarks mesh`: the adaptive relief mesh against the grid and against hmm (pydelatin).
+
+For each map (100 mm wide, 3 mm relief on a 2 mm base, meshed at the map's own resolution): the
+grid's triangles, then fab's top surface and hmm run directly on the same heights at the same
+bound — triangles, the max vertical error measured at every grid node against the grid mesh,
+time — and the whole closed, checked solid (walls, bottom, manifold3d + trimesh checks).
+Maps: the embedded sample's depth (Middlebury Motorcycle disparity, holes filled, resized) at
+1024×768 and 4032×3024, and scikit-image's "camera" photo as a heightmap at 500×375 and 1024×768.
+
+Options: --quick (skip 4032×3024), --max-error-mm E (default: half the UM2's 0.02 mm layer).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+
+def _maps(quick: bool):
+    import cv2
+    import skimage.data
+
+    from fab.sample import motorcycle
+    from fab.solid import _fill_unknown
+
+    disparity = motorcycle().disparity_px
+    known = np.isfinite(disparity)
+    lo, hi = np.percentile(disparity[known], [1, 99])
+    sample = np.where(known, np.clip((disparity - lo) / (hi - lo), 0, 1), np.nan).astype(np.float32)
+    sample = _fill_unknown(sample)
+    camera = skimage.data.camera().astype(np.float32) / 255.0
+    sizes = [("sample", sample, 1024, 768, cv2.INTER_AREA)]
+    if not quick:
+        sizes.append(("sample", sample, 4032, 3024, cv2.INTER_CUBIC))
+    sizes += [("camera", camera, 500, 375, cv2.INTER_AREA), ("camera", camera, 1024, 768, cv2.INTER_CUBIC)]
+    for name, image, cols, rows, interp in sizes:
+        yield f"{name} {cols}×{rows}", np.clip(cv2.resize(image, (cols, rows), interpolation=interp), 0, 1)
+
+
+def main(argv) -> int:
+    import profiles
+    from pydelatin import Delatin
+
+    from fab import mesh as M
+    from fab.solid import make_solid
+
+    ap = argparse.ArgumentParser(prog="python -m benchmarks mesh")
+    ap.add_argument("--quick", action="store_true", help="skip the 4032×3024 map")
+    ap.add_argument("--max-error-mm", type=float, default=None)
+    args = ap.parse_args(argv)
+    printer = profiles.load_printer("ultimaker2")
+    bound = args.max_error_mm or M.default_max_error_mm(printer)
+    print(f"mesh benchmark: 100 mm wide, 3 mm relief, 2 mm base, vertical error bound {bound * 1000:g} µm, "
+          "maps meshed at their own resolution")
+    print("(times from one run on a shared 2-core machine: noisy)")
+    header = f"{'map':<18} {'grid tris':>10} | {'fab tris':>9} {'% grid':>6} {'err µm':>7} {'time s':>6} | " \
+             f"{'hmm tris':>9} {'err µm':>7} {'time s':>6} | {'fab/hmm':>7} | {'solid tris':>10} {'solid s':>7}"
+    print(header)
+    print("-" * len(header))
+    for name, relief in _maps(args.quick):
+        rows, cols = relief.shape
+        solid = make_solid(relief, printer, width_mm=100.0, relief_mm=3.0, base_mm=2.0, pitch_mm=100.0 / (cols - 1))
+        grid_tris = 2 * (rows - 1) * (cols - 1)
+
+        t0 = time.perf_counter()
+        v, t = M.top_surface(solid, bound)
+        fab_s = time.perf_counter() - t0
+        fab_err = M.max_vertical_error_mm(v, t, solid)
+
+        t0 = time.perf_counter()
+        tin = Delatin(solid.top_mm, max_error=bound)
+        hmm_v, hmm_t = tin.vertices.astype(np.float64), tin.triangles
+        hmm_s = time.perf_counter() - t0
+        # hmm's vertices in the solid's millimetres (x = column, y = rows-1-row)
+        hmm_mm = np.column_stack([hmm_v[:, 0] * solid.pitch_mm, hmm_v[:, 1] * solid.pitch_mm, hmm_v[:, 2]])
+        hmm_err = M.max_vertical_error_mm(hmm_mm, hmm_t.astype(np.int64), solid)
+
+        t0 = time.perf_counter()
+        closed = M.relief_mesh(solid, bound)
+        solid_s = time.perf_counter() - t0
+        print(f"{name:<18} {grid_tris:>10,} | {len(t):>9,} {100 * len(t) / grid_tris:>5.1f}% {fab_err * 1000:>7.2f} "
+              f"{fab_s:>6.2f} | {len(hmm_t):>9,} {hmm_err * 1000:>7.2f} {hmm_s:>6.2f} | {len(t) / len(hmm_t):>7.3f} | "
+              f"{len(closed.triangles):>10,} {solid_s:>7.2f}", flush=True)
+    print("fab tris / err / time: the adaptive top surface alone; solid: the closed, checked mesh with walls and bottom.")
+    print("targets: fab/hmm <= 1.000 at the same bound; solid time <= 1.5 s at 1024×768 (the sample).")
+    return 0
