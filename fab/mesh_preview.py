@@ -19,21 +19,28 @@ SUPERSAMPLE = 2
 
 
 def render_preview(vertices: np.ndarray, triangles: np.ndarray, *, width_px: int = 1200,
-                   title: str = "") -> np.ndarray:
-    """BGR uint8 image: three-quarter view (top), side view from the front at true scale (bottom)."""
+                   title: str = "", base_mm: float | None = None) -> np.ndarray:
+    """BGR uint8 image: three-quarter view (top), side view from the front at true scale (bottom),
+    with a dashed line at the top of the base (``base_mm``) when given."""
     import cv2
 
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     size = hi - lo
-    three_quarter = _view(vertices, triangles, azimuth_deg=-30, elevation_deg=40, width_px=width_px,
+    three_quarter, _ = _view(vertices, triangles, azimuth_deg=-30, elevation_deg=40, width_px=width_px,
                           max_height_px=int(width_px * 0.75))
-    side = _view(vertices, triangles, azimuth_deg=0, elevation_deg=0, width_px=width_px,
+    side, row_of_height = _view(vertices, triangles, azimuth_deg=0, elevation_deg=0, width_px=width_px,
                  max_height_px=int(width_px * 0.5))
     gap = 36
     canvas = np.full((three_quarter.shape[0] + side.shape[0] + 3 * gap, width_px, 3), BACKGROUND_BGR, np.uint8)
     canvas[gap:gap + three_quarter.shape[0]] = three_quarter
     y_side = 2 * gap + three_quarter.shape[0]
     canvas[y_side:y_side + side.shape[0]] = side
+    if base_mm is not None:
+        row = y_side + int(round(row_of_height(base_mm)))
+        for x in range(8, width_px - 8, 12):
+            cv2.line(canvas, (x, row), (x + 6, row), (90, 90, 200), 1, cv2.LINE_AA)
+        cv2.putText(canvas, f"base {base_mm:g} mm", (width_px - 130, min(canvas.shape[0] - 6, y_side + side.shape[0] + 18)),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.5, (90, 90, 200), 1, cv2.LINE_AA)
     font = cv2.FONT_HERSHEY_SIMPLEX
     head = f"{size[0]:.1f} x {size[1]:.1f} x {size[2]:.2f} mm, {len(triangles):,} triangles"
     cv2.putText(canvas, (title + "  " if title else "") + head, (12, 24), font, 0.6, (60, 60, 60), 1, cv2.LINE_AA)
@@ -42,6 +49,7 @@ def render_preview(vertices: np.ndarray, triangles: np.ndarray, *, width_px: int
 
 
 def _view(vertices, triangles, *, azimuth_deg: float, elevation_deg: float, width_px: int, max_height_px: int):
+    """(image, row of a height z in it — meaningful for the level side view)."""
     import cv2
 
     az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
@@ -73,4 +81,5 @@ def _view(vertices, triangles, *, azimuth_deg: float, elevation_deg: float, widt
     hit = face >= 0
     image[hit] = shade[face[hit], None] * MATERIAL_BGR[None, :]
     image = np.clip(image, 0, 255).astype(np.uint8)
-    return cv2.resize(image, (width_px, height_px), interpolation=cv2.INTER_AREA)
+    top = sy.max()
+    return cv2.resize(image, (width_px, height_px), interpolation=cv2.INTER_AREA), lambda z: (top - z) * scale + margin

@@ -71,7 +71,8 @@ def run(args) -> int:
             sets = {d: stack.enter_context(OutputSet(d)) for d in {o.parent for o in outs} | {preview.parent}}
             for o in outs:
                 write_mesh(mesh, sets[o.parent], o.name)
-            image = render_preview(mesh.vertices, mesh.triangles, title=Path(args.relief).name)
+            image = render_preview(mesh.vertices, mesh.triangles, title=Path(args.relief).name,
+                                   base_mm=solid.base_mm)
             if not cv2.imwrite(str(sets[preview.parent].path(preview.name)), image):
                 raise FabError(preview, "could not write the preview image")
     finally:
