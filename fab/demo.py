@@ -11,5 +11,23 @@ from pathlib import Path
 from fab.progress import Progress, no_progress
 
 
+def relief_stage(out_dir: Path, progress: Progress = no_progress):
+    """Photo + depth of the sample -> relief maps in ``out_dir``; returns (maps, written paths)."""
+    from fab.depth.files import sample_depth
+    from fab.relief.io import write_relief_outputs
+    from fab.relief.params import ReliefParams
+    from fab.relief.pipeline import compute_relief
+
+    progress("loading the sample", None)
+    depth = sample_depth()
+    params = ReliefParams()
+    maps = compute_relief(depth.image_gray, depth.depth, params, depth.valid_mask, progress=progress)
+    return maps, write_relief_outputs(depth, maps, params, out_dir)
+
+
 def run_demo(out_dir: Path, progress: Progress = no_progress) -> list[Path]:
-    raise NotImplementedError("the relief stage is not built yet")
+    out_dir = Path(out_dir)
+    written: list[Path] = []
+    maps, paths = relief_stage(out_dir, progress)
+    written += paths
+    return written

@@ -1,12 +1,68 @@
-"""`fab relief` (not built yet)."""
+"""`fab relief IMAGE --depth DEPTH -o DIR`: the paper's relief maps from a photo and its depth map."""
 
-from fab.errors import FabError
+from __future__ import annotations
+
+from pathlib import Path
 
 
 def register(sub) -> None:
-    p = sub.add_parser("relief", help="(not built yet)")
+    p = sub.add_parser(
+        "relief",
+        help="the paper's relief maps: D_base, D_detail, D_final",
+        description="Photo + depth map -> D_orig, D_base, D_detail, D_final (16-bit PNG), params.toml, "
+        "a shaded render of D_final and a contact sheet, all in DIR.",
+    )
+    p.add_argument("image", metavar="IMAGE", help="reference photo (anything OpenCV reads)")
+    p.add_argument("--depth", required=True, metavar="DEPTH", help="depth map: PNG (8/16 bit), float TIFF, .npy or .pfm")
+    p.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--params", metavar="FILE", help="relief parameters (TOML, e.g. a params.toml written by fab)")
+    focus = p.add_mutually_exclusive_group()
+    focus.add_argument("--focus", metavar="X,Y", help="focus on the depth of this image point (pixels)")
+    focus.add_argument("--focal-depth", type=float, metavar="V", help="focal depth, 0 = farthest .. 1 = nearest")
+    p.add_argument("--depth-is-distance", action="store_true", help="the depth map holds distances (larger = farther)")
     p.set_defaults(func=run)
 
 
+def parse_point(text: str) -> tuple[int, int]:
+    from fab.errors import FabError
+
+    try:
+        x_text, y_text = text.split(",")
+        return int(x_text), int(y_text)
+    except ValueError:
+        raise FabError("--focus", f"expected X,Y in pixels (e.g. 320,240), not '{text}'") from None
+
+
 def run(args) -> int:
-    raise FabError("fab relief", "not built yet")
+    import dataclasses
+
+    from fab.depth.files import load_image_and_depth
+    from fab.errors import FabError
+    from fab.progress import TextProgress
+    from fab.relief.io import write_relief_outputs
+    from fab.relief.params import ReliefParams
+    from fab.relief.pipeline import compute_relief, focal_depth_at, normalize_depth
+
+    params = ReliefParams.load(args.params) if args.params else ReliefParams()
+    focus = parse_point(args.focus) if args.focus else None
+    if args.focal_depth is not None:
+        try:
+            params = dataclasses.replace(params, focal_depth=args.focal_depth)
+        except ValueError as err:
+            raise FabError("--focal-depth", str(err)) from None
+    depth = load_image_and_depth(args.image, args.depth, depth_is_distance=args.depth_is_distance)
+    if focus is not None:
+        depth01 = normalize_depth(depth.depth, depth.valid_mask)
+        params = dataclasses.replace(params, focal_depth=focal_depth_at(depth01, *focus))
+    progress = TextProgress()
+    try:
+        maps = compute_relief(depth.image_gray, depth.depth, params, depth.valid_mask, progress=progress)
+        progress("writing outputs", None)
+        written = write_relief_outputs(depth, maps, params, Path(args.out))
+    finally:
+        progress.close()
+    invalid = 1.0 - float(depth.valid_mask.mean())
+    print(f"relief maps of {depth.source} (focal depth {maps.focal_depth:.3f}, {invalid * 100:.1f} % of depth filled) in {Path(args.out).resolve()}:")
+    for path in written:
+        print(f"  {path.name}")
+    return 0

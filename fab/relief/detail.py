@@ -1,0 +1,79 @@
+"""D_detail = β·I_contrast + γ·E (section 5), fast.
+
+G is the Sobel gradient magnitude of the photo (the paper's 3×3 M_x, M_y), scaled so that a
+black-to-white step edge is 1 and clipped there. E is G after the selective Gaussian: each pixel
+becomes the Gaussian-weighted mean of those neighbours (within 3σ, inside the image) whose value
+differs from its own by at most τ, so steps larger than τ stay sharp and noise below τ is smoothed.
+I_contrast is the photo after adaptive histogram equalisation (the CLAHE of base.py with k = 0).
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from fab.relief.base import depth_weighted_clahe
+
+# Pad value outside the image: farther than any τ from every value, so it is never averaged in.
+_OUTSIDE = np.float32(1e30)
+
+
+def gradient_magnitude(image: np.ndarray) -> np.ndarray:
+    """Sobel |∇I| of a [0, 1] image, 1 = a black/white step edge (which gives 4 raw), float32."""
+    image = np.asarray(image, dtype=np.float32)
+    gx = cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    gy = cv2.Sobel(image, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    return np.minimum(cv2.magnitude(gx, gy) * np.float32(0.25), np.float32(1.0))
+
+
+def selective_gaussian(values: np.ndarray, sigma_px: float, tau: float) -> np.ndarray:
+    """Gaussian mean over neighbours within τ of the centre value (the paper's selective Gaussian).
+
+    Exact: one pass per offset pair of the (2⌈3σ⌉+1)² kernel; the mask |v(q) - v(p)| ≤ τ is
+    symmetric, so each pair's mask serves both of its pixels.
+    """
+    values = np.asarray(values, dtype=np.float32)
+    if sigma_px <= 0:
+        return values.copy()
+    rows, cols = values.shape
+    r = max(1, int(math.ceil(3.0 * sigma_px)))
+    padded = np.full((rows + 2 * r, cols + 2 * r), _OUTSIDE, np.float32)
+    padded[r : r + rows, r : r + cols] = values
+    num = np.zeros_like(padded)
+    den = np.zeros_like(padded)
+    centre_num = num[r : r + rows, r : r + cols]
+    centre_den = den[r : r + rows, r : r + cols]
+    centre_den += np.float32(1.0)
+    centre_num += values
+    tau32 = float(np.float32(tau))
+    for dy in range(0, r + 1):
+        for dx in range(-r, r + 1):
+            if dy == 0 and dx <= 0:
+                continue  # each unordered pair once
+            w = math.exp(-(dy * dy + dx * dx) / (2.0 * sigma_px * sigma_px))
+            other = padded[r + dy : r + dy + rows, r + dx : r + dx + cols]
+            diff = cv2.absdiff(other, values)
+            _, mask = cv2.threshold(diff, tau32, w, cv2.THRESH_BINARY_INV)  # w where diff ≤ τ
+            # p gets q = p + (dy, dx); q gets p.
+            cv2.accumulate(mask, centre_den)
+            cv2.accumulateProduct(mask, other, centre_num)
+            cv2.accumulate(mask, den[r + dy : r + dy + rows, r + dx : r + dx + cols])
+            cv2.accumulateProduct(mask, values, num[r + dy : r + dy + rows, r + dx : r + dx + cols])
+    return centre_num / centre_den
+
+
+def edge_map(image: np.ndarray, sigma_px: float, tau: float) -> np.ndarray:
+    """E: the selective-Gaussian-smoothed Sobel magnitude of the photo, in [0, 1]."""
+    return selective_gaussian(gradient_magnitude(image), sigma_px, tau)
+
+
+def contrast_image(image: np.ndarray, window_px: float, bins: int, clip: float) -> np.ndarray:
+    """I_contrast: adaptive histogram equalisation of the photo, in [0, 1]."""
+    return depth_weighted_clahe(image, window_px=window_px, bins=bins, clip=clip, spread_k=0.0)
+
+
+def detail_map(i_contrast: np.ndarray, edges: np.ndarray, beta: float, gamma: float) -> np.ndarray:
+    """D_detail = β·I_contrast + γ·E."""
+    return (np.float32(beta) * i_contrast + np.float32(gamma) * edges).astype(np.float32)

@@ -1,0 +1,133 @@
+"""Photo + depth -> the paper's maps: D_final = DOF(α·D_base + D_detail).
+
+``compute_relief`` is the one entry point the CLI, the demo and the TUI share; the individual maps
+live in base.py, detail.py and dof.py as pure array functions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import cv2
+import numpy as np
+
+from fab.errors import FabError
+from fab.progress import Progress, no_progress
+from fab.relief import base, detail, dof
+from fab.relief.params import ReliefParams
+
+
+@dataclass(frozen=True)
+class ReliefMaps:
+    """All maps float32 (rows, cols). ``orig``: the filled depth scaled to [0, 1] (1 = nearest);
+    ``base`` in [0, d_max]; ``detail`` = β·I_contrast + γ·E; ``final`` in [0, 1], larger = higher.
+    ``focal_depth`` is the focal depth used (resolved when the parameters left it unset)."""
+
+    orig: np.ndarray
+    base: np.ndarray
+    detail: np.ndarray
+    final: np.ndarray
+    focal_depth: float
+    contrast: Optional[np.ndarray] = None  # I_contrast
+    edges: Optional[np.ndarray] = None  # E
+
+
+def normalize_depth(depth: np.ndarray, valid_mask: Optional[np.ndarray] = None) -> np.ndarray:
+    """Depth scaled so the farthest measured pixel is 0 and the nearest 1 (float32, clipped)."""
+    depth = np.asarray(depth, dtype=np.float32)
+    sample = depth[valid_mask] if valid_mask is not None and valid_mask.any() else depth
+    sample = sample[np.isfinite(sample)]
+    if sample.size == 0:
+        raise FabError("depth", "has no finite values")
+    lo, hi = float(sample.min()), float(sample.max())
+    if hi <= lo:
+        return np.zeros_like(depth)
+    return np.clip((depth - np.float32(lo)) * np.float32(1.0 / (hi - lo)), 0.0, 1.0).astype(np.float32)
+
+
+def auto_focal_depth(depth01: np.ndarray, valid_mask: Optional[np.ndarray] = None) -> float:
+    """Median depth of the central third of the picture (where a photographer puts the subject)."""
+    rows, cols = depth01.shape
+    ys, xs = slice(rows // 3, max(rows // 3 + 1, 2 * rows // 3)), slice(cols // 3, max(cols // 3 + 1, 2 * cols // 3))
+    centre = depth01[ys, xs]
+    if valid_mask is not None and valid_mask[ys, xs].any():
+        centre = centre[valid_mask[ys, xs]]
+    return float(np.median(centre))
+
+
+def focal_depth_at(depth01: np.ndarray, x_px: int, y_px: int, radius_px: int = 2) -> float:
+    """The focal depth (in [0, 1]) of image point (x, y): the median normalised depth around it."""
+    rows, cols = depth01.shape
+    if not (0 <= x_px < cols and 0 <= y_px < rows):
+        raise FabError("--focus", f"point {x_px},{y_px} lies outside the {cols}×{rows} image")
+    patch = depth01[max(0, y_px - radius_px) : y_px + radius_px + 1, max(0, x_px - radius_px) : x_px + radius_px + 1]
+    return float(np.median(patch))
+
+
+def smooth(image: np.ndarray, sigma_px: float) -> np.ndarray:
+    """The paper's 'basic smoothing of intermediate maps' against equalisation noise."""
+    if sigma_px <= 0:
+        return image
+    return cv2.GaussianBlur(image, (0, 0), sigmaX=sigma_px, borderType=cv2.BORDER_REPLICATE)
+
+
+def normalize01(image: np.ndarray) -> np.ndarray:
+    lo, hi = float(image.min()), float(image.max())
+    if hi <= lo:
+        return np.zeros_like(image, dtype=np.float32)
+    return ((image - np.float32(lo)) * np.float32(1.0 / (hi - lo))).astype(np.float32)
+
+
+def compute_relief(
+    image_gray: np.ndarray,
+    depth: np.ndarray,
+    params: ReliefParams = ReliefParams(),
+    valid_mask: Optional[np.ndarray] = None,
+    progress: Progress = no_progress,
+    maps: Optional[Callable] = None,
+) -> ReliefMaps:
+    """The paper's relief maps for a photo (float [0, 1]) and its filled depth (larger = nearer).
+
+    ``depth`` may be in any units; it is scaled to [0, 1] over the measured (``valid_mask``) pixels.
+    ``maps`` swaps in other implementations of the three maps (the literal reference, in tests).
+    """
+    image = np.asarray(image_gray, dtype=np.float32)
+    if image.ndim != 2 or image.shape != np.shape(depth):
+        raise ValueError(f"image {image.shape} and depth {np.shape(depth)} must be 2-D of one shape")
+    impl = maps or FAST
+    width = image.shape[1]
+    px = lambda name: params.px(name, width)  # noqa: E731 - sizes for this image's width
+
+    orig = normalize_depth(depth, valid_mask)
+    focal = params.focal_depth if params.focal_depth is not None else auto_focal_depth(orig, valid_mask)
+
+    progress("depth-weighted CLAHE", 0.0)
+    d_base = impl.base(orig, px("window_px"), params.bins, params.clip, params.spread_k, focal, params.d_max)
+    d_base = smooth(d_base, px("smooth_sigma_px"))
+    progress("depth-weighted CLAHE", 1.0)
+
+    progress("detail map", 0.0)
+    contrast = impl.base(image, px("photo_window_px"), params.bins, params.photo_clip, 0.0, 0.5, 1.0)
+    contrast = smooth(contrast, px("smooth_sigma_px"))
+    progress("detail map", 0.5)
+    edges = impl.selective(detail.gradient_magnitude(image), px("edge_sigma_px"), params.edge_tau)
+    d_detail = detail.detail_map(contrast, edges, params.beta, params.gamma)
+    progress("detail map", 1.0)
+
+    progress("depth of field", 0.0)
+    blended = np.float32(params.alpha) * d_base + d_detail
+    blurred = impl.dof(blended, orig, px("dof_mu_px"), focal, px("coc_max_px"))
+    final = normalize01(blurred)
+    progress("depth of field", 1.0)
+    return ReliefMaps(orig=orig, base=d_base, detail=d_detail, final=final, focal_depth=float(focal), contrast=contrast, edges=edges)
+
+
+@dataclass(frozen=True)
+class MapImplementations:
+    base: Callable
+    selective: Callable
+    dof: Callable
+
+
+FAST = MapImplementations(base=base.depth_weighted_clahe, selective=detail.selective_gaussian, dof=dof.dof)

@@ -1,0 +1,125 @@
+"""Slow, literal versions of the three maps: per-pixel windows, per-pixel loops, per-pixel scatter.
+
+They exist to check the fast versions on small images (tests/test_relief_*.py) and to measure the
+speed-up (benchmarks/relief.py). Each follows the paper's description step by step; where the fast
+version makes a documented choice (RankRatio orientation, interpolation inside a bin, the no-leak
+rule) this code makes the same choice in the plainest way.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fab.relief.base import effective_window_px, quantize
+from fab.relief.dof import coc_diameter_px
+
+
+def clahe_literal(values, window_px, bins=256, clip=0.02, d_max=1.0, thresholds=None):
+    """Plain CLAHE with a true per-pixel window histogram; ``thresholds`` (per pixel) overrides θ."""
+    values = np.asarray(values, dtype=np.float32)
+    rows, cols = values.shape
+    radius = effective_window_px(window_px) // 2
+    index, frac = quantize(values, bins)
+    out = np.zeros((rows, cols), np.float32)
+    for y in range(rows):
+        for x in range(cols):
+            window = index[max(0, y - radius) : y + radius + 1, max(0, x - radius) : x + radius + 1]
+            n = window.size
+            h = np.bincount(window.ravel(), minlength=bins).astype(np.float64)
+            theta = clip if thresholds is None else thresholds[y, x]
+            limit = theta * n
+            cut = np.minimum(h, limit)
+            cut += (n - cut.sum()) / bins  # the excess, spread evenly over every bin
+            c = np.cumsum(cut)  # c[i] = clipped count up to the top of bin i
+            i = index[y, x]
+            below = c[i - 1] if i > 0 else 0.0
+            inside = below + frac[y, x] * cut[i]  # linear inside bin i; = c_i at the bin's top
+            span = c[-1] - c[0]
+            out[y, x] = max(0.0, (inside - c[0]) / span) * d_max if span > 0 else 0.0
+    return out
+
+
+def rank_ratio_literal(depth, window_px, focal_depth):
+    """RankRatio(|D - f|) per pixel: share of its window at least as far from focus as it is."""
+    depth = np.asarray(depth, dtype=np.float32)
+    rows, cols = depth.shape
+    radius = effective_window_px(window_px) // 2
+    away = np.abs(depth - np.float32(focal_depth))
+    out = np.zeros((rows, cols), np.float32)
+    for y in range(rows):
+        for x in range(cols):
+            window = away[max(0, y - radius) : y + radius + 1, max(0, x - radius) : x + radius + 1]
+            out[y, x] = np.count_nonzero(window >= away[y, x]) / window.size
+    return out
+
+
+def depth_weighted_clahe_literal(depth, window_px, bins=256, clip=0.02, spread_k=0.0, focal_depth=0.5, d_max=1.0):
+    """Θ(x, y) = k·θ·(RankRatio(|D - f|) - 1) + θ, then CLAHE with that per-pixel threshold."""
+    if spread_k == 0:
+        return clahe_literal(depth, window_px, bins, clip, d_max)
+    rank = rank_ratio_literal(depth, window_px, focal_depth)
+    thresholds = spread_k * clip * (rank - 1.0) + clip
+    return clahe_literal(depth, window_px, bins, clip, d_max, thresholds=thresholds)
+
+
+def selective_gaussian_literal(values, sigma_px, tau):
+    """Per pixel: Gaussian-weighted mean of the neighbours (inside the image) within τ of it."""
+    values = np.asarray(values, dtype=np.float32)
+    rows, cols = values.shape
+    radius = max(1, int(math.ceil(3.0 * sigma_px))) if sigma_px > 0 else 0
+    out = np.empty_like(values)
+    for y in range(rows):
+        for x in range(cols):
+            num = den = 0.0
+            for dy in range(-radius, radius + 1):
+                for dx in range(-radius, radius + 1):
+                    qy, qx = y + dy, x + dx
+                    if not (0 <= qy < rows and 0 <= qx < cols):
+                        continue
+                    if abs(values[qy, qx] - values[y, x]) > np.float32(tau):
+                        continue
+                    w = math.exp(-(dy * dy + dx * dx) / (2.0 * sigma_px * sigma_px)) if sigma_px > 0 else 1.0
+                    num += w * values[qy, qx]
+                    den += w
+            out[y, x] = num / den
+    return out
+
+
+def dof_literal(relief, depth, mu_px, focal_depth, coc_max_px):
+    """Per-pixel scatter of each pixel's value, evenly over its circle of confusion.
+
+    Every pixel p spreads value/n over the n pixels within radius CoC(p)/2; the result at q is the
+    received value divided by the received weight (what the paper's pseudo-code means; it clears
+    the output inside the per-pixel function). No leaking: a pixel behind the focal plane does not
+    spread onto a sharper pixel (one whose disc holds fewer pixels), which is then in front of it.
+    """
+    relief = np.asarray(relief, dtype=np.float64)
+    rows, cols = relief.shape
+    coc = coc_diameter_px(depth, mu_px, focal_depth, coc_max_px)
+    behind = np.asarray(depth) < focal_depth
+    discs = {}
+
+    def disc_of(r):
+        if r not in discs:
+            ri = int(math.floor(r))
+            discs[r] = [(dy, dx) for dy in range(-ri, ri + 1) for dx in range(-ri, ri + 1) if dy * dy + dx * dx <= r * r]
+        return discs[r]
+
+    size = np.array([[len(disc_of(coc[y, x] / 2.0)) for x in range(cols)] for y in range(rows)])
+    num = np.zeros((rows, cols))
+    den = np.zeros((rows, cols))
+    for y in range(rows):
+        for x in range(cols):
+            disc = disc_of(coc[y, x] / 2.0)
+            share = 1.0 / len(disc)
+            for dy, dx in disc:
+                qy, qx = y + dy, x + dx
+                if not (0 <= qy < rows and 0 <= qx < cols):
+                    continue
+                if behind[y, x] and size[qy, qx] < size[y, x]:
+                    continue
+                num[qy, qx] += relief[y, x] * share
+                den[qy, qx] += share
+    return (num / den).astype(np.float32)
