@@ -25,12 +25,16 @@ per-pixel version; elsewhere the difference is the interpolation's (see tests/te
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 # Thresholds at which the clipped mapping is tabulated when k > 0 (linear in between).
 THRESHOLD_LEVELS = 5
 # Window centres: one per cell; a window is this many cells on a side (odd).
 MIN_CELLS_PER_WINDOW = 5
+MAX_CELLS_PER_WINDOW = 9
+# Θ is smoothed with σ = window / this.
+THRESHOLD_SMOOTHING = 16.0
 # Rows handled at once in the per-pixel stage (bounds memory on 12-megapixel photos).
 STRIP_ROWS = 256
 
@@ -38,17 +42,22 @@ STRIP_ROWS = 256
 def window_cells(window_px: float) -> tuple[int, int]:
     """(cell_px, cells_per_window), both odd, so the window (their product) is centred on pixels.
 
-    The fast and the literal versions both use the window side ``cell_px * cells_per_window``.
+    The cell is the largest odd size giving at least ``MIN_CELLS_PER_WINDOW`` cells per window;
+    the fast and the literal versions both use the window side ``cell_px * cells_per_window``.
     """
     window_px = max(1.0, float(window_px))
-    cell = int(round(window_px / MIN_CELLS_PER_WINDOW))
-    if cell % 2 == 0:
-        cell = cell + 1 if window_px / MIN_CELLS_PER_WINDOW >= cell else max(1, cell - 1)
-    cell = max(1, cell)
-    cells = int(round(window_px / cell))
-    if cells % 2 == 0:
-        cells += 1
-    return cell, max(1, cells)
+    best = None
+    largest = max(1, int(window_px // MIN_CELLS_PER_WINDOW))
+    for cell in range(largest - (largest % 2 == 0), 0, -2):
+        if cell * MAX_CELLS_PER_WINDOW < window_px and best is not None:
+            break
+        low = max(1, int(window_px // cell))
+        low -= low % 2 == 0
+        for cells in (low, low + 2):
+            error = abs(cells * cell - window_px)
+            if best is None or error < best[0]:
+                best = (error, cell, cells)
+    return best[1], best[2]
 
 
 def effective_window_px(window_px: float) -> int:
@@ -109,14 +118,19 @@ def depth_weighted_clahe(
     cx = _centre_coords(cols, cell, counts.shape[1])
     cx = tuple(part[None, :] for part in cx)
     gx = counts.shape[1]
-    for r0 in range(0, rows, STRIP_ROWS):
-        r1 = min(rows, r0 + STRIP_ROWS)
+    strips = [(r0, min(rows, r0 + STRIP_ROWS)) for r0 in range(0, rows, STRIP_ROWS)]
+    if spread:
+        theta = np.empty((rows, cols), np.float32)
+        for r0, r1 in strips:
+            ys = tuple(part[r0:r1, None] for part in cy)
+            rank = _lookup(rank_pairs, ys, cx, gx, a_index[r0:r1], a_frac[r0:r1], None, bins, 1)
+            theta[r0:r1] = rank
+        theta = threshold_map(theta, clip, spread_k, cell * cells)
+    for r0, r1 in strips:
         ys = tuple(part[r0:r1, None] for part in cy)
         idx, frc = index[r0:r1], frac[r0:r1]
         if spread:
-            rank = _lookup(rank_pairs, ys, cx, gx, a_index[r0:r1], a_frac[r0:r1], None, bins, 1)
-            theta = np.float32(clip) * (np.float32(1.0 - spread_k) + np.float32(spread_k) * rank)
-            q = (theta - thresholds[0]) / (thresholds[-1] - thresholds[0]) * (len(thresholds) - 1)
+            q = (theta[r0:r1] - thresholds[0]) / (thresholds[-1] - thresholds[0]) * (len(thresholds) - 1)
             level = np.clip(q.astype(np.intp), 0, len(thresholds) - 2)
             w_level = np.clip(q - level, 0.0, 1.0).astype(np.float32)
             out[r0:r1] = _lookup(table_pairs, ys, cx, gx, idx, frc, (level, w_level), bins, len(thresholds))
@@ -125,6 +139,19 @@ def depth_weighted_clahe(
     if d_max != 1.0:
         out *= np.float32(d_max)
     return out
+
+
+def threshold_map(rank_ratio: np.ndarray, clip: float, spread_k: float, window_px: int) -> np.ndarray:
+    """Θ = k·θ·(RankRatio - 1) + θ, smoothed over window/16 so it follows regions, not texture.
+
+    Pixel by pixel the rank tracks the texture itself, and Θ varying with it adds contrast of its
+    own to out-of-focus regions (the opposite of the intent; tests/test_relief_base.py).
+    """
+    theta = (np.float32(spread_k * clip) * (rank_ratio - np.float32(1.0)) + np.float32(clip)).astype(np.float32)
+    sigma = window_px / THRESHOLD_SMOOTHING
+    if sigma >= 0.5:
+        theta = cv2.GaussianBlur(theta, (0, 0), sigmaX=sigma, borderType=cv2.BORDER_REPLICATE)
+    return theta
 
 
 def _window_histograms(index: np.ndarray, bins: int, cell: int, cells: int) -> np.ndarray:

@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 
-from fab.relief.base import effective_window_px, quantize
-from fab.relief.dof import coc_diameter_px
+from fab.relief.base import effective_window_px, quantize, threshold_map
+from fab.relief.dof import SHARPER, coc_diameter_px
 
 
 def clahe_literal(values, window_px, bins=256, clip=0.02, d_max=1.0, thresholds=None):
@@ -56,11 +56,12 @@ def rank_ratio_literal(depth, window_px, focal_depth):
 
 
 def depth_weighted_clahe_literal(depth, window_px, bins=256, clip=0.02, spread_k=0.0, focal_depth=0.5, d_max=1.0):
-    """Θ(x, y) = k·θ·(RankRatio(|D - f|) - 1) + θ, then CLAHE with that per-pixel threshold."""
+    """Θ(x, y) = k·θ·(RankRatio(|D - f|) - 1) + θ (smoothed as in base.threshold_map), then CLAHE
+    with that per-pixel threshold."""
     if spread_k == 0:
         return clahe_literal(depth, window_px, bins, clip, d_max)
     rank = rank_ratio_literal(depth, window_px, focal_depth)
-    thresholds = spread_k * clip * (rank - 1.0) + clip
+    thresholds = threshold_map(rank, clip, spread_k, effective_window_px(window_px))
     return clahe_literal(depth, window_px, bins, clip, d_max, thresholds=thresholds)
 
 
@@ -93,7 +94,7 @@ def dof_literal(relief, depth, mu_px, focal_depth, coc_max_px):
     Every pixel p spreads value/n over the n pixels within radius CoC(p)/2; the result at q is the
     received value divided by the received weight (what the paper's pseudo-code means; it clears
     the output inside the per-pixel function). No leaking: a pixel behind the focal plane does not
-    spread onto a sharper pixel (one whose disc holds fewer pixels), which is then in front of it.
+    spread onto a pixel whose circle of confusion is less than half its own (dof.SHARPER).
     """
     relief = np.asarray(relief, dtype=np.float64)
     rows, cols = relief.shape
@@ -103,11 +104,10 @@ def dof_literal(relief, depth, mu_px, focal_depth, coc_max_px):
 
     def disc_of(r):
         if r not in discs:
-            ri = int(math.floor(r))
-            discs[r] = [(dy, dx) for dy in range(-ri, ri + 1) for dx in range(-ri, ri + 1) if dy * dy + dx * dx <= r * r]
+            ri = int(math.floor(r + 1e-6))
+            discs[r] = [(dy, dx) for dy in range(-ri, ri + 1) for dx in range(-ri, ri + 1) if dy * dy + dx * dx <= (r + 1e-6) ** 2]
         return discs[r]
 
-    size = np.array([[len(disc_of(coc[y, x] / 2.0)) for x in range(cols)] for y in range(rows)])
     num = np.zeros((rows, cols))
     den = np.zeros((rows, cols))
     for y in range(rows):
@@ -118,7 +118,7 @@ def dof_literal(relief, depth, mu_px, focal_depth, coc_max_px):
                 qy, qx = y + dy, x + dx
                 if not (0 <= qy < rows and 0 <= qx < cols):
                     continue
-                if behind[y, x] and size[qy, qx] < size[y, x]:
+                if behind[y, x] and coc[qy, qx] < SHARPER * coc[y, x]:
                     continue
                 num[qy, qx] += relief[y, x] * share
                 den[qy, qx] += share

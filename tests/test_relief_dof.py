@@ -1,0 +1,86 @@
+"""DOF: the layered fast version against the literal per-pixel scatter.
+
+Tolerances: discs up to radius 3 px are exact layers, so CoC < 6.3 px gives the literal result to
+float rounding (1e-5). Beyond, a pixel takes the largest layer radius not above its own and layers
+of radius ≥ 5 px are filtered on a coarser grid: on a smooth relief mean error < 0.01, max < 0.05.
+In-focus pixels beside a blurred background change by less than ε = 1e-6.
+"""
+
+import numpy as np
+import pytest
+
+from fab.relief import dof
+from fab.relief.reference import dof_literal
+
+
+def scene(rows=36, cols=44):
+    yy, xx = np.mgrid[0:rows, 0:cols]
+    depth = np.where(xx < 15, 0.9, np.where(xx < 30, 0.5, 0.1)).astype(np.float32) + 0.02 * np.sin(yy / 3.0)
+    return depth.astype(np.float32)
+
+
+def test_mu_zero_is_the_identity():
+    rng = np.random.default_rng(0)
+    relief = rng.random((30, 40)).astype(np.float32)
+    np.testing.assert_array_equal(dof.dof(relief, scene(30, 40), 0.0, 0.5, 20.0), relief)
+    np.testing.assert_array_equal(dof_literal(relief, scene(30, 40), 0.0, 0.5, 20.0), relief)
+
+
+@pytest.mark.parametrize("mu,cap", [(20.0, 12.0), (80.0, 30.0)])
+def test_a_constant_map_stays_constant(mu, cap):
+    relief = np.full((40, 50), 0.37, np.float32)
+    out = dof.dof(relief, scene(40, 50), mu, 0.5, cap)
+    np.testing.assert_allclose(out, 0.37, atol=1e-6)
+
+
+@pytest.mark.parametrize("mu,cap", [(8.0, 5.0), (12.0, 5.0), (30.0, 4.0)])
+def test_fast_equals_literal_for_small_circles(mu, cap):
+    rng = np.random.default_rng(1)
+    relief = rng.random((36, 44)).astype(np.float32)
+    fast = dof.dof(relief, scene(), mu, 0.5, cap)
+    np.testing.assert_allclose(fast, dof_literal(relief, scene(), mu, 0.5, cap), atol=1e-5)
+
+
+def test_fast_matches_literal_for_large_circles_on_a_smooth_relief():
+    yy, xx = np.mgrid[0:36, 0:44]
+    relief = (0.5 + 0.3 * np.sin(xx / 4.0) * np.cos(yy / 5.0)).astype(np.float32)
+    fast = dof.dof(relief, scene(), 30.0, 0.5, 16.0)
+    err = np.abs(fast - dof_literal(relief, scene(), 30.0, 0.5, 16.0))
+    assert err.mean() < 0.01 and err.max() < 0.05, (err.mean(), err.max())
+
+
+@pytest.mark.parametrize("implementation", [dof.dof, dof_literal])
+def test_in_focus_pixels_next_to_a_blurred_background_do_not_change(implementation):
+    rng = np.random.default_rng(2)
+    rows, cols = 30, 40
+    depth = np.full((rows, cols), 0.1, np.float32)  # far background ...
+    depth[:, :20] = 0.6  # ... beside an object in focus
+    relief = np.where(depth > 0.5, 0.8 + 0.1 * rng.random((rows, cols)), 0.1 * rng.random((rows, cols))).astype(np.float32)
+    out = implementation(relief, depth, 40.0, 0.6, 12.0)
+    assert np.abs(out[:, :20] - relief[:, :20]).max() < 1e-6
+    # the background is blurred, and takes nothing from the object in front of it
+    assert out[:, 26:].std() < 0.5 * relief[:, 26:].std()
+    assert out[:, 20:].max() < 0.1 + 1e-6
+
+
+def test_blur_radius_grows_with_distance_from_focus():
+    spread = []
+    for depth_value in (0.45, 0.4, 0.3, 0.2, 0.1):  # behind focus 0.5, farther and farther
+        relief = np.zeros((41, 41), np.float32)
+        relief[20, 20] = 1.0
+        depth = np.full((41, 41), depth_value, np.float32)
+        out = dof.dof(relief, depth, 40.0, 0.5, 40.0)
+        spread.append(int(np.count_nonzero(out > 1e-7)))
+    assert spread[0] == 5  # CoC 2 px: radius 1, the centre and its 4 neighbours
+    assert all(a < b for a, b in zip(spread, spread[1:])), spread
+    # the reference agrees on the small ones
+    relief = np.zeros((21, 21), np.float32)
+    relief[10, 10] = 1.0
+    for depth_value in (0.4, 0.45):
+        depth = np.full((21, 21), depth_value, np.float32)
+        np.testing.assert_allclose(dof.dof(relief, depth, 40.0, 0.5, 40.0), dof_literal(relief, depth, 40.0, 0.5, 40.0), atol=1e-6)
+
+
+def test_coc_is_capped():
+    coc = dof.coc_diameter_px(np.array([[0.0, 0.5, 1.0]]), 40.0, 0.5, 12.0)
+    np.testing.assert_allclose(coc, [[12.0, 0.0, 12.0]])
