@@ -37,7 +37,7 @@ def _imwrite(path: Path, image: np.ndarray) -> None:
 
 def write_relief_outputs(depth: Depth, maps: ReliefMaps, params: ReliefParams, out_dir) -> list[Path]:
     """Write the maps, the parameters used (focal depth resolved), the render and the sheet."""
-    used = dataclasses.replace(params, focal_depth=round(maps.focal_depth, 6))
+    used = dataclasses.replace(params, focal_depth=maps.focal_depth)
     detail_scale = params.beta + params.gamma
     shaded = render.shaded(maps.final)
     sheet = render.contact_sheet(

@@ -123,3 +123,10 @@ def dof_literal(relief, depth, mu_px, focal_depth, coc_max_px):
                 num[qy, qx] += relief[y, x] * share
                 den[qy, qx] += share
     return (num / den).astype(np.float32)
+
+
+def literal_maps():
+    """The three literal maps, for ``compute_relief(..., maps=literal_maps())``."""
+    from fab.relief.pipeline import MapImplementations
+
+    return MapImplementations(base=depth_weighted_clahe_literal, selective=selective_gaussian_literal, dof=dof_literal)
