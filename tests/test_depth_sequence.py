@@ -17,6 +17,11 @@ def pair():
 
 
 @pytest.fixture(scope="module")
+def two_view(pair):
+    return depth_from_images([pair.left_bgr, pair.right_bgr], ["left", "right"])
+
+
+@pytest.fixture(scope="module")
 def poses(pair):
     return sfm.reconstruct([pair.left_bgr, pair.right_bgr], ["left", "right"])
 
@@ -108,8 +113,8 @@ def test_background_fill_matches_a_slow_reference():
                 assert fast[y, x] == min(left + right)
 
 
-def test_sequence_depth_scores_against_ground_truth(pair):
-    depth = depth_from_images([pair.left_bgr, pair.right_bgr], ["left", "right"])
+def test_sequence_depth_scores_against_ground_truth(pair, two_view):
+    depth = two_view
     gt, valid = pair.disparity_px, pair.valid
     m = valid & depth.valid_mask
     a, b = np.polyfit(depth.depth[m], gt[m], 1)  # SfM has no scale: disparity is affine in fab's depth
@@ -145,3 +150,43 @@ def test_neighbours_skip_near_duplicate_shots():
     )
     assert stereo.choose_neighbours(poses) == [1, 3]  # photo 2 is a near-duplicate of the reference
     assert stereo.choose_neighbours(poses, max_neighbours=1) == [1]
+
+
+def synth_view(image, disparity_px, dx, dy):
+    """The reference photo seen from a camera moved by (dx, dy) times the pair's baseline: each pixel
+    moves by -(dx, dy)·disparity, nearer pixels win (z-buffer), disocclusions are inpainted."""
+    h, w = disparity_px.shape
+    d = np.where(np.isfinite(disparity_px), disparity_px, 0).astype(np.float32)
+    d = np.where(d > 0, d, cv2.dilate(d, np.ones((15, 15), np.uint8)))
+    ys, xs = np.mgrid[0:h, 0:w]
+    xt, yt = np.rint(xs - dx * d).astype(int), np.rint(ys - dy * d).astype(int)
+    ok = (xt >= 0) & (xt < w) & (yt >= 0) & (yt < h)
+    order = np.argsort(d[ok], kind="stable")  # far first, so near pixels overwrite
+    out = np.zeros_like(image)
+    hit = np.zeros((h, w), np.uint8)
+    out[yt[ok][order], xt[ok][order]] = image[ys[ok][order], xs[ok][order]]
+    hit[yt[ok][order], xt[ok][order]] = 1
+    return cv2.inpaint(out, 1 - hit, 3, cv2.INPAINT_TELEA)
+
+
+def bad2(depth, pair):
+    gt, valid = pair.disparity_px, pair.valid
+    m = valid & depth.valid_mask
+    a, b = np.polyfit(depth.depth[m], gt[m], 1)
+    return float((np.abs(a * depth.depth + b - gt)[valid] > 2).mean())
+
+
+@pytest.mark.parametrize("dx,dy", [(0.0, 0.8), (-0.8, 0.0)], ids=["upward", "to the left"])
+def test_other_directions_of_motion(pair, dx, dy):
+    other = synth_view(pair.left_bgr, pair.disparity_px, dx, dy)
+    depth = depth_from_images([pair.left_bgr, other])
+    assert bad2(depth, pair) < 0.2
+
+
+def test_three_photos_fuse_better_than_two(pair, two_view):
+    up = synth_view(pair.left_bgr, pair.disparity_px, 0.0, 0.8)
+    three = depth_from_images([pair.left_bgr, pair.right_bgr, up])
+    two = two_view
+    assert "3 of 3" in three.source
+    assert three.valid_mask.mean() > two.valid_mask.mean() + 0.02
+    assert bad2(three, pair) < bad2(two, pair) + 0.005
