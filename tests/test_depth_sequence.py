@@ -190,3 +190,27 @@ def test_three_photos_fuse_better_than_two(pair, two_view):
     assert "3 of 3" in three.source
     assert three.valid_mask.mean() > two.valid_mask.mean() + 0.02
     assert bad2(three, pair) < bad2(two, pair) + 0.005
+
+
+def write_jpeg_with_exif(path, image_bgr, make, model, focal_35mm):
+    from PIL import Image
+
+    im = Image.fromarray(np.ascontiguousarray(image_bgr[..., ::-1]))
+    exif = Image.Exif()
+    exif[0x010F], exif[0x0110] = make, model
+    exif.get_ifd(0x8769)[0xA405] = focal_35mm
+    im.save(path, exif=exif, quality=90)
+
+
+def test_exif_camera_and_focal_prior(tmp_path, pair):
+    from fab.depth.sequence import camera_info, depth_from_photos
+
+    small = cv2.resize(pair.left_bgr, (200, 135))
+    write_jpeg_with_exif(tmp_path / "a.jpg", small, "Google", "Pixel 7", 24)
+    write_jpeg_with_exif(tmp_path / "b.jpg", small, "Apple", "iPhone 13", 26)
+    write_jpeg_with_exif(tmp_path / "c.jpg", small, "Google", "Pixel 7", 48)
+    assert camera_info(tmp_path / "a.jpg") == ("Google Pixel 7", 24.0)
+    with pytest.raises(FabError, match="different cameras"):
+        depth_from_photos([tmp_path / "a.jpg", tmp_path / "b.jpg"])
+    with pytest.raises(FabError, match="different zoom"):
+        depth_from_photos([tmp_path / "a.jpg", tmp_path / "c.jpg"])
