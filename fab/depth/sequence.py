@@ -93,6 +93,10 @@ def depth_from_images(images_bgr: list[np.ndarray], names: list[str] | None = No
         raise FabError(names[0], "no pixel could be matched between the photos: "
                                  "photograph a textured scene and " + sfm.NOT_PLACED_HINT)
     inverse_depth, measured, confidence = result
+    # A few stray matches must not set the range a relief is scaled to: clip the extreme 0.1 %.
+    lo, hi = np.percentile(inverse_depth[measured], [0.1, 99.9])
+    measured = measured & (inverse_depth >= lo) & (inverse_depth <= hi)
+    inverse_depth = np.clip(inverse_depth, lo, hi)
     # SfM has no scale: 1.0 is the median depth of the measured pixels, larger = nearer.
     depth = (inverse_depth / np.median(inverse_depth[measured])).astype(np.float32)
     gray = cv2.cvtColor(small[0], cv2.COLOR_BGR2GRAY).astype(np.float32) / 255.0
