@@ -101,3 +101,19 @@ def test_demo_writes_the_relief_into_fab_out_demo(tmp_path):
     assert str(out) in result.stdout
     final = read_relief_map(out / "D_final.png")
     assert final.shape == (500, 741)
+
+
+def test_relief_needs_a_depth_source(inputs):
+    assert_one_line_error(run_fab("relief", inputs / "photo.png", "-o", inputs / "out"), "IMAGE --depth DEPTH")
+
+
+def test_read_relief_map_alpha_and_float(tmp_path):
+    rgba = np.zeros((4, 5, 4), np.uint16)
+    rgba[..., :3] = 30000
+    rgba[..., 3] = 65535
+    rgba[0, 0, 3] = 0
+    cv2.imwrite(str(tmp_path / "r.png"), rgba)
+    relief = read_relief_map(tmp_path / "r.png")
+    assert np.isnan(relief[0, 0]) and relief[1, 1] == pytest.approx(30000 / 65535, abs=1e-4)
+    np.save(tmp_path / "r.npy", np.array([[2.0, 4.0], [6.0, 10.0]]))
+    np.testing.assert_allclose(read_relief_map(tmp_path / "r.npy"), [[0, 0.25], [0.5, 1.0]])

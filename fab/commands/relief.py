@@ -1,4 +1,5 @@
-"""`fab relief IMAGE --depth DEPTH -o DIR`: the paper's relief maps from a photo and its depth map."""
+"""`fab relief IMAGE --depth DEPTH -o DIR` (or `fab relief --photos INPUTS... -o DIR`): the paper's
+relief maps from a photo and its depth map (or from what `fab depth` makes of phone photos)."""
 
 from __future__ import annotations
 
@@ -12,8 +13,9 @@ def register(sub) -> None:
         description="Photo + depth map -> D_orig, D_base, D_detail, D_final (16-bit PNG), params.toml, "
         "a shaded render of D_final and a contact sheet, all in DIR.",
     )
-    p.add_argument("image", metavar="IMAGE", help="reference photo (anything OpenCV reads)")
-    p.add_argument("--depth", required=True, metavar="DEPTH", help="depth map: PNG (8/16 bit), float TIFF, .npy or .pfm")
+    p.add_argument("image", metavar="IMAGE", nargs="?", help="reference photo (anything OpenCV reads)")
+    p.add_argument("--depth", metavar="DEPTH", help="depth map: PNG (8/16 bit), float TIFF, .npy or .pfm")
+    p.add_argument("--photos", nargs="+", metavar="INPUT", help="instead of IMAGE --depth: a phone depth photo, or 2-30 photos (see fab depth)")
     p.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--params", metavar="FILE", help="relief parameters (TOML, e.g. a params.toml written by fab)")
     focus = p.add_mutually_exclusive_group()
@@ -36,7 +38,6 @@ def parse_point(text: str) -> tuple[int, int]:
 def run(args) -> int:
     import dataclasses
 
-    from fab.depth.files import load_image_and_depth
     from fab.errors import FabError
     from fab.progress import TextProgress
     from fab.relief.io import write_relief_outputs
@@ -50,12 +51,12 @@ def run(args) -> int:
             params = dataclasses.replace(params, focal_depth=args.focal_depth)
         except ValueError as err:
             raise FabError("--focal-depth", str(err)) from None
-    depth = load_image_and_depth(args.image, args.depth, depth_is_distance=args.depth_is_distance)
-    if focus is not None:
-        depth01 = normalize_depth(depth.depth, depth.valid_mask)
-        params = dataclasses.replace(params, focal_depth=focal_depth_at(depth01, *focus))
     progress = TextProgress()
     try:
+        depth = _load(args, progress)
+        if focus is not None:
+            depth01 = normalize_depth(depth.depth, depth.valid_mask)
+            params = dataclasses.replace(params, focal_depth=focal_depth_at(depth01, *focus))
         maps = compute_relief(depth.image_gray, depth.depth, params, depth.valid_mask, progress=progress)
         progress("writing outputs", None)
         written = write_relief_outputs(depth, maps, params, Path(args.out))
@@ -66,3 +67,18 @@ def run(args) -> int:
     for path in written:
         print(f"  {path.name}")
     return 0
+
+
+def _load(args, progress):
+    from fab.depth.files import load_image_and_depth
+    from fab.errors import FabError
+
+    if args.photos:
+        if args.image or args.depth or args.depth_is_distance:
+            raise FabError("--photos", "give either IMAGE --depth DEPTH or --photos INPUTS..., not both")
+        from fab.depth import load_inputs
+
+        return load_inputs(args.photos, progress)
+    if not (args.image and args.depth):
+        raise FabError("fab relief", "give IMAGE --depth DEPTH (or --photos INPUTS...)")
+    return load_image_and_depth(args.image, args.depth, depth_is_distance=args.depth_is_distance)

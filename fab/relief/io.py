@@ -67,21 +67,41 @@ def write_relief_outputs(depth: Depth, maps: ReliefMaps, params: ReliefParams, o
 
 
 def read_relief_map(path) -> np.ndarray:
-    """A relief map PNG (16- or 8-bit, e.g. D_final.png) as float32 in [0, 1], larger = higher."""
+    """A relief map (16/8-bit PNG such as D_final.png, float TIFF or .npy) as float32 in [0, 1],
+    larger = higher; NaN where an alpha channel is 0 (outside the footprint)."""
     path = Path(path)
     if not path.is_file():
         raise FabError(path, "no such file")
-    image = cv2.imdecode(np.fromfile(str(path), dtype=np.uint8), cv2.IMREAD_UNCHANGED)
-    if image is None or image.size == 0:
-        raise FabError(path, "cannot be read as a relief map image")
+    if path.suffix.lower() == ".npy":
+        try:
+            image = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as err:
+            raise FabError(path, f"cannot be read as a .npy relief map ({err})") from None
+    else:
+        image = cv2.imdecode(np.fromfile(str(path), dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        if image is None or image.size == 0:
+            raise FabError(path, "cannot be read as a relief map image (8/16-bit PNG, float TIFF or .npy)")
+    alpha = None
     if image.ndim == 3:
-        image = image[..., 0]
+        if image.shape[2] == 4:
+            alpha = image[..., 3]
+        image = cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_BGR2GRAY) if image.shape[2] >= 3 else image[..., 0]
+    if image.ndim != 2:
+        raise FabError(path, f"is not a 2-D relief map (shape {image.shape})")
     if image.dtype == np.uint16:
-        return image.astype(np.float32) / np.float32(65535.0)
-    if image.dtype == np.uint8:
-        return image.astype(np.float32) / np.float32(255.0)
-    image = image.astype(np.float32)
-    if not np.isfinite(image).all():
-        raise FabError(path, "relief map has non-finite values")
-    lo, hi = float(image.min()), float(image.max())
-    return ((image - lo) / (hi - lo) if hi > lo else np.zeros_like(image)).astype(np.float32)
+        relief = image.astype(np.float32) / np.float32(65535.0)
+    elif image.dtype == np.uint8:
+        relief = image.astype(np.float32) / np.float32(255.0)
+    elif np.issubdtype(image.dtype, np.floating) or np.issubdtype(image.dtype, np.integer):
+        relief = image.astype(np.float32)
+        finite = np.isfinite(relief)
+        if not finite.any():
+            raise FabError(path, "relief map has no finite values")
+        lo, hi = float(relief[finite].min()), float(relief[finite].max())
+        if lo < 0.0 or hi > 1.0:  # other ranges: stretched to [0, 1]
+            relief = (relief - lo) / (hi - lo) if hi > lo else np.zeros_like(relief)
+    else:
+        raise FabError(path, f"pixel type {image.dtype} is not a relief map")
+    if alpha is not None:
+        relief[alpha == 0] = np.nan
+    return relief.astype(np.float32)
