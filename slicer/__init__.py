@@ -1,0 +1,189 @@
+"""fab's own heightfield slicer: ``Solid`` → layers → toolpaths (→ G-code in ``slicer.gcode``).
+
+>>> result = slice_solid(solid, load_printer("ultimaker2"), load_material("pla"))
+>>> stats = slicer.gcode.write_gcode(result, "relief.gcode", flavor="sd")
+
+Every layer of a relief on a flat base is the set of points whose height reaches that layer, so
+regions, walls, skins and infill come from one sampled height field and per-layer distance fields
+(``slicer.layers``, ``slicer.paths``), not from triangles.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fab.errors import FabError
+from fab.progress import Progress, no_progress
+from fab.solid import Solid
+from slicer import layers as L
+from slicer import paths as P
+from slicer.paths import KINDS, Layer, Path, SliceSettings
+
+__all__ = ["slice_solid", "SliceSettings", "SliceResult", "Layer", "Path", "KINDS"]
+
+
+@dataclass
+class SliceResult:
+    layers: list  # [Layer], bottom to top, paths in print order
+    printer: object
+    material: object
+    settings: SliceSettings
+    line_width_mm: float
+    offset_mm: tuple  # object (0, 0) sits at this bed position
+    solid_volume_mm3: float  # the solid's volume (bilinear surface, frame, holes), for checks
+    raster: L.Raster
+
+    @property
+    def layer_count(self) -> int:
+        return len(self.layers)
+
+    def bounds_mm(self):
+        """((min x, min y, min z), (max x, max y, max z)) of all extrusion."""
+        pts = [p.points_mm for layer in self.layers for p in layer.paths]
+        if not pts:
+            return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        allp = np.concatenate(pts)
+        zs = [layer.z_mm for layer in self.layers if layer.paths]
+        return ((float(allp[:, 0].min()), float(allp[:, 1].min()), min(zs)),
+                (float(allp[:, 0].max()), float(allp[:, 1].max()), max(zs)))
+
+
+def resolved(settings: SliceSettings, printer) -> dict:
+    """Settings with the profile's values filled in where the settings say None."""
+    nozzle = printer.machine.nozzle_mm
+    layer = settings.layer_mm or printer.layers.default_mm
+    first = settings.first_layer_mm or max(printer.layers.first_mm, layer)
+    for name, value in (("layer height", layer), ("first layer height", first)):
+        if not printer.layers.min_mm - 1e-9 <= value <= printer.layers.max_mm + 1e-9:
+            raise FabError("--layer-mm", f"{name} {value} mm is outside this printer's range "
+                           f"{printer.layers.min_mm}–{printer.layers.max_mm} mm")
+    base_layer = None
+    if settings.variable_layers:
+        base_layer = settings.base_layer_mm or min(2 * layer, printer.layers.max_mm, 0.75 * nozzle)
+    return dict(
+        layer_mm=layer, first_mm=first, base_layer_mm=base_layer,
+        width_mm=settings.line_width_mm or nozzle,
+        max_dev_mm=settings.max_deviation_mm if settings.max_deviation_mm is not None else nozzle / 10,
+        min_travel_mm=(settings.retract_min_travel_mm if settings.retract_min_travel_mm is not None
+                       else printer.retraction.min_travel_mm),
+        z_hop_mm=settings.z_hop_mm if settings.z_hop_mm is not None else printer.retraction.z_hop_mm,
+    )
+
+
+def solid_volume_mm3(raster: L.Raster) -> float:
+    h = raster.height_mm
+    return float(np.sum(h[h > L.OUTSIDE / 2], dtype=np.float64)) * raster.res_mm ** 2
+
+
+def slice_solid(solid: Solid, printer, material, settings: SliceSettings = SliceSettings(),
+                progress: Progress = no_progress) -> SliceResult:
+    """Layers and their ordered toolpaths for ``solid`` on ``printer`` with ``material``."""
+    r = resolved(settings, printer)
+    w_mm = r["width_mm"]
+    progress("slicing", 0.0)
+    raster = L.rasterize(solid, L.raster_resolution_mm(solid, settings.raster_mm))
+    res = raster.res_mm
+    h = raster.height_mm
+    on = h > L.OUTSIDE / 2
+    if not on.any():
+        raise FabError("solid", "the solid has no footprint to slice")
+    h_min = float(h[on].min())
+    h_max = float(h[on].max())
+    offset = _placement(solid, printer, settings, w_mm, h_max)
+
+    plan = L.plan_layers(h_max, r["first_mm"], r["layer_mm"], base_top_mm=h_min,
+                         base_layer_mm=r["base_layer_mm"])
+    z_mid = plan.z_mid_mm
+    n_layers = len(plan)
+    z_bottom_solid = settings.bottom_mm
+    n_top = max(1, int(math.ceil(settings.top_mm / r["layer_mm"] - 1e-6)))
+    w_px = w_mm / res
+    max_dev_px = r["max_dev_mm"] / res
+    min_seg_px = settings.min_segment_mm / res
+    density = settings.infill_percent / 100.0
+    infill_spacing_px = w_px / density
+    step_px = 1.0
+
+    def to_bed(pts_px):
+        mm = raster.px_to_mm(pts_px)
+        mm[:, 0] += offset[0]
+        mm[:, 1] += offset[1]
+        return mm
+
+    base_geom = None
+    layers_out = []
+    pos_px = raster.mm_to_px(np.array([[-offset[0], -offset[1]]]))[0]  # the bed origin
+    fill_cache = {}
+    for i in range(n_layers):
+        zm = float(z_mid[i])
+        flat = zm < h_min  # the region is the whole footprint: geometry shared with the other flat layers
+        if flat:
+            if base_geom is None:
+                base_geom = P.region_geometry(raster, zm, settings.walls, w_px, max_dev_px, min_seg_px)
+            geom = base_geom
+        else:
+            geom = P.region_geometry(raster, zm, settings.walls, w_px, max_dev_px, min_seg_px)
+        all_skin = plan.z_lo_mm[i] < z_bottom_solid - 1e-6 or i + n_top >= n_layers
+        z_above = None if i + n_top >= n_layers else float(z_mid[i + n_top])
+        angle = math.radians(settings.infill_angle_deg + (90.0 if i % 2 else 0.0))
+        covered = z_above is not None and z_above < h_min  # all of this layer lies under N more layers
+        key = (i % 2, all_skin, covered) if flat else None
+        if key is not None and key in fill_cache:
+            skin, fill = fill_cache[key]
+        else:
+            skin_field = None if (all_skin or covered) else h - np.float32(z_above)
+            skin, fill = P.fill_runs(geom, skin_field, all_skin=all_skin, n_walls=settings.walls, w_px=w_px,
+                                     infill_spacing_px=infill_spacing_px, angle_rad=angle, step_px=step_px)
+            if key is not None:
+                fill_cache[key] = (skin, fill)
+        items, pos_end = P.order_layer(geom, skin, fill, pos_px)
+        retract = P.mark_retractions(items, geom.mask, pos_px, res, r["min_travel_mm"], settings.comb_max_mm)
+        pos_px = pos_end
+        layer = Layer(index=i, z_mm=float(plan.z_hi_mm[i]), height_mm=float(plan.height_mm[i]), area_mm2=geom.area_mm2)
+        layer.paths = [Path(kind, to_bed(pts), w_mm, bool(rt)) for (kind, pts, _closed), rt in zip(items, retract)]
+        layers_out.append(layer)
+        progress("slicing", (i + 1) / n_layers)
+
+    if layers_out and settings.adhesion != "none":
+        outer = [p.points_mm for p in layers_out[0].paths if p.kind == P.WALL_OUTER]
+        if outer:
+            loops = P.skirt_loops(np.concatenate(outer), settings, w_mm)
+            skirt = [Path(P.SKIRT, lp, w_mm, True) for lp in loops]
+            layers_out[0].paths = skirt + layers_out[0].paths
+            if layers_out[0].paths[len(skirt):]:
+                layers_out[0].paths[len(skirt)].retract = True
+    _check_in_volume(layers_out, printer)
+    return SliceResult(layers_out, printer, material, settings, w_mm, offset, solid_volume_mm3(raster), raster)
+
+
+def _placement(solid: Solid, printer, settings: SliceSettings, w_mm: float, height_mm: float):
+    m = printer.machine
+    margin = (settings.skirt_distance_mm + 2 * w_mm if settings.adhesion == "skirt"
+              else settings.brim_width_mm + w_mm if settings.adhesion == "brim" else w_mm)
+    need_x, need_y = solid.width_mm + 2 * margin, solid.depth_mm + 2 * margin
+    if need_x > m.width_mm + 1e-9 or need_y > m.depth_mm + 1e-9:
+        raise FabError("solid", f"{solid.width_mm:.1f} × {solid.depth_mm:.1f} mm (plus {margin:.1f} mm for adhesion) "
+                       f"does not fit the {m.width_mm:.0f} × {m.depth_mm:.0f} mm bed: make it smaller")
+    if height_mm > m.height_mm:
+        raise FabError("solid", f"{height_mm:.1f} mm tall does not fit under the {m.height_mm:.0f} mm build height")
+    if getattr(m, "origin_at_center", False):
+        return (-solid.width_mm / 2, -solid.depth_mm / 2)
+    if settings.center_on_bed:
+        return ((m.width_mm - solid.width_mm) / 2, (m.depth_mm - solid.depth_mm) / 2)
+    return (margin, margin)
+
+
+def _check_in_volume(layers, printer) -> None:
+    m = printer.machine
+    lo_x, lo_y = (-m.width_mm / 2, -m.depth_mm / 2) if getattr(m, "origin_at_center", False) else (0.0, 0.0)
+    for layer in layers:
+        if not layer.paths:
+            continue
+        pts = np.concatenate([p.points_mm for p in layer.paths])
+        if (pts[:, 0].min() < lo_x - 1e-6 or pts[:, 0].max() > lo_x + m.width_mm + 1e-6
+                or pts[:, 1].min() < lo_y - 1e-6 or pts[:, 1].max() > lo_y + m.depth_mm + 1e-6
+                or layer.z_mm > m.height_mm):
+            raise FabError("solid", f"layer {layer.index} would leave the build volume: make the relief smaller")

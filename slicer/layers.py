@@ -1,0 +1,252 @@
+"""Layers straight from the heightfield: each layer's region, its distance field and its contours.
+
+A relief on a flat base is a heightfield, so the cross-section at height z is simply the set of
+points whose surface height reaches z. We sample the solid's bilinear surface (frame and holes
+included) once on a fine pixel grid; a layer's region is then one comparison, its inside distance
+field one Euclidean distance transform, and a wall is an iso-line of that field. Iso-lines are traced
+by OpenCV and each traced point is moved onto the continuous field's level set (a Newton step along
+the gradient, sub-pixel), then simplified with a maximum deviation and a minimum segment length.
+
+Pixel grid ("px"): pixel (I, J) of a padded raster has its centre at
+x = (J - 0.5)·res_mm, y = depth_mm - (I - 0.5)·res_mm; row 0/col 0 and the last row/col are a
+border of "outside" pixels so every contour closes and the distance field sees the footprint edge.
+Pixels tile the footprint exactly: the footprint [0, width] spans columns 1..n.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from fab.solid import Solid
+
+OUTSIDE = np.float32(-1e9)  # the height of "no material" (outside the footprint, in a hole)
+
+
+@dataclass(frozen=True)
+class Raster:
+    height_mm: np.ndarray  # float32 (rows+2, cols+2): surface height at pixel centres, OUTSIDE off the solid
+    res_mm: float
+    width_mm: float
+    depth_mm: float
+
+    def px_to_mm(self, pts_px: np.ndarray) -> np.ndarray:
+        """(N, 2) pixel coordinates (x=col, y=row) → (N, 2) object millimetres."""
+        out = np.empty(pts_px.shape, np.float64)
+        out[..., 0] = (pts_px[..., 0] - 0.5) * self.res_mm
+        out[..., 1] = self.depth_mm - (pts_px[..., 1] - 0.5) * self.res_mm
+        return out
+
+    def mm_to_px(self, pts_mm: np.ndarray) -> np.ndarray:
+        out = np.empty(pts_mm.shape, np.float64)
+        out[..., 0] = pts_mm[..., 0] / self.res_mm + 0.5
+        out[..., 1] = (self.depth_mm - pts_mm[..., 1]) / self.res_mm + 0.5
+        return out
+
+
+def raster_resolution_mm(solid: Solid, target_mm: float = 0.1) -> float:
+    """The finest whole fraction of the node pitch that is still at least ``target_mm`` coarse.
+
+    Nodes fall on pixel corners' lattice so the bilinear surface is sampled evenly; a pitch finer than
+    the target is used as it is.
+    """
+    k = max(1, math.ceil(solid.pitch_mm / target_mm - 1e-9))
+    return solid.pitch_mm / k
+
+
+def bilinear_mm(solid: Solid, x_mm: np.ndarray, y_mm: np.ndarray) -> np.ndarray:
+    """The solid's surface height (frame and holes ignored) at object coordinates, exact bilinear."""
+    c = np.clip(np.asarray(x_mm, np.float64) / solid.pitch_mm, 0, solid.cols - 1)
+    r = np.clip((solid.rows - 1) - np.asarray(y_mm, np.float64) / solid.pitch_mm, 0, solid.rows - 1)
+    c0 = np.minimum(np.floor(c).astype(np.intp), solid.cols - 2)
+    r0 = np.minimum(np.floor(r).astype(np.intp), solid.rows - 2)
+    tc, tr = c - c0, r - r0
+    t = solid.top_mm
+    return ((t[r0, c0] * (1 - tc) + t[r0, c0 + 1] * tc) * (1 - tr)
+            + (t[r0 + 1, c0] * (1 - tc) + t[r0 + 1, c0 + 1] * tc) * tr)
+
+
+def surface_mm(solid: Solid, x_mm: np.ndarray, y_mm: np.ndarray) -> np.ndarray:
+    """The solid's top at object coordinates: bilinear surface, raised frame, OUTSIDE off the footprint
+    and in holes. This is the definition every layer and every test compares against."""
+    x = np.asarray(x_mm, np.float64)
+    y = np.asarray(y_mm, np.float64)
+    h = bilinear_mm(solid, x, y)
+    if solid.frame is not None and solid.frame.width_mm > 0:
+        edge = np.minimum(np.minimum(x, solid.width_mm - x), np.minimum(y, solid.depth_mm - y))
+        h = np.where(edge < solid.frame.width_mm, np.maximum(h, solid.frame.top_mm), h)
+    off = (x < 0) | (x > solid.width_mm) | (y < 0) | (y > solid.depth_mm)
+    for hole in solid.holes:
+        off |= (x - hole.center_x_mm) ** 2 + (y - hole.center_y_mm) ** 2 < hole.radius_mm ** 2
+    return np.where(off, OUTSIDE, h)
+
+
+def rasterize(solid: Solid, res_mm: float | None = None) -> Raster:
+    """Sample the solid's top at the centre of every pixel of a padded raster (once per slice)."""
+    res = res_mm or raster_resolution_mm(solid)
+    n_cols = max(1, int(round(solid.width_mm / res)))
+    n_rows = max(1, int(round(solid.depth_mm / res)))
+    x = (np.arange(n_cols) + 0.5) * (solid.width_mm / n_cols)
+    y = solid.depth_mm - (np.arange(n_rows) + 0.5) * (solid.depth_mm / n_rows)
+    # Separable exact bilinear: interpolate rows, then columns.
+    c = x / solid.pitch_mm
+    c0 = np.minimum(np.floor(c).astype(np.intp), solid.cols - 2)
+    tc = (c - c0)[None, :]
+    r = (solid.rows - 1) - y / solid.pitch_mm
+    r0 = np.minimum(np.floor(r).astype(np.intp), solid.rows - 2)
+    tr = (r - r0)[:, None]
+    t = np.asarray(solid.top_mm, np.float64)
+    rows_i = t[r0] * (1 - tr) + t[r0 + 1] * tr
+    h = rows_i[:, c0] * (1 - tc) + rows_i[:, c0 + 1] * tc
+    xx = x[None, :]
+    yy = y[:, None]
+    if solid.frame is not None and solid.frame.width_mm > 0:
+        edge = np.minimum(np.minimum(xx, solid.width_mm - xx), np.minimum(yy, solid.depth_mm - yy))
+        h = np.where(edge < solid.frame.width_mm, np.maximum(h, solid.frame.top_mm), h)
+    for hole in solid.holes:
+        h = np.where((xx - hole.center_x_mm) ** 2 + (yy - hole.center_y_mm) ** 2 < hole.radius_mm ** 2, OUTSIDE, h)
+    padded = np.full((n_rows + 2, n_cols + 2), OUTSIDE, np.float32)
+    padded[1:-1, 1:-1] = h
+    return Raster(padded, float(res), solid.width_mm, solid.depth_mm)
+
+
+@dataclass(frozen=True)
+class LayerPlan:
+    z_lo_mm: np.ndarray  # bottom of each layer
+    z_hi_mm: np.ndarray  # top of each layer (the nozzle height when printing it)
+
+    @property
+    def height_mm(self) -> np.ndarray:
+        return self.z_hi_mm - self.z_lo_mm
+
+    @property
+    def z_mid_mm(self) -> np.ndarray:
+        return 0.5 * (self.z_lo_mm + self.z_hi_mm)
+
+    def __len__(self) -> int:
+        return len(self.z_hi_mm)
+
+
+def plan_layers(top_mm: float, first_mm: float, layer_mm: float, *, base_top_mm: float = 0.0,
+                base_layer_mm: float | None = None) -> LayerPlan:
+    """Layer boundaries from the bed to the solid's top.
+
+    A layer is printed when its mid-height is at or below the top, so the printed top is within half a
+    layer of the relief everywhere. With ``base_layer_mm``, layers wholly below ``base_top_mm`` (the
+    flat part every point of the footprint reaches) are that thick instead: variable layer height,
+    thick in the flat base, thin in the relief.
+    """
+    if layer_mm <= 0 or first_mm <= 0:
+        raise ValueError("layer heights must be positive")
+    bounds = [0.0, first_mm]
+    if base_layer_mm:
+        # Thick layers up to a boundary that ends within the base, then thin ones.
+        while bounds[-1] + base_layer_mm <= base_top_mm + 1e-9:
+            bounds.append(bounds[-1] + base_layer_mm)
+    while bounds[-1] + 0.5 * layer_mm <= top_mm + 1e-9:
+        bounds.append(bounds[-1] + layer_mm)
+    if first_mm * 0.5 > top_mm:
+        bounds = [0.0, first_mm]
+    z = np.round(np.array(bounds), 6)
+    return LayerPlan(z[:-1], z[1:])
+
+
+def inside_distance_px(mask: np.ndarray) -> np.ndarray:
+    """Signed-ish distance to the region's edge in pixels: positive inside (distance to the nearest
+    outside pixel centre minus half a pixel, so the edge itself is at 0), -0.5 outside."""
+    d = cv2.distanceTransform(mask.view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    d -= 0.5
+    return d
+
+
+def iso_contours_px(field: np.ndarray, level: float, *, max_dev_px: float, min_seg_px: float,
+                    min_perimeter_px: float = 0.0) -> list[np.ndarray]:
+    """Closed iso-lines ``field == level`` (field > level inside) as (N, 2) float32 pixel points.
+
+    Traced on the thresholded field, each traced pixel centre is then moved onto the level set of
+    the continuous (bilinear) field by one Newton step along the field's gradient, so contours are
+    sub-pixel rather than pixel staircases; then simplified (see ``simplify_closed``).
+    """
+    binary = (field >= level).view(np.uint8)
+    contours, _ = cv2.findContours(binary, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return []
+    lengths = np.fromiter((len(c) for c in contours), np.intp, len(contours))
+    keep = [c for c, n in zip(contours, lengths) if n >= 3 and n >= min_perimeter_px * 0.7]
+    if not keep:
+        return []
+    lengths = np.fromiter((len(c) for c in keep), np.intp, len(keep))
+    pts = np.concatenate(keep).reshape(-1, 2)
+    refined = _newton_onto_level(field, pts, level)
+    out = []
+    start = 0
+    for n in lengths:
+        poly = simplify_closed(refined[start:start + n], max_dev_px, min_seg_px)
+        start += n
+        if poly is not None:
+            out.append(poly)
+    return out
+
+
+def _newton_onto_level(field: np.ndarray, pts: np.ndarray, level: float) -> np.ndarray:
+    """Move integer pixel centres onto field == level along the local gradient (clamped to 1 px)."""
+    h, w = field.shape
+    x = pts[:, 0].astype(np.intp)
+    y = pts[:, 1].astype(np.intp)
+    xm, xp = np.maximum(x - 1, 0), np.minimum(x + 1, w - 1)
+    ym, yp = np.maximum(y - 1, 0), np.minimum(y + 1, h - 1)
+    f = field[y, x].astype(np.float64)
+    gx = 0.5 * (field[y, xp].astype(np.float64) - field[y, xm])
+    gy = 0.5 * (field[yp, x].astype(np.float64) - field[ym, x])
+    g2 = gx * gx + gy * gy
+    step = np.where(g2 > 1e-6, (level - f) / np.maximum(g2, 1e-6), 0.0)
+    dx = np.clip(step * gx, -1.0, 1.0)
+    dy = np.clip(step * gy, -1.0, 1.0)
+    return np.stack([x + dx, y + dy], axis=1).astype(np.float32)
+
+
+def simplify_closed(poly: np.ndarray, max_dev_px: float, min_seg_px: float) -> np.ndarray | None:
+    """Douglas-Peucker within ``max_dev_px``, then drop vertices that would leave a segment shorter
+    than ``min_seg_px`` where dropping them moves the path by at most twice the deviation (a short
+    segment is what makes a USB print stutter; a sharp corner is kept). None if the loop vanishes."""
+    approx = cv2.approxPolyDP(poly.reshape(-1, 1, 2), max_dev_px, True).reshape(-1, 2)
+    if len(approx) < 3:
+        return None
+    if min_seg_px > 0 and len(approx) > 3:
+        approx = _merge_short(approx.astype(np.float64), min_seg_px, 2.0 * max_dev_px)
+        if approx is None:
+            return None
+    return approx.astype(np.float32)
+
+
+def _merge_short(p: np.ndarray, min_seg: float, max_dev: float) -> np.ndarray | None:
+    # Vectorised passes over alternating vertices, so two neighbours are never removed at once (each
+    # removal's deviation is measured against neighbours that survive the pass).
+    for k in range(6):
+        n = len(p)
+        if n <= 3:
+            break
+        prev = np.roll(p, 1, axis=0)
+        nxt = np.roll(p, -1, axis=0)
+        seg_in = np.hypot(*(p - prev).T)
+        seg_out = np.hypot(*(nxt - p).T)
+        chord = nxt - prev
+        clen = np.hypot(*chord.T)
+        cross = np.abs(chord[:, 0] * (p[:, 1] - prev[:, 1]) - chord[:, 1] * (p[:, 0] - prev[:, 0]))
+        dev = np.where(clen > 1e-9, cross / np.maximum(clen, 1e-9), seg_in)
+        removable = (np.minimum(seg_in, seg_out) < min_seg) & (dev <= max_dev)
+        idx = np.arange(n)
+        removable &= idx % 2 == k % 2
+        if n % 2:
+            removable[n - 1] = False  # n-1 and 0 are neighbours of the same parity
+        if not removable.any():
+            if k % 2:
+                break
+            continue
+        p = p[~removable]
+    if len(p) < 3:
+        return None
+    return p

@@ -1,0 +1,346 @@
+"""Toolpaths of one layer: walls, infill, skins, adhesion, and the order and travels between them.
+
+All geometry is computed in the layer raster's pixel coordinates (see ``slicer.layers``) and turned
+into bed millimetres at the end. Walls are iso-lines of the layer's inside distance field at
+(k + ½)·line width; infill and skin are straight scan lines sampled against the same field (and,
+for skins, against the height field N layers up), with each end placed on the level set by linear
+interpolation between samples.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from slicer import layers as L
+
+WALL_OUTER = "WALL-OUTER"
+WALL_INNER = "WALL-INNER"
+SKIN = "SKIN"
+FILL = "FILL"
+SKIRT = "SKIRT"
+KINDS = (WALL_OUTER, WALL_INNER, SKIN, FILL, SKIRT)
+
+
+@dataclass(frozen=True)
+class SliceSettings:
+    """Slicer choices that are not machine or material facts (those live in profiles/).
+
+    ``None`` means "from the printer profile" (layer heights, line width = nozzle, Z-hop, retraction
+    travel threshold) or a derived default (max deviation = nozzle/10).
+    """
+
+    layer_mm: float | None = None
+    first_layer_mm: float | None = None
+    variable_layers: bool = False  # thick layers in the flat base, thin ones in the relief
+    base_layer_mm: float | None = None  # thickness of those base layers (default: 2 × layer, ≤ profile max)
+    line_width_mm: float | None = None
+    walls: int = 2
+    infill_percent: float = 20.0
+    infill_angle_deg: float = 45.0
+    top_mm: float = 0.8
+    bottom_mm: float = 0.8
+    adhesion: str = "skirt"  # skirt | brim | none
+    skirt_distance_mm: float = 3.0
+    skirt_min_length_mm: float = 250.0
+    brim_width_mm: float = 8.0
+    max_deviation_mm: float | None = None
+    min_segment_mm: float = 0.5
+    raster_mm: float = 0.1  # target raster resolution (the node pitch is divided evenly down to it)
+    retract_min_travel_mm: float | None = None
+    comb_max_mm: float = 20.0  # a travel inside the part this long retracts anyway
+    z_hop_mm: float | None = None
+    min_layer_speed_mm_s: float = 10.0  # slowest speed the minimum layer time may ask for
+    fan_from_layer: int = 1  # fan off on the first layer(s), material's fan speed from this layer on
+    center_on_bed: bool = True
+
+    def __post_init__(self):
+        if self.adhesion not in ("skirt", "brim", "none"):
+            raise ValueError("adhesion must be skirt, brim or none")
+        if not 0 < self.infill_percent <= 100:
+            raise ValueError("infill_percent must be in (0, 100]")
+        if self.walls < 0:
+            raise ValueError("walls must be >= 0")
+
+
+@dataclass(slots=True)
+class Path:
+    kind: str
+    points_mm: np.ndarray  # (N, 2) bed coordinates; a closed loop repeats its first point at the end
+    width_mm: float
+    retract: bool = False  # retract before travelling to this path's start
+
+
+@dataclass
+class Layer:
+    index: int
+    z_mm: float  # top of the layer: nozzle height
+    height_mm: float
+    paths: list = field(default_factory=list)
+    area_mm2: float = 0.0  # cross-section area
+
+
+def _scan_runs(fields, levels_ok, d, n, spacing_px, step_px, bbox, phase_px=0.0):
+    """Sample straight parallel lines across ``bbox`` and return runs where ``levels_ok`` holds.
+
+    ``fields``: images sampled bilinearly along the lines; ``levels_ok(samples) -> (bool mask,
+    list of (field index, sign) for interpolating run ends)``. Lines have direction ``d`` and lie at
+    normal offsets v = phase + k·spacing. Returns (a (M,2), b (M,2), line index (M,), mid (M,2)).
+    """
+    x0, y0, x1, y1 = bbox
+    corners = np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]], np.float64)
+    u = corners @ d
+    v = corners @ n
+    k0 = math.floor((v.min() - phase_px) / spacing_px)
+    k1 = math.ceil((v.max() - phase_px) / spacing_px)
+    vs = phase_px + np.arange(k0, k1 + 1) * spacing_px
+    us = np.arange(u.min() - step_px, u.max() + 2 * step_px, step_px)
+    if len(vs) == 0 or len(us) < 2:
+        e = np.zeros((0, 2))
+        return e, e, np.zeros(0, np.intp), e
+    px = (us[None, :] * d[0] + vs[:, None] * n[0]).astype(np.float32)
+    py = (us[None, :] * d[1] + vs[:, None] * n[1]).astype(np.float32)
+    samples = [cv2.remap(f, px, py, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=-1e9)
+               for f in fields]
+    ok = levels_ok(samples)
+    ok[:, 0] = False
+    ok[:, -1] = False
+    dif = np.diff(ok.view(np.int8), axis=1)
+    sl, sj = np.nonzero(dif == 1)  # sample sj false, sj+1 true
+    el, ej = np.nonzero(dif == -1)  # sample ej true, ej+1 false
+    if len(sl) == 0:
+        e = np.zeros((0, 2))
+        return e, e, np.zeros(0, np.intp), e
+    t_start = _crossing(samples, sl, sj)
+    t_end = _crossing(samples, el, ej)
+    ua = us[sj] + t_start * step_px
+    ub = us[ej] + t_end * step_px
+    vv = vs[sl]
+    a = ua[:, None] * d[None, :] + vv[:, None] * n[None, :]
+    b = ub[:, None] * d[None, :] + vv[:, None] * n[None, :]
+    jm = (sj + 1 + ej) // 2
+    mid = np.stack([px[sl, jm], py[sl, jm]], axis=1)
+    return a, b, sl, mid
+
+
+def _crossing(samples, li, j):
+    """Fraction between sample j and j+1 where the first field that changes sign crosses zero."""
+    t = np.full(len(li), 0.5)
+    done = np.zeros(len(li), bool)
+    for f in samples:
+        fa = f[li, j].astype(np.float64)
+        fb = f[li, j + 1].astype(np.float64)
+        flips = ((fa > 0) != (fb > 0)) & ~done
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tt = fa / (fa - fb)
+        t = np.where(flips & np.isfinite(tt), np.clip(tt, 0, 1), t)
+        done |= flips
+    return t
+
+
+@dataclass
+class _Geometry:
+    """What depends only on a layer's region (shared by the identical layers of a flat base)."""
+
+    mask: np.ndarray
+    dist_px: np.ndarray
+    labels: np.ndarray
+    walls: list  # per wall index: list of (loop px (N,2), label)
+    bbox: tuple
+    area_mm2: float
+
+
+def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float, max_dev_px: float,
+                    min_seg_px: float) -> _Geometry:
+    mask = raster.height_mm >= z_mid_mm
+    dist = L.inside_distance_px(mask)
+    n_labels, labels = cv2.connectedComponents(mask.view(np.uint8), connectivity=8)
+    walls = []
+    for k in range(n_walls):
+        level = (k + 0.5) * w_px
+        loops = L.iso_contours_px(dist, level, max_dev_px=max_dev_px, min_seg_px=min_seg_px)
+        walls.append([(lp, _label_of_loop(labels, dist, lp, level)) for lp in loops])
+    ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
+    bbox = (float(xs[0]) - 1, float(ys[0]) - 1, float(xs[-1]) + 1, float(ys[-1]) + 1) if len(xs) else None
+    area = float(np.count_nonzero(mask)) * raster.res_mm ** 2
+    return _Geometry(mask, dist, labels, walls, bbox, area)
+
+
+def _label_of_loop(labels, dist, loop, level):
+    # The pixel of the loop's vertex furthest inside the field belongs to the loop's island.
+    xi = np.clip(np.rint(loop[:, 0]).astype(np.intp), 0, labels.shape[1] - 1)
+    yi = np.clip(np.rint(loop[:, 1]).astype(np.intp), 0, labels.shape[0] - 1)
+    best = int(np.argmax(dist[yi, xi]))
+    return int(labels[yi[best], xi[best]])
+
+
+def fill_runs(geom: _Geometry, skin_field: np.ndarray | None, *, all_skin: bool, n_walls: int, w_px: float,
+              infill_spacing_px: float, angle_rad: float, step_px: float):
+    """Skin runs (spacing one line width) and infill runs (spacing width / density) of one layer.
+
+    Returns two tuples (a, b, label) of run ends in px, in boustrophedon order. ``skin_field`` is the
+    height minus the mid-height of the layer N above (>= 0: covered within N layers, so infill; None:
+    all of this layer is covered); ``all_skin`` for solid bottom/top layers.
+    """
+    empty = (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.intp))
+    if geom.bbox is None:
+        return empty, empty
+    inner = geom.dist_px - np.float32(n_walls * w_px)
+    d = np.array([math.cos(angle_rad), math.sin(angle_rad)])
+    n = np.array([-d[1], d[0]])
+
+    def runs(fields, ok, spacing, min_len_px):
+        a, b, line, mid = _scan_runs(fields, ok, d, n, spacing, step_px, geom.bbox, 0.5 * spacing)
+        keep = np.hypot(*(b - a).T) >= min_len_px
+        a, b, line, mid = a[keep], b[keep], line[keep], mid[keep]
+        xi = np.clip(np.rint(mid[:, 0]).astype(np.intp), 0, geom.labels.shape[1] - 1)
+        yi = np.clip(np.rint(mid[:, 1]).astype(np.intp), 0, geom.labels.shape[0] - 1)
+        lab = geom.labels[yi, xi]
+        # Boustrophedon: every other scan line runs backwards, its runs in reverse order.
+        odd = (line % 2) == 1
+        a2 = np.where(odd[:, None], b, a)
+        b2 = np.where(odd[:, None], a, b)
+        idx = np.arange(len(line))
+        order = np.lexsort((np.where(odd, -idx, idx), line))
+        return a2[order], b2[order], lab[order]
+
+    skin_min, fill_min = 0.25 * w_px, w_px
+    if all_skin:
+        return runs([inner], lambda s: s[0] > 0, w_px, skin_min), empty
+    if skin_field is None:
+        return empty, runs([inner], lambda s: s[0] > 0, infill_spacing_px, fill_min)
+    skin = runs([inner, -skin_field], lambda s: (s[0] > 0) & (s[1] > 0), w_px, skin_min)
+    fill = runs([inner, skin_field], lambda s: (s[0] > 0) & (s[1] >= 0), infill_spacing_px, fill_min)
+    return skin, fill
+
+
+def order_layer(geom: _Geometry, skin, fill, start_px: np.ndarray):
+    """Order one layer's work island by island (nearest island next): inner walls, outer wall, skin,
+    infill; loops start at the vertex nearest the nozzle. Returns [(kind, points px, closed)]."""
+    by_island: dict[int, list] = {}
+    n_walls = len(geom.walls)
+    for k in range(n_walls - 1, -1, -1):
+        kind = WALL_OUTER if k == 0 else WALL_INNER
+        for loop, lab in geom.walls[k]:
+            by_island.setdefault(lab, [[], [], []])[0].append((kind, loop))
+    for slot, (kind, (a, b, lab)) in ((1, (SKIN, skin)), (2, (FILL, fill))):
+        for i in np.unique(lab):
+            sel = lab == i
+            by_island.setdefault(int(i), [[], [], []])[slot].append((kind, a[sel], b[sel]))
+    islands = list(by_island.items())
+    # Where each island can be entered: its first wall loop's centroid or its first run.
+    anchors = []
+    for _, (loops, sk, fi) in islands:
+        if loops:
+            anchors.append(loops[0][1].mean(axis=0))
+        elif sk:
+            anchors.append(sk[0][1][0])
+        else:
+            anchors.append(fi[0][1][0])
+    anchors = np.array(anchors, np.float64).reshape(-1, 2)
+    pos = np.asarray(start_px, np.float64)
+    done = np.zeros(len(islands), bool)
+    out = []
+    for _ in range(len(islands)):
+        dd = np.hypot(*(anchors - pos).T)
+        dd[done] = np.inf
+        i = int(np.argmin(dd))
+        done[i] = True
+        loops, sk, fi = islands[i][1]
+        pos = _emit_loops(loops, pos, out)
+        for group in (sk, fi):
+            for kind, a, b in group:
+                if len(a) == 0:
+                    continue
+                # Run the island's lines from whichever end is nearer.
+                if np.hypot(*(b[-1] - pos)) < np.hypot(*(a[0] - pos)):
+                    a, b = b[::-1], a[::-1]
+                for j in range(len(a)):
+                    out.append((kind, np.stack([a[j], b[j]]), False))
+                pos = b[-1]
+    return out, pos
+
+
+def _emit_loops(loops, pos, out):
+    """Loops in nearest-next order (inner walls before outer, as given by kind order)."""
+    for kind in (WALL_INNER, WALL_OUTER):
+        group = [lp for k, lp in loops if k == kind]
+        if not group:
+            continue
+        firsts = np.array([lp.mean(axis=0) for lp in group])
+        done = np.zeros(len(group), bool)
+        for _ in range(len(group)):
+            dd = np.hypot(*(firsts - pos).T)
+            dd[done] = np.inf
+            i = int(np.argmin(dd))
+            done[i] = True
+            lp = group[i].astype(np.float64)
+            j = int(np.argmin(np.hypot(*(lp - pos).T)))
+            lp = np.roll(lp, -j, axis=0)
+            lp = np.vstack([lp, lp[:1]])
+            out.append((kind, lp, True))
+            pos = lp[-1]
+    return pos
+
+
+def mark_retractions(items, mask: np.ndarray, start_px, res_mm: float, min_travel_mm: float,
+                     comb_max_mm: float) -> np.ndarray:
+    """Which travels retract: those at least ``min_travel_mm`` long that cross open space (leave the
+    layer's region) or are longer than ``comb_max_mm``."""
+    if not items:
+        return np.zeros(0, bool)
+    starts = np.array([p[1][0] for p in items])
+    ends = np.array([p[1][-1] for p in items])
+    prev = np.vstack([np.asarray(start_px, np.float64)[None, :], ends[:-1]])
+    vec = starts - prev
+    length_px = np.hypot(*vec.T)
+    length_mm = length_px * res_mm
+    candidates = np.nonzero(length_mm >= min_travel_mm)[0]
+    retract = length_mm > comb_max_mm
+    check = candidates[~retract[candidates]]
+    if len(check):
+        n = np.ceil(length_px[check]).astype(np.intp) + 1
+        which = np.repeat(np.arange(len(check)), n)
+        offs = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
+        t = offs / np.repeat(np.maximum(n - 1, 1), n)
+        pts = prev[check][which] + vec[check][which] * t[:, None]
+        xi = np.clip(np.rint(pts[:, 0]).astype(np.intp), 0, mask.shape[1] - 1)
+        yi = np.clip(np.rint(pts[:, 1]).astype(np.intp), 0, mask.shape[0] - 1)
+        outside = ~mask[yi, xi]
+        crosses = np.bincount(which, weights=outside, minlength=len(check)) > 0
+        retract[check[crosses]] = True
+    return retract
+
+
+def skirt_loops(first_layer_pts_mm: np.ndarray, settings: SliceSettings, width_mm: float) -> list[np.ndarray]:
+    """Skirt: loops around the first layer's convex hull at the skirt distance, as many as it takes to
+    prime ``skirt_min_length_mm`` of line. Brim: loops hugging the outline outward."""
+    if len(first_layer_pts_mm) < 3 or settings.adhesion == "none":
+        return []
+    hull = cv2.convexHull(first_layer_pts_mm.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+    if settings.adhesion == "brim":
+        offsets = [width_mm * (k + 0.5) for k in range(max(1, int(settings.brim_width_mm / width_mm)))]
+    else:
+        offsets = []
+        total = 0.0
+        k = 0
+        while not offsets or total < settings.skirt_min_length_mm and k < 20:
+            off = settings.skirt_distance_mm + width_mm * (k + 0.5)
+            offsets.append(off)
+            total += _perimeter(hull) + 2 * math.pi * off
+            k += 1
+    loops = []
+    ang = np.linspace(0, 2 * math.pi, 33)[:-1]
+    circle = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    for off in sorted(offsets, reverse=True):  # outermost first, ending next to the part
+        pts = (hull[:, None, :] + off * circle[None, :, :]).reshape(-1, 2)
+        loop = cv2.convexHull(pts.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+        loops.append(np.vstack([loop, loop[:1]]))
+    return loops
+
+
+def _perimeter(poly):
+    return float(np.hypot(*(np.roll(poly, -1, axis=0) - poly).T).sum())
