@@ -42,11 +42,11 @@ class SliceResult:
 
     def bounds_mm(self):
         """((min x, min y, min z), (max x, max y, max z)) of all extrusion."""
-        pts = [p.points_mm for layer in self.layers for p in layer.paths]
+        pts = [layer.points_mm for layer in self.layers if len(layer.points_mm)]
         if not pts:
             return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
         allp = np.concatenate(pts)
-        zs = [layer.z_mm for layer in self.layers if layer.paths]
+        zs = [layer.z_mm for layer in self.layers if len(layer.points_mm)]
         return ((float(allp[:, 0].min()), float(allp[:, 1].min()), min(zs)),
                 (float(allp[:, 0].max()), float(allp[:, 1].max()), max(zs)))
 
@@ -139,22 +139,22 @@ def slice_solid(solid: Solid, printer, material, settings: SliceSettings = Slice
                                      infill_spacing_px=infill_spacing_px, angle_rad=angle, step_px=step_px)
             if key is not None:
                 fill_cache[key] = (skin, fill)
-        items, pos_end = P.order_layer(geom, skin, fill, pos_px)
-        retract = P.mark_retractions(items, geom.mask, pos_px, res, r["min_travel_mm"], settings.comb_max_mm)
+        (pts, starts, kinds), pos_end = P.order_layer(geom, skin, fill, pos_px)
+        retract = P.mark_retractions(pts, starts, geom.mask, pos_px, res, r["min_travel_mm"], settings.comb_max_mm)
         pos_px = pos_end
-        layer = Layer(index=i, z_mm=float(plan.z_hi_mm[i]), height_mm=float(plan.height_mm[i]), area_mm2=geom.area_mm2)
-        layer.paths = [Path(kind, to_bed(pts), w_mm, bool(rt)) for (kind, pts, _closed), rt in zip(items, retract)]
+        layer = Layer(index=i, z_mm=float(plan.z_hi_mm[i]), height_mm=float(plan.height_mm[i]), width_mm=w_mm,
+                      points_mm=to_bed(pts), starts=starts, kind=kinds, retract=retract, area_mm2=geom.area_mm2)
         layers_out.append(layer)
         progress("slicing", (i + 1) / n_layers)
 
     if layers_out and settings.adhesion != "none":
-        outer = [p.points_mm for p in layers_out[0].paths if p.kind == P.WALL_OUTER]
-        if outer:
-            loops = P.skirt_loops(np.concatenate(outer), settings, w_mm)
-            skirt = [Path(P.SKIRT, lp, w_mm, True) for lp in loops]
-            layers_out[0].paths = skirt + layers_out[0].paths
-            if layers_out[0].paths[len(skirt):]:
-                layers_out[0].paths[len(skirt)].retract = True
+        first = layers_out[0]
+        outer = first.points_mm[np.repeat(first.kind == KINDS.index(P.WALL_OUTER), np.diff(first.starts))]
+        if len(outer):
+            loops = P.skirt_loops(outer, settings, w_mm)
+            if len(first.retract):
+                first.retract[0] = True
+            first.prepend([Path(P.SKIRT, lp, w_mm, True) for lp in loops])
     _check_in_volume(layers_out, printer)
     return SliceResult(layers_out, printer, material, settings, w_mm, offset, solid_volume_mm3(raster), raster)
 
@@ -180,9 +180,9 @@ def _check_in_volume(layers, printer) -> None:
     m = printer.machine
     lo_x, lo_y = (-m.width_mm / 2, -m.depth_mm / 2) if getattr(m, "origin_at_center", False) else (0.0, 0.0)
     for layer in layers:
-        if not layer.paths:
+        if not len(layer.points_mm):
             continue
-        pts = np.concatenate([p.points_mm for p in layer.paths])
+        pts = layer.points_mm
         if (pts[:, 0].min() < lo_x - 1e-6 or pts[:, 0].max() > lo_x + m.width_mm + 1e-6
                 or pts[:, 1].min() < lo_y - 1e-6 or pts[:, 1].max() > lo_y + m.depth_mm + 1e-6
                 or layer.z_mm > m.height_mm):

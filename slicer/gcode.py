@@ -63,54 +63,89 @@ KIND_NAMES = (WALL_OUTER, WALL_INNER, SKIN, FILL, SKIRT)
 
 
 def build_job(result) -> _Job:
+    """Every move of the print, vectorised: each path is a travel to its first point and extruding
+    moves to the rest; retracting travels get retract / Z-hop / unretract moves around them, and
+    every layer starts with a retraction and a Z move."""
     p = result.printer
-    m = result.material.material
-    speeds = _speeds(p)
-    first_speed = p.speeds.first_layer_mm_s
-    travel = p.speeds.travel_mm_s
-    z_speed = p.speeds.z_mm_s
-    hop = _hop(result)
-    flow = m.flow_percent / 100.0
-    ops, pts, vols, spd, lays, kinds = [], [], [], [], [], []
-    pos = None
-    for layer in result.layers:
-        z = layer.z_mm
-        first_in_layer = True
-        for path in layer.paths:
-            q = path.points_mm
-            ki = KIND_NAMES.index(path.kind)
-            v = speeds[path.kind] if layer.index else min(speeds[path.kind], first_speed)
-            retract = pos is not None and (path.retract or first_in_layer)
-            seq_op, seq_pt, seq_sp = [], [], []
-            if retract:
-                seq_op.append(RETRACT); seq_pt.append(pos); seq_sp.append(p.retraction.speed_mm_s)
-            travel_z = (max(pos[2], z) + hop) if (retract and hop > 0) else z
-            if pos is None:
-                seq_op.append(ZMOVE); seq_pt.append((q[0, 0], q[0, 1], travel_z)); seq_sp.append(z_speed)
-            elif pos[2] != travel_z:
-                seq_op.append(ZMOVE); seq_pt.append((pos[0], pos[1], travel_z)); seq_sp.append(z_speed)
-            seq_op.append(TRAVEL); seq_pt.append((q[0, 0], q[0, 1], travel_z)); seq_sp.append(travel)
-            if travel_z != z:
-                seq_op.append(ZMOVE); seq_pt.append((q[0, 0], q[0, 1], z)); seq_sp.append(z_speed)
-            if retract:
-                seq_op.append(UNRETRACT); seq_pt.append((q[0, 0], q[0, 1], z)); seq_sp.append(p.retraction.speed_mm_s)
-            k = len(seq_op)
-            ops.append(np.array(seq_op, np.int8)); pts.append(np.array(seq_pt, np.float64))
-            vols.append(np.zeros(k)); spd.append(np.array(seq_sp, np.float64))
-            lays.append(np.full(k, layer.index, np.int32)); kinds.append(np.full(k, -1, np.int8))
-            n = len(q) - 1
-            seg = np.hypot(*np.diff(q, axis=0).T)
-            ops.append(np.full(n, EXTRUDE, np.int8))
-            pts.append(np.column_stack([q[1:], np.full(n, z)]))
-            vols.append(seg * path.width_mm * layer.height_mm * flow)
-            spd.append(np.full(n, v, np.float64))
-            lays.append(np.full(n, layer.index, np.int32)); kinds.append(np.full(n, ki, np.int8))
-            pos = (q[-1, 0], q[-1, 1], z)
-            first_in_layer = False
-    if not ops:
+    layers = [layer for layer in result.layers if len(layer.kind)]
+    if not layers:
         raise FabError("solid", "nothing to print: the sliced solid has no toolpaths")
-    return _Job(np.concatenate(ops), np.concatenate(pts), np.concatenate(vols), np.concatenate(spd),
-                np.concatenate(lays), np.concatenate(kinds))
+    hop = _hop(result)
+    flow = result.material.material.flow_percent / 100.0
+    pts = np.concatenate([layer.points_mm for layer in layers])
+    sizes = np.concatenate([np.diff(layer.starts) for layer in layers])
+    n_paths = len(sizes)
+    path_kind = np.concatenate([layer.kind for layer in layers]).astype(np.int8)
+    path_layer = np.concatenate([np.full(len(layer.kind), layer.index, np.int32) for layer in layers])
+    path_z = np.concatenate([np.full(len(layer.kind), layer.z_mm) for layer in layers])
+    path_h = np.concatenate([np.full(len(layer.kind), layer.height_mm) for layer in layers])
+    path_w = np.concatenate([np.full(len(layer.kind), layer.width_mm) for layer in layers])
+    retract = np.concatenate([layer.retract for layer in layers]).astype(bool)
+    first_in_layer = np.zeros(n_paths, bool)
+    first_in_layer[np.cumsum([0] + [len(layer.kind) for layer in layers[:-1]])] = True
+    retract |= first_in_layer
+    retract[0] = False
+
+    row_path = np.repeat(np.arange(n_paths), sizes)
+    path_first_row = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    n = len(pts)
+    op = np.full(n, EXTRUDE, np.int8)
+    op[path_first_row] = TRAVEL
+    z = path_z[row_path]
+    travel_z = np.where(retract & (hop > 0), path_z + hop, path_z)
+    z[path_first_row] = travel_z
+    xyz = np.column_stack([pts, z])
+    seg = np.zeros(n)
+    seg[1:] = np.hypot(*np.diff(pts, axis=0).T)
+    seg[path_first_row] = 0.0
+    vol = seg * (path_w * path_h)[row_path] * flow
+    speeds = _speeds(p)
+    kind_speed = np.array([speeds[k] for k in KIND_NAMES])
+    v_path = kind_speed[path_kind]
+    v_path = np.where(path_layer == 0, np.minimum(v_path, p.speeds.first_layer_mm_s), v_path)
+    speed = v_path[row_path]
+    speed[path_first_row] = p.speeds.travel_mm_s
+    kind = path_kind[row_path].copy()
+    kind[path_first_row] = -1
+    layer_of = path_layer[row_path]
+
+    # Moves inserted around travels: (insert-before row index, op, xyz, speed, layer).
+    ins_idx, ins_op, ins_xyz, ins_v, ins_layer = [], [], [], [], []
+
+    def add(idx, o, where, v, lay):
+        ins_idx.append(idx); ins_op.append(np.full(len(idx), o, np.int8)); ins_xyz.append(where)
+        ins_v.append(np.full(len(idx), v)); ins_layer.append(lay)
+
+    r_paths = np.flatnonzero(retract)
+    t_rows = path_first_row[r_paths]
+    prev_xyz = xyz[t_rows - 1]
+    rv = p.retraction.speed_mm_s
+    zv = p.speeds.z_mm_s
+    lay = path_layer[r_paths]
+    # Before each retracting travel: retract where the nozzle is, then lift (hop) or move to the new
+    # layer's height, then travel; after it: lower, unretract.
+    add(t_rows, RETRACT, prev_xyz, rv, lay)
+    up = np.column_stack([prev_xyz[:, :2], np.maximum(travel_z[r_paths], prev_xyz[:, 2] * (hop > 0))])
+    move_z = up[:, 2] != prev_xyz[:, 2]
+    add(t_rows[move_z], ZMOVE, up[move_z], zv, lay[move_z])
+    down = np.column_stack([pts[t_rows], path_z[r_paths]])
+    lowered = travel_z[r_paths] != path_z[r_paths]
+    add(t_rows[lowered] + 1, ZMOVE, down[lowered], zv, lay[lowered])
+    add(t_rows + 1, UNRETRACT, down, rv, lay)
+    # The very first move: to the start point at the first layer's height.
+    add(np.array([0]), ZMOVE, xyz[:1], zv, path_layer[:1])
+    idx = np.concatenate(ins_idx)
+    # Stable order: same index keeps the order added (retract, lift, first move; lower, unretract).
+    group = np.concatenate([np.full(len(a), g) for g, a in enumerate(ins_idx)])
+    order = np.lexsort((group, idx))
+    idx = idx[order]
+    op = np.insert(op, idx, np.concatenate(ins_op)[order])
+    xyz = np.insert(xyz, idx, np.concatenate(ins_xyz)[order], axis=0)
+    vol = np.insert(vol, idx, 0.0)
+    speed = np.insert(speed, idx, np.concatenate(ins_v)[order])
+    layer_of = np.insert(layer_of, idx, np.concatenate(ins_layer)[order])
+    kind = np.insert(kind, idx, -1)
+    return _Job(op, xyz, vol, speed, layer_of, kind)
 
 
 def _hop(result) -> float:
@@ -234,68 +269,7 @@ def render(result, flavor: str = "usb") -> tuple[str, GcodeStats]:
     else:
         w("M107")
     w(f";LAYER_COUNT:{n_layers}")
-    op, xyz, speed, lay, kind = job.op, job.xyz, job.speed, job.layer, job.kind
-    cur_layer = -1
-    cur_kind = -2
-    cur_f = None
-    elapsed = 0.0
-    e_now = 0.0
-    layer_end = np.searchsorted(lay, np.arange(n_layers), side="right")
-    z_of = {layer.index: layer for layer in result.layers}
-    for i in range(len(op)):
-        li = lay[i]
-        if li != cur_layer:
-            if cur_layer >= 0:
-                elapsed += float(layer_t[cur_layer])
-                w(f";TIME_ELAPSED:{elapsed:.3f}")
-            cur_layer = li
-            layer = z_of[int(li)]
-            w(f";LAYER:{li}")
-            w(";LAYER_CHANGE")
-            w(f";Z:{layer.z_mm:.3f}")
-            w(f";HEIGHT:{layer.height_mm:.3f}")
-            if li == fan_layer and fan > 0:
-                w(f"M106 S{fan}")
-            if li == 1 and not sd:
-                m = material.material
-                if m.hotend_c != m.first_layer_hotend_c:
-                    w(f"M104 S{m.hotend_c:g}")
-                if printer.machine.heated_bed and m.bed_c != m.first_layer_bed_c:
-                    w(f"M140 S{m.bed_c:g}")
-            cur_kind = -2
-        o = op[i]
-        f = speed[i] * 60.0
-        fs = ""
-        if f != cur_f and o != RETRACT and o != UNRETRACT:
-            fs = f" F{f:.0f}"
-            cur_f = f
-        x, y, z = xyz[i]
-        if o == EXTRUDE:
-            k = kind[i]
-            if k != cur_kind:
-                w(f";TYPE:{KIND_NAMES[k]}")
-                cur_kind = k
-            e_now = e_abs[i]
-            w(f"G1{fs} X{x:.3f} Y{y:.3f} E{e_now:.5f}")
-        elif o == TRAVEL:
-            w(f"G0{fs} X{x:.3f} Y{y:.3f}")
-        elif o == ZMOVE:
-            w(f"G0{fs} Z{z:.3f}" if i else f"G0{fs} X{x:.3f} Y{y:.3f} Z{z:.3f}")
-        elif o == RETRACT:
-            if firmware:
-                w("G10")
-            else:
-                w(f"G1 F{printer.retraction.speed_mm_s * 60:.0f} E{e_now - r_len:.5f}")
-                cur_f = None
-        else:
-            if firmware:
-                w("G11")
-            else:
-                w(f"G1 F{printer.retraction.speed_mm_s * 60:.0f} E{e_now:.5f}")
-                cur_f = None
-    elapsed += float(layer_t[cur_layer])
-    w(f";TIME_ELAPSED:{elapsed:.3f}")
-    del layer_end
+    out.extend(_body_lines(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_layer))
     tail = [";End of Gcode", "M107"]
     if not sd:
         tail.extend(printer.gcode.end_usb)
@@ -311,8 +285,76 @@ def render(result, flavor: str = "usb") -> tuple[str, GcodeStats]:
             tail.append(";" + " " * max(pad, 0))
     out.extend(tail)
     text = "\n".join(out) + "\n"
-    stats = GcodeStats(total_s, filament_mm, volume, mass_g, len(out), n_layers, tuple(float(v) for v in layer_t))
+    stats = GcodeStats(total_s, filament_mm, volume, mass_g, text.count("\n"), n_layers, tuple(float(v) for v in layer_t))
     return text, stats
+
+
+def _body_lines(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_layer) -> list[str]:
+    """The moves as text, formatted per kind of move in bulk, with layer and type comments."""
+    printer, m = result.printer, result.material.material
+    sd = flavor == "sd"
+    op, xyz, lay, kind = job.op, job.xyz, job.layer, job.kind
+    n = len(op)
+    lines = np.empty(n, object)
+    moving = (op == TRAVEL) | (op == EXTRUDE) | (op == ZMOVE)
+    # F only where the speed changes from the previous G0/G1 (a G1 E retraction resets it).
+    f = np.rint(job.speed * 60.0)
+    mv = np.flatnonzero(moving)
+    prev_f = np.concatenate([[-1.0], f[mv][:-1]])
+    show_f = np.zeros(n, bool)
+    show_f[mv] = f[mv] != prev_f
+    if not firmware:
+        after_e = np.flatnonzero((op[:-1] == RETRACT) | (op[:-1] == UNRETRACT)) + 1
+        show_f[after_e] = moving[after_e]
+    fs = np.where(show_f, np.char.add(" F", f.astype(np.int64).astype(str)), "")
+    x = xyz[:, 0].tolist()
+    y = xyz[:, 1].tolist()
+    z = xyz[:, 2].tolist()
+    e = e_abs.tolist()
+    fl = fs.tolist()
+    ix = np.flatnonzero(op == EXTRUDE)
+    lines[ix] = [f"G1{fl[i]} X{x[i]:.3f} Y{y[i]:.3f} E{e[i]:.5f}" for i in ix.tolist()]
+    ix = np.flatnonzero(op == TRAVEL)
+    lines[ix] = [f"G0{fl[i]} X{x[i]:.3f} Y{y[i]:.3f}" for i in ix.tolist()]
+    ix = np.flatnonzero(op == ZMOVE)
+    lines[ix] = [(f"G0{fl[i]} Z{z[i]:.3f}" if i else f"G0{fl[i]} X{x[i]:.3f} Y{y[i]:.3f} Z{z[i]:.3f}")
+                 for i in ix.tolist()]
+    rspeed = f"F{printer.retraction.speed_mm_s * 60:.0f}"
+    for o, g in ((RETRACT, "G10"), (UNRETRACT, "G11")):
+        ix = np.flatnonzero(op == o)
+        if firmware:
+            lines[ix] = g
+        else:
+            sign = -1.0 if o == RETRACT else 0.0
+            lines[ix] = [f"G1 {rspeed} E{e[i] + sign * r_len:.5f}" for i in ix.tolist()]
+    # Comments: ;TYPE: where the extrusion type changes within a layer; layer headers before a
+    # layer's first move; ;TIME_ELAPSED: after its last.
+    ext = op == EXTRUDE
+    ei = np.flatnonzero(ext)
+    prev_kind = np.concatenate([[-2], kind[ei][:-1]])
+    prev_layer = np.concatenate([[-2], lay[ei][:-1]])
+    tchange = ei[(kind[ei] != prev_kind) | (lay[ei] != prev_layer)]
+    for i in tchange.tolist():
+        lines[i] = f";TYPE:{KIND_NAMES[kind[i]]}\n" + lines[i]
+    starts = np.flatnonzero(np.diff(np.concatenate([[-1], lay])) != 0)
+    ends = np.concatenate([starts[1:] - 1, [n - 1]])
+    elapsed = np.cumsum(layer_t)
+    by_index = {layer.index: layer for layer in result.layers}
+    for s, e_ in zip(starts.tolist(), ends.tolist()):
+        li = int(lay[s])
+        layer = by_index[li]
+        head = [f";LAYER:{li}", ";LAYER_CHANGE", f";Z:{layer.z_mm:.3f}", f";HEIGHT:{layer.height_mm:.3f}",
+                f";WIDTH:{layer.width_mm:.3f}"]
+        if li == fan_layer and fan > 0:
+            head.append(f"M106 S{fan}")
+        if li == 1 and not sd:
+            if m.hotend_c != m.first_layer_hotend_c:
+                head.append(f"M104 S{m.hotend_c:g}")
+            if printer.machine.heated_bed and m.bed_c != m.first_layer_bed_c:
+                head.append(f"M140 S{m.bed_c:g}")
+        lines[s] = "\n".join(head) + "\n" + lines[s]
+        lines[e_] = lines[e_] + f"\n;TIME_ELAPSED:{elapsed[li]:.3f}"
+    return lines.tolist()
 
 
 def _bounds(job, ext):

@@ -181,14 +181,57 @@ def iso_contours_px(field: np.ndarray, level: float, *, max_dev_px: float, min_s
     lengths = np.fromiter((len(c) for c in keep), np.intp, len(keep))
     pts = np.concatenate(keep).reshape(-1, 2)
     refined = _newton_onto_level(field, pts, level)
-    out = []
-    start = 0
-    for n in lengths:
-        poly = simplify_closed(refined[start:start + n], max_dev_px, min_seg_px)
-        start += n
-        if poly is not None:
-            out.append(poly)
-    return out
+    return simplify_loops(np.split(refined, np.cumsum(lengths)[:-1]), max_dev_px, min_seg_px)
+
+
+def simplify_loops(loops: list[np.ndarray], max_dev_px: float, min_seg_px: float) -> list[np.ndarray]:
+    """Douglas-Peucker within ``max_dev_px``, then drop vertices that leave a segment shorter than
+    ``min_seg_px`` where dropping them moves the path by at most twice the deviation (short segments
+    make a USB print stutter; a sharp corner is kept). Loops that vanish are left out."""
+    approx = [cv2.approxPolyDP(lp.reshape(-1, 1, 2), max_dev_px, True).reshape(-1, 2) for lp in loops]
+    approx = [a for a in approx if len(a) >= 3]
+    if not approx:
+        return []
+    sizes = np.fromiter((len(a) for a in approx), np.intp, len(approx))
+    p = np.concatenate(approx).astype(np.float64)
+    if min_seg_px > 0:
+        p, sizes = _merge_short(p, sizes, min_seg_px, 2.0 * max_dev_px)
+    keep = sizes >= 3
+    parts = np.split(p.astype(np.float32), np.cumsum(sizes)[:-1])
+    return [part for part, k in zip(parts, keep) if k]
+
+
+def _merge_short(p: np.ndarray, sizes: np.ndarray, min_seg: float, max_dev: float):
+    """All loops at once (concatenated, ``sizes`` points each). Each pass may remove vertices of one
+    parity only, so two neighbours never go together and every removal's deviation is measured
+    against neighbours that survive the pass."""
+    for k in range(6):
+        n = len(p)
+        loop = np.repeat(np.arange(len(sizes)), sizes)
+        first = np.cumsum(sizes) - sizes
+        idx = np.arange(n)
+        pos = idx - first[loop]
+        size = sizes[loop]
+        prev_i = np.where(pos == 0, idx + size - 1, idx - 1)
+        next_i = np.where(pos == size - 1, idx - size + 1, idx + 1)
+        prev, nxt = p[prev_i], p[next_i]
+        seg_in = np.hypot(*(p - prev).T)
+        seg_out = np.hypot(*(nxt - p).T)
+        chord = nxt - prev
+        clen = np.hypot(*chord.T)
+        cross = np.abs(chord[:, 0] * (p[:, 1] - prev[:, 1]) - chord[:, 1] * (p[:, 0] - prev[:, 0]))
+        dev = np.where(clen > 1e-9, cross / np.maximum(clen, 1e-9), seg_in)
+        removable = (np.minimum(seg_in, seg_out) < min_seg) & (dev <= max_dev) & (pos % 2 == k % 2)
+        removable &= ~((size % 2 == 1) & (pos == size - 1))  # last and first share a parity
+        count = np.bincount(loop[removable], minlength=len(sizes))
+        removable &= (sizes - count >= 3)[loop]  # a loop keeps at least a triangle
+        if not removable.any():
+            if k % 2:
+                break
+            continue
+        p = p[~removable]
+        sizes = sizes - np.bincount(loop[removable], minlength=len(sizes))
+    return p, sizes
 
 
 def _newton_onto_level(field: np.ndarray, pts: np.ndarray, level: float) -> np.ndarray:
@@ -206,47 +249,3 @@ def _newton_onto_level(field: np.ndarray, pts: np.ndarray, level: float) -> np.n
     dx = np.clip(step * gx, -1.0, 1.0)
     dy = np.clip(step * gy, -1.0, 1.0)
     return np.stack([x + dx, y + dy], axis=1).astype(np.float32)
-
-
-def simplify_closed(poly: np.ndarray, max_dev_px: float, min_seg_px: float) -> np.ndarray | None:
-    """Douglas-Peucker within ``max_dev_px``, then drop vertices that would leave a segment shorter
-    than ``min_seg_px`` where dropping them moves the path by at most twice the deviation (a short
-    segment is what makes a USB print stutter; a sharp corner is kept). None if the loop vanishes."""
-    approx = cv2.approxPolyDP(poly.reshape(-1, 1, 2), max_dev_px, True).reshape(-1, 2)
-    if len(approx) < 3:
-        return None
-    if min_seg_px > 0 and len(approx) > 3:
-        approx = _merge_short(approx.astype(np.float64), min_seg_px, 2.0 * max_dev_px)
-        if approx is None:
-            return None
-    return approx.astype(np.float32)
-
-
-def _merge_short(p: np.ndarray, min_seg: float, max_dev: float) -> np.ndarray | None:
-    # Vectorised passes over alternating vertices, so two neighbours are never removed at once (each
-    # removal's deviation is measured against neighbours that survive the pass).
-    for k in range(6):
-        n = len(p)
-        if n <= 3:
-            break
-        prev = np.roll(p, 1, axis=0)
-        nxt = np.roll(p, -1, axis=0)
-        seg_in = np.hypot(*(p - prev).T)
-        seg_out = np.hypot(*(nxt - p).T)
-        chord = nxt - prev
-        clen = np.hypot(*chord.T)
-        cross = np.abs(chord[:, 0] * (p[:, 1] - prev[:, 1]) - chord[:, 1] * (p[:, 0] - prev[:, 0]))
-        dev = np.where(clen > 1e-9, cross / np.maximum(clen, 1e-9), seg_in)
-        removable = (np.minimum(seg_in, seg_out) < min_seg) & (dev <= max_dev)
-        idx = np.arange(n)
-        removable &= idx % 2 == k % 2
-        if n % 2:
-            removable[n - 1] = False  # n-1 and 0 are neighbours of the same parity
-        if not removable.any():
-            if k % 2:
-                break
-            continue
-        p = p[~removable]
-    if len(p) < 3:
-        return None
-    return p

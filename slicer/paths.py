@@ -76,11 +76,35 @@ class Path:
 
 @dataclass
 class Layer:
+    """One layer's toolpaths in print order, stored flat: path j is ``points_mm[starts[j]:starts[j+1]]``
+    (a closed loop repeats its first point), of kind ``KINDS[kind[j]]``; ``retract[j]``: retract
+    before travelling to it."""
+
     index: int
     z_mm: float  # top of the layer: nozzle height
     height_mm: float
-    paths: list = field(default_factory=list)
+    width_mm: float
+    points_mm: np.ndarray
+    starts: np.ndarray
+    kind: np.ndarray
+    retract: np.ndarray
     area_mm2: float = 0.0  # cross-section area
+
+    @property
+    def paths(self) -> list[Path]:
+        s = self.starts
+        return [Path(KINDS[self.kind[j]], self.points_mm[s[j]:s[j + 1]], self.width_mm, bool(self.retract[j]))
+                for j in range(len(self.kind))]
+
+    def prepend(self, paths: list[Path]) -> None:
+        if not paths:
+            return
+        pts = [p.points_mm for p in paths]
+        sizes = np.array([len(p) for p in pts])
+        self.points_mm = np.concatenate(pts + [self.points_mm])
+        self.starts = np.concatenate([[0], np.cumsum(sizes), self.starts[1:] + sizes.sum()])
+        self.kind = np.concatenate([[KINDS.index(p.kind) for p in paths], self.kind]).astype(np.int8)
+        self.retract = np.concatenate([[p.retract for p in paths], self.retract]).astype(bool)
 
 
 def _scan_runs(fields, levels_ok, d, n, spacing_px, step_px, bbox, phase_px=0.0):
@@ -219,83 +243,84 @@ def fill_runs(geom: _Geometry, skin_field: np.ndarray | None, *, all_skin: bool,
 
 def order_layer(geom: _Geometry, skin, fill, start_px: np.ndarray):
     """Order one layer's work island by island (nearest island next): inner walls, outer wall, skin,
-    infill; loops start at the vertex nearest the nozzle. Returns [(kind, points px, closed)]."""
+    infill; loops start at the vertex nearest the nozzle, line groups are run from their nearer end.
+
+    Returns (points px (M, 2), starts (P+1,), kind (P,)) and the final nozzle position."""
     by_island: dict[int, list] = {}
-    n_walls = len(geom.walls)
-    for k in range(n_walls - 1, -1, -1):
+    for k in range(len(geom.walls) - 1, -1, -1):
         kind = WALL_OUTER if k == 0 else WALL_INNER
         for loop, lab in geom.walls[k]:
             by_island.setdefault(lab, [[], [], []])[0].append((kind, loop))
     for slot, (kind, (a, b, lab)) in ((1, (SKIN, skin)), (2, (FILL, fill))):
-        for i in np.unique(lab):
-            sel = lab == i
-            by_island.setdefault(int(i), [[], [], []])[slot].append((kind, a[sel], b[sel]))
-    islands = list(by_island.items())
-    # Where each island can be entered: its first wall loop's centroid or its first run.
-    anchors = []
-    for _, (loops, sk, fi) in islands:
-        if loops:
-            anchors.append(loops[0][1].mean(axis=0))
-        elif sk:
-            anchors.append(sk[0][1][0])
-        else:
-            anchors.append(fi[0][1][0])
-    anchors = np.array(anchors, np.float64).reshape(-1, 2)
+        if len(lab) == 0:
+            continue
+        order = np.argsort(lab, kind="stable")
+        ls = lab[order]
+        cuts = np.flatnonzero(np.diff(ls)) + 1
+        for sel in np.split(order, cuts):
+            by_island.setdefault(int(lab[sel[0]]), [[], [], []])[slot].append((kind, a[sel], b[sel]))
+    islands = list(by_island.values())
+    anchors = np.array([(loops[0][1].mean(axis=0) if loops else (sk[0][1][0] if sk else fi[0][1][0]))
+                        for loops, sk, fi in islands], np.float64).reshape(-1, 2)
     pos = np.asarray(start_px, np.float64)
     done = np.zeros(len(islands), bool)
-    out = []
+    chunks, sizes, kinds = [], [], []
     for _ in range(len(islands)):
         dd = np.hypot(*(anchors - pos).T)
         dd[done] = np.inf
         i = int(np.argmin(dd))
         done[i] = True
-        loops, sk, fi = islands[i][1]
-        pos = _emit_loops(loops, pos, out)
+        loops, sk, fi = islands[i]
+        pos = _emit_loops(loops, pos, chunks, sizes, kinds)
         for group in (sk, fi):
             for kind, a, b in group:
-                if len(a) == 0:
-                    continue
-                # Run the island's lines from whichever end is nearer.
                 if np.hypot(*(b[-1] - pos)) < np.hypot(*(a[0] - pos)):
                     a, b = b[::-1], a[::-1]
-                for j in range(len(a)):
-                    out.append((kind, np.stack([a[j], b[j]]), False))
+                chunks.append(np.stack([a, b], axis=1).reshape(-1, 2))
+                sizes.append(np.full(len(a), 2))
+                kinds.append(np.full(len(a), KINDS.index(kind)))
                 pos = b[-1]
-    return out, pos
+    if not chunks:
+        return (np.zeros((0, 2)), np.zeros(1, np.intp), np.zeros(0, np.int8)), pos
+    sizes = np.concatenate(sizes)
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    return (np.concatenate(chunks), starts, np.concatenate(kinds).astype(np.int8)), pos
 
 
-def _emit_loops(loops, pos, out):
-    """Loops in nearest-next order (inner walls before outer, as given by kind order)."""
+def _emit_loops(loops, pos, chunks, sizes, kinds):
+    """Loops in nearest-next order, inner walls before the outer wall."""
     for kind in (WALL_INNER, WALL_OUTER):
         group = [lp for k, lp in loops if k == kind]
         if not group:
             continue
-        firsts = np.array([lp.mean(axis=0) for lp in group])
+        centres = np.array([lp.mean(axis=0) for lp in group])
         done = np.zeros(len(group), bool)
         for _ in range(len(group)):
-            dd = np.hypot(*(firsts - pos).T)
+            dd = np.hypot(*(centres - pos).T)
             dd[done] = np.inf
             i = int(np.argmin(dd))
             done[i] = True
             lp = group[i].astype(np.float64)
             j = int(np.argmin(np.hypot(*(lp - pos).T)))
-            lp = np.roll(lp, -j, axis=0)
-            lp = np.vstack([lp, lp[:1]])
-            out.append((kind, lp, True))
+            lp = np.concatenate([lp[j:], lp[:j + 1]])
+            chunks.append(lp)
+            sizes.append([len(lp)])
+            kinds.append([KINDS.index(kind)])
             pos = lp[-1]
     return pos
 
 
-def mark_retractions(items, mask: np.ndarray, start_px, res_mm: float, min_travel_mm: float,
-                     comb_max_mm: float) -> np.ndarray:
+def mark_retractions(points: np.ndarray, starts: np.ndarray, mask: np.ndarray, start_px, res_mm: float,
+                     min_travel_mm: float, comb_max_mm: float) -> np.ndarray:
     """Which travels retract: those at least ``min_travel_mm`` long that cross open space (leave the
-    layer's region) or are longer than ``comb_max_mm``."""
-    if not items:
+    layer's region) or are longer than ``comb_max_mm`` (a travel within the part is left unretracted
+    up to that length, as Cura's combing does)."""
+    if len(starts) < 2:
         return np.zeros(0, bool)
-    starts = np.array([p[1][0] for p in items])
-    ends = np.array([p[1][-1] for p in items])
-    prev = np.vstack([np.asarray(start_px, np.float64)[None, :], ends[:-1]])
-    vec = starts - prev
+    first = points[starts[:-1]]
+    last = points[starts[1:] - 1]
+    prev = np.vstack([np.asarray(start_px, np.float64)[None, :], last[:-1]])
+    vec = first - prev
     length_px = np.hypot(*vec.T)
     length_mm = length_px * res_mm
     candidates = np.nonzero(length_mm >= min_travel_mm)[0]

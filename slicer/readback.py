@@ -1,0 +1,125 @@
+"""Read G-code back into extruding segments (any slicer's Marlin or UltiGCode file).
+
+Used to check a file against the solid (tests), to compare fab with other slicers on equal terms
+(benchmarks) and to draw previews of a file. Understands G0/G1 (X Y Z E F), G90/G91, M82/M83,
+G92, G10/G11 (firmware retraction: no net material).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+_WORD = re.compile(r"([XYZEF])(-?\d*\.?\d+(?:[eE][-+]?\d+)?)")
+
+
+@dataclass(frozen=True)
+class Moves:
+    """Extruding segments: start (x0, y0), end (x1, y1), nozzle height z, material e (E units) and the
+    ``;TYPE:`` in force (or ""). ``travel_mm`` sums non-extruding XY motion; ``max_xyz`` and
+    ``min_xyz`` bound every commanded position, extruding or not."""
+
+    x0: np.ndarray
+    y0: np.ndarray
+    x1: np.ndarray
+    y1: np.ndarray
+    z: np.ndarray
+    e: np.ndarray
+    kind: np.ndarray
+    travel_mm: float
+    min_xyz: tuple
+    max_xyz: tuple
+    retractions: int
+
+    @property
+    def length(self) -> np.ndarray:
+        return np.hypot(self.x1 - self.x0, self.y1 - self.y0)
+
+
+def read_moves(text: str) -> Moves:
+    x = y = z = e = 0.0
+    absolute = True
+    e_absolute = True
+    kind = ""
+    rows = []
+    kinds = []
+    travel = 0.0
+    lo = [np.inf] * 3
+    hi = [-np.inf] * 3
+    retractions = 0
+    started = False
+    for raw in text.splitlines():
+        if raw.startswith(";"):
+            if raw.startswith(";TYPE:"):
+                kind = raw[6:].strip()
+            continue
+        line = raw.split(";", 1)[0].strip()
+        if not line:
+            continue
+        head = line.split(None, 1)[0].upper()
+        if head in ("G0", "G1"):
+            words = dict((k, float(v)) for k, v in _WORD.findall(line[len(head):].upper()))
+            nx, ny, nz = x, y, z
+            if absolute:
+                nx, ny, nz = words.get("X", x), words.get("Y", y), words.get("Z", z)
+            else:
+                nx, ny, nz = x + words.get("X", 0.0), y + words.get("Y", 0.0), z + words.get("Z", 0.0)
+            de = 0.0
+            if "E" in words:
+                de = words["E"] - e if (e_absolute and absolute) else words["E"]
+                e = words["E"] if (e_absolute and absolute) else e + words["E"]
+            moved = (nx, ny) != (x, y)
+            if moved or nz != z:
+                started = True
+            if started and absolute:
+                for i, v in enumerate((nx, ny, nz)):
+                    lo[i] = min(lo[i], v)
+                    hi[i] = max(hi[i], v)
+            if de > 0 and moved:
+                rows.append((x, y, nx, ny, nz, de))
+                kinds.append(kind)
+            elif moved:
+                travel += float(np.hypot(nx - x, ny - y))
+            if de < 0:
+                retractions += 1
+            x, y, z = nx, ny, nz
+        elif head == "G90":
+            absolute = True
+        elif head == "G91":
+            absolute = False
+        elif head == "M82":
+            e_absolute = True
+        elif head == "M83":
+            e_absolute = False
+        elif head == "G92":
+            words = dict((k, float(v)) for k, v in _WORD.findall(line[3:].upper()))
+            e = words.get("E", e)
+            x, y, z = words.get("X", x), words.get("Y", y), words.get("Z", z)
+        elif head == "G10":
+            retractions += 1
+    a = np.array(rows, np.float64).reshape(-1, 6)
+    return Moves(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], np.array(kinds, object),
+                 travel, tuple(lo), tuple(hi), retractions)
+
+
+def rasterize_roads(moves: Moves, select: np.ndarray, width_mm: float, res_mm: float, shape: tuple,
+                    origin_mm: tuple) -> np.ndarray:
+    """The area covered by the selected extruding segments, each drawn as a road of ``width_mm`` with
+    round ends, on a (rows, cols) grid of ``res_mm`` pixels whose pixel (0, 0) centre is at
+    ``origin_mm`` (x grows with columns, y with rows)."""
+    import cv2
+
+    img = np.zeros(shape, np.uint8)
+    if not np.any(select):
+        return img.astype(bool)
+    shift = 4
+    scale = (1 << shift) / res_mm
+    ox, oy = origin_mm
+    p0 = np.stack([(moves.x0[select] - ox) * scale, (moves.y0[select] - oy) * scale], axis=1)
+    p1 = np.stack([(moves.x1[select] - ox) * scale, (moves.y1[select] - oy) * scale], axis=1)
+    segs = np.rint(np.stack([p0, p1], axis=1)).astype(np.int32)
+    thickness = max(1, int(round(width_mm / res_mm)))
+    cv2.polylines(img, list(segs), False, 1, thickness=thickness, lineType=cv2.LINE_8, shift=shift)
+    return img.astype(bool)
