@@ -1,12 +1,125 @@
-"""`fab slice` (not built yet)."""
+"""`fab slice RELIEF -o relief.gcode --flavor usb|sd`: fab's own heightfield slicer.
+
+RELIEF is a relief map image (grey, 8 or 16 bit: black = base level, white = ``--relief-mm`` above
+it), sized into a solid for the printer exactly as `fab mesh` does, so the STL and the G-code
+describe the same object.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
 
 from fab.errors import FabError
 
 
 def register(sub) -> None:
-    p = sub.add_parser("slice", help="(not built yet)")
+    from fab.commands import profiles as profile_opts
+
+    p = sub.add_parser("slice", help="slice a relief into G-code for the SD card (sd) or USB (usb)",
+                       description="Slice a relief map straight from its heightfield into G-code.")
+    p.add_argument("relief", help="relief map image (PNG/TIFF, grey; 16-bit keeps the detail)")
+    p.add_argument("-o", "--out", required=True, help="G-code file to write")
+    p.add_argument("--flavor", choices=["usb", "sd"], default="usb",
+                   help="usb: Marlin, for streaming (temperatures, start/end code, E in mm); "
+                        "sd: UltiGCode for the UM2's SD card (E in mm³, the printer heats itself) (default: %(default)s)")
+    profile_opts.add_arguments(p)
+    g = p.add_argument_group("size (as fab mesh)")
+    g.add_argument("--width-mm", type=float, help="width of the solid (default 100 mm)")
+    g.add_argument("--fit", action="store_true", help="as large as the bed allows")
+    g.add_argument("--relief-mm", type=float, default=3.0, help="height of white above the base (default: %(default)s)")
+    g.add_argument("--base-mm", type=float, default=2.0, help="base thickness (default: %(default)s)")
+    g.add_argument("--frame-mm", metavar="W,H", help="a raised frame W mm wide, its top H mm above the base")
+    g.add_argument("--hole-mm", type=float, default=0.0, help="diameter of a hanging hole (default: none)")
+    s = p.add_argument_group("slicing")
+    s.add_argument("--layer-mm", type=float, help="layer height (default: the profile's)")
+    s.add_argument("--first-layer-mm", type=float, help="first layer height (default: the profile's)")
+    s.add_argument("--variable-layers", action="store_true", help="thick layers in the flat base, thin ones in the relief")
+    s.add_argument("--walls", type=int, default=2, help="walls per layer (default: %(default)s)")
+    s.add_argument("--infill", type=float, default=20.0, metavar="PERCENT", help="infill density (default: %(default)s)")
+    s.add_argument("--top-mm", type=float, default=0.8, help="solid skin under every exposed top (default: %(default)s)")
+    s.add_argument("--bottom-mm", type=float, default=0.8, help="solid bottom (default: %(default)s)")
+    s.add_argument("--adhesion", choices=["skirt", "brim", "none"], default="skirt", help="(default: %(default)s)")
+    s.add_argument("--z-hop-mm", type=float, help="lift on retracted travels (default: the profile's)")
+    s.add_argument("--max-deviation-mm", type=float, help="contour simplification tolerance (default: nozzle/10)")
+    s.add_argument("--min-segment-mm", type=float, default=0.5, help="shortest contour segment worth a move (default: %(default)s)")
+    s.add_argument("--preview", metavar="DIR", help="also write toolpath and as-printed PNG previews into DIR")
     p.set_defaults(func=run)
 
 
+def read_relief(path) -> "np.ndarray":
+    """A relief map image as floats in [0, 1] (grey; colour is converted; 8/16-bit or float)."""
+    import cv2
+    import numpy as np
+
+    path = Path(path)
+    if not path.exists():
+        raise FabError(path, "no such file")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
+    if img is None:
+        raise FabError(path, "not an image OpenCV can read (use PNG or TIFF)")
+    if img.ndim == 3:
+        img = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2GRAY)
+    if img.dtype == np.uint8:
+        return img.astype(np.float32) / 255.0
+    if img.dtype == np.uint16:
+        return img.astype(np.float32) / 65535.0
+    img = img.astype(np.float32)
+    finite = np.isfinite(img)
+    if finite.any() and (img[finite].min() < 0 or img[finite].max() > 1):
+        raise FabError(path, "a floating-point relief map must hold values in [0, 1]")
+    return img
+
+
+def _frame(text):
+    if not text:
+        return 0.0, 0.0
+    try:
+        w, h = (float(v) for v in text.split(","))
+    except ValueError:
+        raise FabError("--frame-mm", f"'{text}': give width and height as W,H, e.g. 4,3.5") from None
+    return w, h
+
+
 def run(args) -> int:
-    raise FabError("fab slice", "not built yet")
+    import slicer
+    from fab.commands import profiles as profile_opts
+    from fab.outputs import OutputSet
+    from fab.progress import TextProgress
+    from fab.solid import make_solid
+    from slicer import gcode, preview
+
+    out = Path(args.out)
+    if out.suffix.lower() not in (".gcode", ".g", ".gco"):
+        raise FabError(out, "the output must end in .gcode")
+    printer, material = profile_opts.from_args(args)
+    relief = read_relief(args.relief)
+    fw, fh = _frame(args.frame_mm)
+    try:
+        settings = slicer.SliceSettings(
+            layer_mm=args.layer_mm, first_layer_mm=args.first_layer_mm, variable_layers=args.variable_layers,
+            walls=args.walls, infill_percent=args.infill, top_mm=args.top_mm, bottom_mm=args.bottom_mm,
+            adhesion=args.adhesion, z_hop_mm=args.z_hop_mm, max_deviation_mm=args.max_deviation_mm,
+            min_segment_mm=args.min_segment_mm)
+    except ValueError as err:
+        raise FabError("fab slice", str(err)) from None
+    progress = TextProgress()
+    try:
+        solid = make_solid(relief, printer, width_mm=args.width_mm, fit=args.fit, relief_mm=args.relief_mm,
+                           base_mm=args.base_mm, frame_width_mm=fw, frame_height_mm=fh,
+                           hole_diameter_mm=args.hole_mm, layer_mm=args.layer_mm, progress=progress)
+        result = slicer.slice_solid(solid, printer, material, settings, progress=progress)
+        progress("writing G-code", None)
+        text, stats = gcode.render(result, flavor=args.flavor)
+        images = preview.previews(result) if args.preview else {}
+        with OutputSet(out.parent) as outputs:
+            outputs.path(out.name).write_text(text)
+            if images:
+                with OutputSet(Path(args.preview)) as pics:
+                    for name, image in images.items():
+                        preview.write_png(pics.path(name), image)
+    finally:
+        progress.close()
+    print(f"{out}: {args.flavor} G-code, {stats.layer_count} layers, {stats.lines} lines, "
+          f"about {gcode.estimate.format_duration(stats.time_s)}, "
+          f"{stats.filament_mm / 1000:.2f} m of {printer.machine.filament_mm:g} mm filament ({stats.mass_g:.1f} g)")
+    return 0
