@@ -163,12 +163,17 @@ def inside_distance_px(mask: np.ndarray) -> np.ndarray:
 
 
 def iso_contours_px(field: np.ndarray, level: float, *, max_dev_px: float, min_seg_px: float,
-                    min_perimeter_px: float = 0.0) -> list[np.ndarray]:
+                    min_perimeter_px: float = 0.0, surface: tuple | None = None) -> list[np.ndarray]:
     """Closed iso-lines ``field == level`` (field > level inside) as (N, 2) float32 pixel points.
 
     Traced on the thresholded field, each traced pixel centre is then moved onto the level set of
     the continuous (bilinear) field by one Newton step along the field's gradient, so contours are
-    sub-pixel rather than pixel staircases; then simplified (see ``simplify_closed``).
+    sub-pixel rather than pixel staircases; then simplified (see ``simplify_loops``).
+
+    ``surface`` = (height image, z): ``field`` is a distance from that surface's z-level edge, and each
+    point is moved so that it lies exactly ``level`` from where the (linearly interpolated) surface
+    crosses z along the field's gradient: the pixel-centre distance transform knows the edge only to
+    half a pixel, the height field knows it to a fraction of one.
     """
     binary = (field >= level).view(np.uint8)
     contours, _ = cv2.findContours(binary, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
@@ -180,7 +185,9 @@ def iso_contours_px(field: np.ndarray, level: float, *, max_dev_px: float, min_s
         return []
     lengths = np.fromiter((len(c) for c in keep), np.intp, len(keep))
     pts = np.concatenate(keep).reshape(-1, 2)
-    refined = _newton_onto_level(field, pts, level)
+    refined, normal = _newton_onto_level(field, pts, level)
+    if surface is not None:
+        refined = _onto_surface_edge(refined, normal, level, *surface)
     return simplify_loops(np.split(refined, np.cumsum(lengths)[:-1]), max_dev_px, min_seg_px)
 
 
@@ -248,4 +255,28 @@ def _newton_onto_level(field: np.ndarray, pts: np.ndarray, level: float) -> np.n
     step = np.where(g2 > 1e-6, (level - f) / np.maximum(g2, 1e-6), 0.0)
     dx = np.clip(step * gx, -1.0, 1.0)
     dy = np.clip(step * gy, -1.0, 1.0)
-    return np.stack([x + dx, y + dy], axis=1).astype(np.float32)
+    g = np.sqrt(np.maximum(g2, 1e-12))
+    normal = np.stack([gx / g, gy / g], axis=1)  # towards the inside
+    return np.stack([x + dx, y + dy], axis=1).astype(np.float32), normal
+
+
+def _onto_surface_edge(pts: np.ndarray, normal: np.ndarray, level: float, height: np.ndarray, z: float,
+                       reach_px: float = 1.5, steps: int = 7) -> np.ndarray:
+    """Move each point along its normal so it is ``level`` px from the surface's z crossing."""
+    t = level + np.linspace(-reach_px, reach_px, steps)  # distances outward from the point
+    px = (pts[:, 0:1] - normal[:, 0:1] * t[None, :]).astype(np.float32)
+    py = (pts[:, 1:2] - normal[:, 1:2] * t[None, :]).astype(np.float32)
+    f = cv2.remap(height, px, py, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) - np.float32(z)
+    f = np.maximum(f, np.float32(-10.0))  # OUTSIDE pixels: a steep but finite drop
+    inside = f >= 0
+    # The first inside→outside change going outward.
+    change = inside[:, :-1] & ~inside[:, 1:]
+    has = change.any(axis=1)
+    j = np.argmax(change, axis=1)
+    rows = np.arange(len(pts))
+    fa = f[rows, j].astype(np.float64)
+    fb = f[rows, j + 1].astype(np.float64)
+    frac = np.where(fa - fb > 1e-12, fa / np.maximum(fa - fb, 1e-12), 0.5)
+    t_edge = t[j] + frac * (t[1] - t[0])
+    shift = np.where(has, t_edge - level, 0.0)
+    return (pts - normal * shift[:, None]).astype(np.float32)

@@ -175,6 +175,7 @@ class _Geometry:
     walls: list  # per wall index: list of (loop px (N,2), label)
     bbox: tuple
     area_mm2: float
+    gaps: np.ndarray | None = None  # +1 where no wall or fill road reaches (thinner than a road), else -1
 
 
 def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float, max_dev_px: float,
@@ -185,12 +186,32 @@ def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float
     walls = []
     for k in range(n_walls):
         level = (k + 0.5) * w_px
-        loops = L.iso_contours_px(dist, level, max_dev_px=max_dev_px, min_seg_px=min_seg_px)
+        loops = L.iso_contours_px(dist, level, max_dev_px=max_dev_px, min_seg_px=min_seg_px,
+                                  surface=(raster.height_mm, z_mid_mm))
         walls.append([(lp, _label_of_loop(labels, dist, lp, level)) for lp in loops])
     ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
     bbox = (float(xs[0]) - 1, float(ys[0]) - 1, float(xs[-1]) + 1, float(ys[-1]) + 1) if len(xs) else None
     area = float(np.count_nonzero(mask)) * raster.res_mm ** 2
-    return _Geometry(mask, dist, labels, walls, bbox, area)
+    return _Geometry(mask, dist, labels, walls, bbox, area, _gaps(mask, dist, n_walls, w_px))
+
+
+def _gaps(mask, dist, n_walls, w_px):
+    """Parts of the region that no wall road reaches and that lie outside the fill area: features
+    thinner than a road, and strips between walls where the region is too thin for the next wall.
+    Wall k covers the pixels within half a road of its level set (k + ½)·w, which are those within
+    half a road of {dist >= (k + ½)·w} and less than (k + 1)·w deep."""
+    if n_walls == 0:
+        return None
+    r = max(1, int(round(w_px / 2)))
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    gap = mask & (dist < n_walls * w_px)
+    for k in range(n_walls):
+        core = (dist >= (k + 0.5) * w_px).view(np.uint8)
+        covered = cv2.dilate(core, kernel).view(bool)
+        gap &= ~(covered & (dist < (k + 1) * w_px + 0.5))
+    if not gap.any():
+        return None
+    return np.where(gap, np.float32(1), np.float32(-1))
 
 
 def _label_of_loop(labels, dist, loop, level):
@@ -233,11 +254,16 @@ def fill_runs(geom: _Geometry, skin_field: np.ndarray | None, *, all_skin: bool,
 
     skin_min, fill_min = 0.25 * w_px, w_px
     if all_skin:
-        return runs([inner], lambda s: s[0] > 0, w_px, skin_min), empty
-    if skin_field is None:
-        return empty, runs([inner], lambda s: s[0] > 0, infill_spacing_px, fill_min)
-    skin = runs([inner, -skin_field], lambda s: (s[0] > 0) & (s[1] > 0), w_px, skin_min)
-    fill = runs([inner, skin_field], lambda s: (s[0] > 0) & (s[1] >= 0), infill_spacing_px, fill_min)
+        skin, fill = runs([inner], lambda s: s[0] > 0, w_px, skin_min), empty
+    elif skin_field is None:
+        skin, fill = empty, runs([inner], lambda s: s[0] > 0, infill_spacing_px, fill_min)
+    else:
+        skin = runs([inner, -skin_field], lambda s: (s[0] > 0) & (s[1] > 0), w_px, skin_min)
+        fill = runs([inner, skin_field], lambda s: (s[0] > 0) & (s[1] >= 0), infill_spacing_px, fill_min)
+    if geom.gaps is not None:
+        # Gaps are filled solid in every layer: they are too thin for anything else.
+        gap = runs([geom.gaps], lambda s: s[0] > 0, w_px, 0.2 * w_px)
+        skin = tuple(np.concatenate([x, y]) for x, y in zip(skin, gap))
     return skin, fill
 
 
