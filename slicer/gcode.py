@@ -180,19 +180,22 @@ def apply_min_layer_time(job: _Job, printer, material, min_speed_mm_s: float) ->
     if t_min <= 0:
         return t
     n_layers = int(job.layer.max()) + 1
-    per_layer = np.bincount(job.layer, weights=t, minlength=n_layers)
     printing = job.op == EXTRUDE
-    print_time = np.bincount(job.layer[printing], weights=t[printing], minlength=n_layers)
-    slow = (per_layer < t_min) & (print_time > 0)
-    if not slow.any():
-        return t
-    # Stretch the printing time by the missing seconds.
-    factor = np.ones(n_layers)
-    factor[slow] = print_time[slow] / (print_time[slow] + (t_min - per_layer[slow]))
-    sel = printing & slow[job.layer]
-    job.speed[sel] = np.maximum(np.minimum(job.speed[sel] * factor[job.layer[sel]], job.speed[sel]),
-                                np.minimum(min_speed_mm_s, job.speed[sel]))
-    return job_times(job, printer)
+    floor = np.minimum(min_speed_mm_s, job.speed)
+    for _ in range(6):  # acceleration makes time not quite inverse to speed: a few rounds converge
+        per_layer = np.bincount(job.layer, weights=t, minlength=n_layers)
+        slowable = printing & (job.speed > floor + 1e-9)
+        slow_time = np.bincount(job.layer[slowable], weights=t[slowable], minlength=n_layers)
+        slow = (per_layer < t_min * 0.999) & (slow_time > 0)
+        if not slow.any():
+            break
+        # Stretch the moves that can still go slower by the missing seconds.
+        factor = np.ones(n_layers)
+        factor[slow] = slow_time[slow] / (slow_time[slow] + (t_min - per_layer[slow]))
+        sel = printing & slow[job.layer]
+        job.speed[sel] = np.maximum(job.speed[sel] * factor[job.layer[sel]], floor[sel])
+        t = job_times(job, printer)
+    return t
 
 
 def _check_temperatures(printer, material) -> None:

@@ -84,7 +84,9 @@ def run(args) -> int:
     import slicer
     from fab.commands import profiles as profile_opts
     from fab.outputs import OutputSet
-    from fab.progress import TextProgress
+    import sys
+
+    from fab.progress import TextProgress, no_progress
     from fab.solid import make_solid
     from slicer import gcode, preview
 
@@ -102,7 +104,7 @@ def run(args) -> int:
             min_segment_mm=args.min_segment_mm)
     except ValueError as err:
         raise FabError("fab slice", str(err)) from None
-    progress = TextProgress()
+    progress = TextProgress() if sys.stderr.isatty() else no_progress
     try:
         solid = make_solid(relief, printer, width_mm=args.width_mm, fit=args.fit, relief_mm=args.relief_mm,
                            base_mm=args.base_mm, frame_width_mm=fw, frame_height_mm=fh,
@@ -118,7 +120,8 @@ def run(args) -> int:
                     for name, image in images.items():
                         preview.write_png(pics.path(name), image)
     finally:
-        progress.close()
+        if isinstance(progress, TextProgress):
+            progress.close()
     print(f"{out}: {args.flavor} G-code, {stats.layer_count} layers, {stats.lines} lines, "
           f"about {gcode.estimate.format_duration(stats.time_s)}, "
           f"{stats.filament_mm / 1000:.2f} m of {printer.machine.filament_mm:g} mm filament ({stats.mass_g:.1f} g)")
