@@ -24,6 +24,8 @@ def camera_info(path) -> tuple[str | None, float | None]:
     try:
         from PIL import Image  # Pillow comes with scikit-image; it reads EXIF of JPEG, PNG, TIFF, WebP
 
+        if Path(path).suffix.lower() in {".heic", ".heif"}:
+            _heif_opener()
         with Image.open(path) as im:
             exif = im.getexif()
             camera = " ".join(str(exif.get(t, "")).strip("\x00 ") for t in (_MAKE, _MODEL)).strip() or None
@@ -33,8 +35,28 @@ def camera_info(path) -> tuple[str | None, float | None]:
         return None, None
 
 
+def _heif_opener():
+    """Let Pillow open HEIC (iPhone photos) when the optional extra is installed."""
+    try:
+        import pillow_heif
+    except ImportError:
+        return None
+    pillow_heif.register_heif_opener()
+    return pillow_heif
+
+
 def read_photo(path) -> np.ndarray:
     """A photo as BGR uint8, turned upright by its EXIF orientation (OpenCV's default)."""
+    if Path(path).suffix.lower() in {".heic", ".heif"}:
+        if _heif_opener() is None:
+            raise FabError(path, "reading HEIC photos needs the optional extra: pip install 'fab[heic]'")
+        from PIL import Image, ImageOps
+
+        try:
+            with Image.open(path) as im:
+                return np.asarray(ImageOps.exif_transpose(im).convert("RGB"))[..., ::-1].copy()
+        except Exception as err:
+            raise FabError(path, f"not a readable HEIC photo ({err})") from None
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
         if not Path(path).exists():
@@ -71,6 +93,10 @@ def depth_from_images(images_bgr: list[np.ndarray], names: list[str] | None = No
         raise FabError(names[0], "no pixel could be matched between the photos: "
                                  "photograph a textured scene and " + sfm.NOT_PLACED_HINT)
     inverse_depth, measured, confidence = result
+    # A few stray matches must not set the range a relief is scaled to: clip the extreme 0.1 %.
+    lo, hi = np.percentile(inverse_depth[measured], [0.1, 99.9])
+    measured = measured & (inverse_depth >= lo) & (inverse_depth <= hi)
+    inverse_depth = np.clip(inverse_depth, lo, hi)
     # SfM has no scale: 1.0 is the median depth of the measured pixels, larger = nearer.
     depth = (inverse_depth / np.median(inverse_depth[measured])).astype(np.float32)
     gray = cv2.cvtColor(small[0], cv2.COLOR_BGR2GRAY).astype(np.float32) / 255.0
