@@ -4,7 +4,7 @@ For each map (100 mm wide, 3 mm relief on a 2 mm base, meshed at the map's own r
 grid's triangles, then fab's top surface and hmm run directly on the same heights at the same
 bound — triangles, the max vertical error measured at every grid node against the grid mesh,
 time — and the whole closed, checked solid (walls, bottom, manifold3d + trimesh checks).
-Maps: the embedded sample's depth (Middlebury Motorcycle disparity, holes filled, resized) at
+Maps: the demo's D_final of the embedded sample (Middlebury Motorcycle, 741×500) resized to
 1024×768 and 4032×3024, and scikit-image's "camera" photo as a heightmap at 500×375 and 1024×768.
 
 Options: --quick (skip 4032×3024), --max-error-mm E (default: half the UM2's 0.02 mm layer).
@@ -22,14 +22,12 @@ def _maps(quick: bool):
     import cv2
     import skimage.data
 
-    from fab.sample import motorcycle
-    from fab.solid import _fill_unknown
+    from fab.depth.files import sample_depth
+    from fab.relief.params import ReliefParams
+    from fab.relief.pipeline import compute_relief
 
-    disparity = motorcycle().disparity_px
-    known = np.isfinite(disparity)
-    lo, hi = np.percentile(disparity[known], [1, 99])
-    sample = np.where(known, np.clip((disparity - lo) / (hi - lo), 0, 1), np.nan).astype(np.float32)
-    sample = _fill_unknown(sample)
+    depth = sample_depth()  # the demo's D_final, as fab.demo.relief_stage computes it
+    sample = compute_relief(depth.image_gray, depth.depth, ReliefParams(), depth.valid_mask).final
     camera = skimage.data.camera().astype(np.float32) / 255.0
     sizes = [("sample", sample, 1024, 768, cv2.INTER_AREA)]
     if not quick:

@@ -25,9 +25,35 @@ def relief_stage(out_dir: Path, progress: Progress = no_progress):
     return maps, write_relief_outputs(depth, maps, params, out_dir)
 
 
+def mesh_stage(maps, out_dir: Path, progress: Progress = no_progress):
+    """D_final -> a 100 mm wide solid for the Ultimaker 2, its STL and 3MF and their preview;
+    returns (solid, written paths). The solid is what later stages slice, so G-code and STL agree."""
+    import cv2
+
+    import profiles
+    from fab.mesh import default_max_error_mm, relief_mesh, write_mesh
+    from fab.mesh_preview import render_preview
+    from fab.outputs import OutputSet
+    from fab.solid import make_solid
+
+    printer = profiles.load_printer("ultimaker2")
+    solid = make_solid(maps.final, printer, width_mm=100.0, relief_mm=3.0, base_mm=2.0, progress=progress)
+    mesh = relief_mesh(solid, default_max_error_mm(printer), progress=progress)
+    progress("writing the mesh", None)
+    with OutputSet(out_dir) as out:
+        write_mesh(mesh, out, "relief.stl")
+        write_mesh(mesh, out, "relief.3mf")
+        image = render_preview(mesh.vertices, mesh.triangles, title="demo relief", base_mm=solid.base_mm)
+        if not cv2.imwrite(str(out.path("relief.preview.png")), image):
+            raise OSError("could not write relief.preview.png")
+    return solid, out.finals
+
+
 def run_demo(out_dir: Path, progress: Progress = no_progress) -> list[Path]:
     out_dir = Path(out_dir)
     written: list[Path] = []
     maps, paths = relief_stage(out_dir, progress)
+    written += paths
+    solid, paths = mesh_stage(maps, out_dir, progress)
     written += paths
     return written

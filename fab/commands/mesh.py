@@ -41,6 +41,7 @@ def run(args) -> int:
     from fab.mesh_preview import render_preview
     from fab.outputs import OutputSet
     from fab.progress import TextProgress
+    from fab.relief.io import read_relief_map
     from fab.solid import make_solid, solid_warnings
 
     outs = [Path(o) for o in args.out]
@@ -52,7 +53,7 @@ def run(args) -> int:
         raise FabError(preview, "the preview is a .png")
     frame_w, frame_h = _frame(args.frame_mm)
     printer, _ = profile_options.from_args(args)
-    relief = read_relief(args.relief)
+    relief = read_relief_map(args.relief)
     # sizing first: a request that cannot be met stops here, before any progress output
     solid = make_solid(relief, printer, width_mm=args.width_mm, fit=args.fit, margin_mm=args.margin_mm,
                        relief_mm=args.relief_mm, base_mm=args.base_mm, frame_width_mm=frame_w,
@@ -95,46 +96,3 @@ def _frame(text):
     except ValueError:
         raise FabError("--frame-mm", f"{text!r}: give the frame as WIDTH,HEIGHT in mm, e.g. 5,4") from None
     return w, h
-
-
-def read_relief(path):
-    """A relief map file as float32 in [0, 1] (NaN where the alpha channel is 0)."""
-    try:
-        from fab.relief.io import read_relief_map  # issue 2's reader, once it exists
-    except ImportError:
-        return _read_relief_image(path)
-    return read_relief_map(path)
-
-
-def _read_relief_image(path):
-    import cv2
-    import numpy as np
-
-    path = Path(path)
-    if not path.exists():
-        raise FabError(path, "no such file")
-    if path.suffix.lower() == ".npy":
-        try:
-            image = np.load(path, allow_pickle=False)
-        except ValueError as err:
-            raise FabError(path, f"not a numeric .npy array: {err}") from None
-    else:
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if image is None:
-            raise FabError(path, "cannot be read as an image (8/16-bit PNG, TIFF or .npy expected)")
-    alpha = None
-    if image.ndim == 3:
-        if image.shape[2] == 4:
-            alpha = image[..., 3]
-        image = cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_BGR2GRAY)
-    if image.dtype == np.uint8:
-        relief = image.astype(np.float32) / 255.0
-    elif image.dtype == np.uint16:
-        relief = image.astype(np.float32) / 65535.0
-    elif np.issubdtype(image.dtype, np.floating):
-        relief = image.astype(np.float32)
-    else:
-        raise FabError(path, f"pixel type {image.dtype} is not a relief map (8/16-bit or float expected)")
-    if alpha is not None:
-        relief[alpha == 0] = np.nan
-    return relief
