@@ -11,15 +11,18 @@ import pytest
 
 from tests.tui_support import async_test, isolated, screen_text, wait_for  # noqa: F401 (fixture)
 
-NEEDS = [("fab.depth.files", "sample input, issue 2"), ("fab.relief.pipeline", "relief, issue 2"),
-         ("fab.relief.io", "relief outputs, issue 2"), ("fab.mesh", "mesh, issue 4"),
-         ("slicer", "slicer, issue 6"), ("printer.stream", "printer link, issue 5"),
-         ("printer.simulator", "simulated printer, issue 5")]
+# What each step calls, in order; a test of a step waits for the real functions of it and before it.
+NEEDS = [("input", "fab.depth.files", "sample input, issue 2"), ("relief", "fab.relief.pipeline", "relief, issue 2"),
+         ("relief", "fab.relief.io", "relief outputs, issue 2"), ("mesh", "fab.mesh", "mesh, issue 4"),
+         ("slice", "slicer.preview", "slicer, issue 6"), ("print", "printer.stream", "printer link, issue 5"),
+         ("print", "printer.simulator", "simulated printer, issue 5")]
+ORDER = ["input", "relief", "mesh", "slice", "print"]
 
 
-def need_pipeline():
-    for module, what in NEEDS:
-        pytest.importorskip(module, reason=f"waiting for {module} ({what})")
+def need_pipeline(up_to: str = "print"):
+    for step, module, what in NEEDS:
+        if ORDER.index(step) <= ORDER.index(up_to):
+            pytest.importorskip(module, reason=f"waiting for {module} ({what})")
 
 
 def status(app, step) -> str:
@@ -44,9 +47,11 @@ async def test_the_whole_way_on_the_sample(isolated):
         # 2. relief: previews appear, one parameter changed, focus set by a click
         await pilot.press("ctrl+n")
         await wait_for(pilot, lambda: app.current == "relief" and app.preview_depth is app.depth)
-        assert "D_final" in screen_text(app) and "weight of the base map" in screen_text(app)
+        assert "D_final" in screen_text(app) and "α alpha" in screen_text(app) and "μ dof_mu_px" in screen_text(app)
         first_final = app.step("relief").query_one("#rf-final")._rgb.copy()
         await pilot.click("#p-alpha")
+        await pilot.pause()
+        assert "weight of the base map D_base" in screen_text(app)  # the focused parameter's meaning in full
         await pilot.press("end", *["backspace"] * 6, "2", ".", "5")
         await wait_for(pilot, lambda: app.params.alpha == 2.5 and not app.step("relief").busy())
         assert not np.array_equal(app.step("relief").query_one("#rf-final")._rgb, first_final)
@@ -71,9 +76,10 @@ async def test_the_whole_way_on_the_sample(isolated):
 
         # 3. mesh: a small relief so the print is short; fits, layers, triangles, preview
         await pilot.click("#p-width_mm")
-        await pilot.press("end", *["backspace"] * 6, "3", "0")
-        await wait_for(pilot, lambda: app.solid is not None and abs(app.solid.width_mm - 30) < 0.5
-                       and not app.step("mesh").busy(), timeout_s=60)
+        await pilot.press("end", *["backspace"] * 6, "1", "2", "enter")
+        await pilot.press("tab", "end", *["backspace"] * 6, "1", ".", "5", "escape")  # past "fit bed" to the relief
+        await wait_for(pilot, lambda: app.solid is not None and abs(app.solid.width_mm - 12) < 0.01
+                       and app.solid.height_mm < 2.0 + 1.5 + 0.01 and not app.step("mesh").busy(), timeout_s=60)
         text = screen_text(app)
         assert "fits" in text and "triangles" in text and "layers" in text
         await pilot.press("w")
@@ -83,9 +89,13 @@ async def test_the_whole_way_on_the_sample(isolated):
         mesh = trimesh.load(out / "mesh" / "relief.stl")
         assert mesh.is_volume and mesh.bounds[1][0] - mesh.bounds[0][0] == pytest.approx(app.solid.width_mm, abs=0.01)
 
-        # 4. slice: on arrival, with progress; the layer slider; time and filament
+        # 4. slice: on arrival, again after the layer height changes; the layer slider; time and filament
         await pilot.press("ctrl+n")
         await wait_for(pilot, lambda: app.current == "slice" and app.slice_result is not None, timeout_s=90)
+        await pilot.click("#p-layer_mm")
+        await pilot.press("end", *["backspace"] * 6, "0", ".", "3", "escape")
+        await wait_for(pilot, lambda: app.slice_result is not None and app.slice_result.settings.layer_mm == 0.3
+                       and not app.step("slice").busy(), timeout_s=90)
         gcode = out / "relief-usb.gcode"
         assert gcode.exists() and app.gcode_path == gcode
         text = screen_text(app)
@@ -116,12 +126,12 @@ async def test_the_whole_way_on_the_sample(isolated):
     remembered = json.loads((isolated / "config" / "fab" / "tui.json").read_text())
     assert remembered["printer"] == "ultimaker2" and remembered["material"] == "pla"
     assert remembered["port"] == "simulated" and remembered["relief"]["alpha"] == 2.5
-    assert remembered["mesh"]["width_mm"] == 30.0
+    assert remembered["mesh"]["width_mm"] == 12.0 and remembered["slice"]["layer_mm"] == 0.3
 
 
 @async_test
 async def test_settings_come_back_on_the_next_run(isolated):
-    need_pipeline()
+    need_pipeline("slice")
     from fab.tui import config
     from fab.tui.app import FabApp
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 
 from tests.test_tui_flow import need_pipeline
-from tests.tui_support import isolated, wait_for  # noqa: F401 (fixture)
+from tests.tui_support import async_test, isolated, wait_for  # noqa: F401 (fixture)
 
 SIZE = (80, 24)
 
@@ -23,6 +23,10 @@ def app(isolated, monkeypatch):
         (photos / name).write_bytes(b"")
     (photos / "sequence").mkdir()
     monkeypatch.chdir(isolated)
+    # a small relief in thick layers, so the walk to each step is quick
+    from fab.tui import config
+
+    config.save({"mesh": {"width_mm": 12.0, "relief_mm": 1.5}, "slice": {"layer_mm": 0.3}})
     return FabApp(start_dir="photos", out_dir="out", sim_time_scale=2000.0)
 
 
@@ -32,32 +36,32 @@ async def tree_loaded(pilot):
     await wait_for(pilot, lambda: len(pilot.app.query_one(DirectoryTree).root.children) == 4)
 
 
-async def at_step(pilot, name: str):
-    """Walk the sample to step ``name`` with the real pipeline, then fix the timing figure."""
-    app = pilot.app
-    await tree_loaded(pilot)
-    await pilot.press("s")
-    await wait_for(pilot, lambda: app.depth is not None)
-    order = ["relief", "mesh", "slice", "print"]
-    for step in order[: order.index(name) + 1]:
-        await pilot.press("ctrl+n")
-        await wait_for(pilot, lambda: app.current == step and not app.step(step).busy()
-                       and (step != "relief" or app.preview_depth is app.depth)
-                       and (step != "mesh" or app.solid is not None)
-                       and (step != "slice" or app.slice_result is not None), timeout_s=90)
-    app.step("relief").query_one("#rf-timing").update("preview 192×130 px in 50 ms")
-    await pilot.pause(0.2)
-
-
 def test_input_step(app, snap_compare):
     assert snap_compare(app, terminal_size=SIZE, run_before=tree_loaded)
 
 
-@pytest.mark.parametrize("step", ["relief", "mesh", "slice", "print"])
-def test_step_on_the_sample(app, snap_compare, step):
-    need_pipeline()
+@async_test
+async def test_each_step_on_the_sample(app, snapshot):
+    """One walk of the sample with the real pipeline, a picture of each step on arrival (one walk,
+    not one per picture, keeps the suite fast)."""
+    need_pipeline("print")
+    from pytest_textual_snapshot import SVGImageExtension
 
-    async def run_before(pilot):
-        await at_step(pilot, step)
-
-    assert snap_compare(app, terminal_size=SIZE, run_before=run_before)
+    svg = snapshot.use_extension(SVGImageExtension)
+    mismatched = []
+    async with app.run_test(size=SIZE) as pilot:
+        await tree_loaded(pilot)
+        await pilot.press("s")
+        await wait_for(pilot, lambda: app.depth is not None)
+        for step in ["relief", "mesh", "slice", "print"]:
+            await pilot.press("ctrl+n")
+            await wait_for(pilot, lambda: app.current == step and not app.step(step).busy()
+                           and (step != "relief" or app.preview_depth is app.depth)
+                           and (step != "mesh" or app.solid is not None)
+                           and (step != "slice" or app.slice_result is not None), timeout_s=90)
+            app.step("relief").query_one("#rf-timing").update("preview 192×130 px in 50 ms")
+            await pilot.pause(0.1)
+            await pilot.wait_for_scheduled_animations()
+            if not svg(name=step) == app.export_screenshot(title="fab"):
+                mismatched.append(step)
+    assert not mismatched, f"screens differ from their snapshots: {mismatched}"

@@ -153,6 +153,13 @@ class Step(Vertical):
         return bool(self._latest)
 
     def action_cancel_job(self) -> None:
+        """Esc: out of a text field first (so the step's keys work again), else cancel the job."""
+        from textual.widgets import Input
+
+        if isinstance(self.app.focused, Input):
+            self.focus_home()
+            if not isinstance(self.app.focused, Input):
+                return
         running = list(self._latest.values())
         for worker in running:
             worker.cancel()
@@ -185,7 +192,9 @@ class Step(Vertical):
         targets = self.query(self.HOME) if self.HOME else []
         target = targets.first() if targets else None
         if target is None:
-            focusable = [w for w in self.query("*") if w.focusable]
+            from textual.widgets import Input
+
+            focusable = [w for w in self.query("*") if w.focusable and not isinstance(w, Input)]
             target = focusable[0] if focusable else None
         if target is not None:
             target.focus()

@@ -26,7 +26,7 @@ MESH_PARAMS = [
 
 
 class MeshStep(Step):
-    HOME = "#ms-panel Input"
+    HOME = "#ms-preview"
     DEFAULT_CSS = """
     MeshStep #ms-left { width: 1fr; min-width: 38; }
     MeshStep .ms-row { height: 1; }
@@ -105,7 +105,7 @@ class MeshStep(Step):
             solid = make_solid(maps.final, printer, width_mm=None if fit else width_mm, fit=fit, progress=progress,
                                **values)
             mesh = relief_mesh(solid, max_error_mm(printer), progress=progress)
-            picture = render(mesh.vertices, mesh.triangles, width_px=preview_px)
+            picture = render(mesh.vertices, mesh.triangles, width_px=preview_px, base_mm=solid.base_mm)
             return solid, mesh, picture[..., ::-1]  # BGR → RGB
 
         built_for = self._inputs()
