@@ -44,7 +44,7 @@ def test_input_step(app, snap_compare):
 async def test_each_step_on_the_sample(app, snapshot):
     """One walk of the sample with the real pipeline, a picture of each step on arrival (one walk,
     not one per picture, keeps the suite fast)."""
-    need_pipeline("print")
+    need_pipeline("slice")  # the print step is pictured before connecting: no printer link needed
     from pytest_textual_snapshot import SVGImageExtension
 
     svg = snapshot.use_extension(SVGImageExtension)
