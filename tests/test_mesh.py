@@ -253,3 +253,18 @@ def test_fab_mesh_bad_input_is_one_line_and_writes_nothing(tmp_path):
     assert_one_line_error(run_fab("mesh", tmp_path / "relief.png", "-o", out / "r.stl", "--set", "machine.nozzle_mm=0.6"),
                           "nozzle_options_mm")
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_demo_mesh_stage_writes_mesh_and_preview(tmp_path):
+    from types import SimpleNamespace
+
+    import cv2
+
+    from fab.demo import mesh_stage
+
+    solid, written = mesh_stage(SimpleNamespace(final=_smooth(100, 150).astype(np.float32)), tmp_path)
+    assert sorted(p.name for p in written) == ["relief.3mf", "relief.preview.png", "relief.stl"]
+    back = trimesh.load(tmp_path / "relief.stl")
+    assert back.is_volume and np.allclose(back.bounds[1][:2], [solid.width_mm, solid.depth_mm], atol=0.01)
+    assert solid.width_mm == pytest.approx(100.0)
+    assert cv2.imread(str(tmp_path / "relief.preview.png")) is not None
