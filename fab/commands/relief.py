@@ -76,9 +76,13 @@ def _load(args, progress):
     if args.photos:
         if args.image or args.depth or args.depth_is_distance:
             raise FabError("--photos", "give either IMAGE --depth DEPTH or --photos INPUTS..., not both")
-        from fab.depth import load_inputs
+        import sys
 
-        return load_inputs(args.photos, progress)
+        from fab.depth import load_inputs
+        from fab.progress import no_progress
+
+        # Piped, the depth stages stay quiet so that bad photos give one line on stderr.
+        return load_inputs(args.photos, progress if sys.stderr.isatty() else no_progress)
     if not (args.image and args.depth):
         raise FabError("fab relief", "give IMAGE --depth DEPTH (or --photos INPUTS...)")
     return load_image_and_depth(args.image, args.depth, depth_is_distance=args.depth_is_distance)
