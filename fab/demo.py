@@ -25,9 +25,24 @@ def relief_stage(out_dir: Path, progress: Progress = no_progress):
     return maps, write_relief_outputs(depth, maps, params, out_dir)
 
 
+def photo_depth_stage(out_dir: Path, progress: Progress = no_progress):
+    """The photo path on the sample pair (fab's own SfM and stereo, as `fab depth` runs it) ->
+    photos-depth.png and its confidence; the relief keeps the ground truth. Returns (depth, paths)."""
+    from fab.depth.sequence import depth_from_images
+    from fab.depth.write import write_depth
+    from fab.sample import motorcycle
+
+    sample = motorcycle()
+    depth = depth_from_images([sample.left_bgr, sample.right_bgr], ["left photo", "right photo"], progress=progress,
+                              source="the sample's photo pair")
+    return depth, write_depth(depth, out_dir / "photos-depth.png")
+
+
 def run_demo(out_dir: Path, progress: Progress = no_progress) -> list[Path]:
     out_dir = Path(out_dir)
     written: list[Path] = []
+    _, paths = photo_depth_stage(out_dir, progress)
+    written += paths
     maps, paths = relief_stage(out_dir, progress)
     written += paths
     return written

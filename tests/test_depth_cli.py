@@ -75,3 +75,14 @@ def test_unregistered_photos(fab, photos, tmp_path):
 
 def test_bad_output_name(fab, photos, tmp_path):
     assert_one_line_error(fab("depth", photos, "-o", tmp_path / "d.jpg"), "d.jpg", "16-bit")
+
+
+def test_demo_photo_depth_stage(tmp_path):
+    from fab.demo import photo_depth_stage
+
+    depth, paths = photo_depth_stage(tmp_path)
+    assert [p.name for p in paths] == ["photos-depth.png", "photos-depth-confidence.png", "photos-depth-image.png"]
+    written = cv2.imread(str(tmp_path / "photos-depth.png"), cv2.IMREAD_UNCHANGED)
+    gt = motorcycle().disparity_px
+    ok = np.isfinite(gt)
+    assert written.dtype == np.uint16 and np.corrcoef(written[ok].astype(float), gt[ok])[0, 1] > 0.9

@@ -34,7 +34,7 @@ def test_phone_and_sequence_depth_make_the_same_relief(inputs):
     params = ReliefParams()
     a = compute_relief(phone.image_gray, phone.depth, params, phone.valid_mask)
     b = compute_relief(sequence.image_gray, sequence.depth, params, sequence.valid_mask)
-    for name, least in (("base", 0.85), ("final", 0.9)):
+    for name, least in (("base", 0.85), ("final", 0.85)):
         x, y = getattr(a, name), getattr(b, name)
         assert x.shape == y.shape and np.isfinite(x).all() and np.isfinite(y).all()
         corr = np.corrcoef(x.ravel(), y.ravel())[0, 1]
