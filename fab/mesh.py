@@ -89,7 +89,6 @@ def close_top(solid: Solid, vertices: np.ndarray, triangles: np.ndarray) -> tupl
     corners = np.array([[0, 0, 0], [w, 0, 0], [w, d, 0], [0, d, 0]], dtype=np.float64)
     eps = solid.pitch_mm * 1e-6
     x, y = vertices[:, 0], vertices[:, 1]
-    # (side's points, coordinate along the side, 2-D axis flip): walk each side CCW seen from outside
     # (the side's top vertices, coordinate along the side, its bottom corners), each side walked
     # so that its polygon in (along, z) is CCW seen from outside the solid
     sides = [
@@ -114,15 +113,26 @@ def close_top(solid: Solid, vertices: np.ndarray, triangles: np.ndarray) -> tupl
     return all_v, np.concatenate([triangles, *walls, bottom])
 
 
-def relief_mesh(solid: Solid, max_error_mm: float, *, adaptive: bool = True, progress: Progress = no_progress) -> Mesh:
-    """The solid as a checked closed mesh: adaptive top (or the grid with ``adaptive=False``)."""
+def relief_mesh(solid: Solid, max_error_mm: float, *, progress: Progress = no_progress) -> Mesh:
+    """The solid as a checked closed mesh whose top is within ``max_error_mm`` of every grid node."""
+    progress("triangulating the relief", None)
+    top = top_surface(solid, max_error_mm)
+    progress("triangulating the relief", 0.4)
+    mesh = _closed_solid(solid, top, max_error_mm, "the relief mesh")
+    progress("triangulating the relief", 1.0)
+    return mesh
+
+
+def grid_mesh(solid: Solid, hole_error_mm: float = 0.01) -> Mesh:
+    """The reference: the same solid with every grid node a vertex of its top."""
+    return _closed_solid(solid, grid_top_surface(solid), hole_error_mm, "the grid mesh")
+
+
+def _closed_solid(solid: Solid, top, max_error_mm: float, what: str) -> Mesh:
+    """Walls and bottom under ``top``, then the frame added and the holes cut (manifold3d)."""
     import manifold3d
 
-    progress("triangulating the relief", None)
-    top = top_surface(solid, max_error_mm) if adaptive else grid_top_surface(solid)
-    v, t = close_top(solid, *top)
-    progress("triangulating the relief", 0.5)
-    body = _manifold(v, t, "the relief body")
+    body = _manifold(*close_top(solid, *top), what)
     if solid.frame is not None:
         f = solid.frame
         outer = manifold3d.Manifold.cube([solid.width_mm, solid.depth_mm, f.top_mm])
@@ -132,16 +142,7 @@ def relief_mesh(solid: Solid, max_error_mm: float, *, adaptive: bool = True, pro
         cylinder = manifold3d.Manifold.cylinder(
             solid.height_mm + 2, hole.radius_mm, circular_segments=circle_segments(hole.radius_mm, max_error_mm))
         body = body - cylinder.translate([hole.center_x_mm, hole.center_y_mm, -1])
-    progress("triangulating the relief", 0.8)
-    mesh = checked_mesh(body, "the relief mesh")
-    progress("triangulating the relief", 1.0)
-    return mesh
-
-
-def grid_mesh(solid: Solid) -> Mesh:
-    """The reference mesh: every grid node a vertex (no frame or hole)."""
-    v, t = close_top(solid, *grid_top_surface(solid))
-    return checked_mesh(_manifold(v, t, "the grid mesh"), "the grid mesh")
+    return checked_mesh(body, what)
 
 
 def circle_segments(radius_mm: float, max_error_mm: float) -> int:

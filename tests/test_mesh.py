@@ -183,9 +183,16 @@ def test_frame_and_hole_are_closed_and_have_the_volume_of_their_shapes(frame_w, 
 
 
 def test_frame_and_hole_on_a_textured_relief():
-    solid = make_solid(_smooth(200, 300), UM2, width_mm=80, frame_width_mm=5, frame_height_mm=4, hole_diameter_mm=4)
+    solid = make_solid(_smooth(200, 300, noise=0.0), UM2, width_mm=80, frame_width_mm=5, frame_height_mm=4, hole_diameter_mm=4)
     mesh = M.relief_mesh(solid, EPS)
     _independent_checks(mesh, genus=1)
+    # against the reference: the same solid with the grid as its top
+    grid = M.grid_mesh(solid, EPS)
+    _independent_checks(grid, genus=1)
+    assert len(mesh.triangles) < 0.5 * len(grid.triangles)
+    assert abs(mesh.volume_mm3 - grid.volume_mm3) <= EPS * solid.width_mm * solid.depth_mm
+    assert np.allclose(mesh.vertices.min(axis=0), grid.vertices.min(axis=0), atol=1e-9)
+    assert np.allclose(mesh.vertices.max(axis=0), grid.vertices.max(axis=0), atol=1e-9)
 
 
 def test_stl_3mf_obj_read_back(tmp_path):
