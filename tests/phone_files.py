@@ -80,12 +80,17 @@ def gdepth_jpeg(image_bgr, distance_m, fmt="RangeInverse", near=0.5, far=8.0, bi
 
 
 def dynamic_depth_jpeg(image_bgr, distance_m, fmt="RangeLinear", near=0.3, far=5.0, bits=16,
-                       padding=7, confidence=None, gcontainer=False) -> bytes:
+                       padding=7, confidence=None, gcontainer=False, image_item=False) -> bytes:
     """An Android Dynamic Depth 1.0 JPEG (or its GContainer variant)."""
     depth_item = png(quantise(distance_m, fmt, near, far, bits))
     items = [("image/jpeg", None, "primary_image", "Primary"), ("image/png", depth_item, "android/depthmap", "Depth")]
     if confidence is not None:
         items.append(("image/png", png(np.round(confidence * 255).astype(np.uint8)), "android/confidencemap", "Confidence"))
+    image_uri = "primary_image"
+    if image_item:  # the photo as taken is an item; the primary is an edited (here: blurred) version
+        items.append(("image/jpeg", primary_jpeg(image_bgr, 95), "android/mainimage", "Image"))
+        image_uri = "android/mainimage"
+        image_bgr = cv2.GaussianBlur(image_bgr, (9, 9), 3)
     if gcontainer:
         ns = ('xmlns:Container="http://ns.google.com/photos/1.0/container/" '
               'xmlns:Item="http://ns.google.com/photos/1.0/container/item/" '
@@ -114,7 +119,7 @@ def dynamic_depth_jpeg(image_bgr, distance_m, fmt="RangeLinear", near=0.3, far=5
             f'<Camera:DepthMap DepthMap:ItemSemantic="Depth" DepthMap:Format="{fmt}" DepthMap:Near="{near}" '
             f'DepthMap:Far="{far}" DepthMap:Units="Meters" DepthMap:MeasureType="OpticalAxis" '
             f'DepthMap:DepthURI="android/depthmap"{conf}/>'
-            '<Camera:Image Image:ItemSemantic="Primary" Image:ItemURI="primary_image"/>'
+            f'<Camera:Image Image:ItemSemantic="Primary" Image:ItemURI="{image_uri}"/>'
             "</Device:Camera></rdf:li></rdf:Seq></Device:Cameras>"
             f"<Device:Container><Container:Directory><rdf:Seq>{lis}</rdf:Seq></Container:Directory></Device:Container>"
         )

@@ -1,5 +1,6 @@
 """Phone depth photos: GDepth (extended XMP), Dynamic Depth 1.0 (dd/1.0 and GContainer), HEIC."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -119,11 +120,11 @@ def test_corrupt_phone_photos_give_a_clear_error(tmp_path, case):
 
 def test_heic_representations():
     v = np.array([0.0, 0.5, 1.0])
-    inv_z = phone.heic_values_to_depth(v, {"representation_type": 0, "d_min": 0.5, "d_max": 4.0})
+    inv_z = phone.heic_values_to_depth(v, {"representation_type": 0, "z_near": 0.5, "z_far": 4.0, "d_min": 9.0})
     assert np.allclose(1 / inv_z, [4.0, 1 / (0.5 * (2 - 0.25) + 0.25), 0.5])
-    z = phone.heic_values_to_depth(v, {"representation_type": 2, "d_min": 1.0, "d_max": 3.0})
+    z = phone.heic_values_to_depth(v, {"representation_type": 2, "z_near": 1.0, "z_far": 3.0})
     assert np.allclose(1 / z, [1.0, 2.0, 3.0])  # larger stored Z = farther = smaller fab depth
-    disparity = phone.heic_values_to_depth(v, {"representation_type": 1, "d_min": 2.0, "d_max": 6.0})
+    disparity = phone.heic_values_to_depth(v, {"representation_type": 1, "d_min": 2.0, "d_max": 6.0, "z_near": 0.1})
     assert np.allclose(disparity, [2.0, 4.0, 6.0])
 
 
@@ -151,3 +152,11 @@ def test_heic_photo_reads_for_a_sequence(tmp_path):
         pytest.skip("libheif has no HEVC encoder here")
     back = read_photo(path)
     assert back.shape == image.shape and np.abs(back.astype(int) - image).mean() < 8
+
+
+def test_dynamic_depth_reference_image_from_its_item(tmp_path):
+    image, distance = scene()
+    depth = read(tmp_path, dynamic_depth_jpeg(image, distance, image_item=True))
+    gray = image.astype(np.float64) @ [0.114, 0.587, 0.299] / 255
+    blurred = cv2.GaussianBlur(image, (9, 9), 3).astype(np.float64) @ [0.114, 0.587, 0.299] / 255
+    assert np.abs(depth.image_gray - gray).mean() < 0.5 * np.abs(blurred - gray).mean()

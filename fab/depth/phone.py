@@ -257,7 +257,14 @@ def read_dynamic_depth(data: bytes, path, root=None) -> Depth | None:
     conf_blob = find(props.get("ConfidenceURI"), "Confidence") if props.get("ConfidenceURI") else None
     if conf_blob:
         confidence = _normalised(_decode_image(conf_blob, path, "the confidence item"))
-    image = _decode_image(data, path, "the primary image", cv2.IMREAD_COLOR)
+    # The camera's Image element may name an item other than the primary (e.g. the unedited photo).
+    camera_el = next((el for el in root.iter() if depth_el in list(el)), None) if depth_el is not None else None
+    image_uri = jpeg.xmp_property(root, NS_DD_IMAGE, "ItemURI", within=camera_el) if camera_el is not None else None
+    image_blob = find(image_uri, "") if image_uri else None
+    if image_blob:
+        image = _decode_image(image_blob, path, f"the image item {image_uri!r}", cv2.IMREAD_COLOR)
+    else:
+        image = _decode_image(data, path, "the primary image", cv2.IMREAD_COLOR)
     return _to_depth(image, distance, confidence, f"Dynamic Depth ({fmt}) in {Path(str(path)).name}")
 
 
@@ -270,9 +277,9 @@ def heic_values_to_depth(values: np.ndarray, metadata: dict) -> np.ndarray:
     ISO/IEC 23002-3 representations: 0 uniform inverse Z, 1 uniform disparity, 2 uniform Z,
     3 non-uniform disparity (treated as uniform: its model is rarely present).
     """
-    kind = int(metadata.get("representation_type", 1))
-    lo = metadata.get("d_min", metadata.get("z_near"))
-    hi = metadata.get("d_max", metadata.get("z_far"))
+    kind = int(metadata.get("representation_type", 1) or 0)
+    # libheif's depth representation info: z_near/z_far for the Z kinds, d_min/d_max for disparity.
+    lo, hi = (metadata.get("z_near"), metadata.get("z_far")) if kind in (0, 2) else (metadata.get("d_min"), metadata.get("d_max"))
     v = values.astype(np.float64)
     if kind == 2:  # Z: larger = farther
         if lo is not None and hi is not None and lo > 0:
