@@ -214,3 +214,14 @@ def test_exif_camera_and_focal_prior(tmp_path, pair):
         depth_from_photos([tmp_path / "a.jpg", tmp_path / "b.jpg"])
     with pytest.raises(FabError, match="different zoom"):
         depth_from_photos([tmp_path / "a.jpg", tmp_path / "c.jpg"])
+
+
+def test_long_sequences_match_sequentially(pair, monkeypatch):
+    monkeypatch.setattr(sfm, "EXHAUSTIVE_MAX_PHOTOS", 2)  # as if 3 photos were a long sweep
+    up = synth_view(pair.left_bgr, pair.disparity_px, 0.0, 0.8)
+    images = [cv2.resize(im, (444, 300), interpolation=cv2.INTER_AREA) for im in (pair.left_bgr, pair.right_bgr, up)]
+    poses = sfm.reconstruct(images)
+    assert poses.placed == [0, 1, 2]
+    baseline = np.linalg.norm(poses.centre(1) - poses.centre(0))
+    moved = (poses.centre(2) - poses.centre(0)) / baseline
+    assert moved[1] == pytest.approx(0.8, abs=0.1) and abs(moved[0]) < 0.1  # the third camera moved along y
