@@ -15,6 +15,7 @@ Usage: python -m benchmarks depth [--repeat N]
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import cv2
@@ -71,11 +72,19 @@ def main(argv) -> int:
     h, w = gt.shape
     print(f"Middlebury Motorcycle (scikit-image) {w}×{h}, {valid.sum()} px with ground truth; 2 cores shared, timings noisy")
 
-    times = []
+    times, cpu_times, stages = [], [], {}
     for _ in range(max(1, args.repeat)):
-        t0 = time.perf_counter()
-        depth = depth_from_images([s.left_bgr, s.right_bgr], ["left", "right"])
-        times.append(time.perf_counter() - t0)
+        marks = []
+        t0, c0 = time.perf_counter(), time.process_time()
+        depth = depth_from_images([s.left_bgr, s.right_bgr], ["left", "right"],
+                                  progress=lambda stage, _f: marks.append((stage, time.perf_counter())))
+        end = time.perf_counter()
+        times.append(end - t0)
+        cpu_times.append(time.process_time() - c0)
+        if times[-1] == min(times):  # the stage split of the fastest run
+            stages = {}
+            for (stage, t), (_, t_next) in zip(marks, marks[1:] + [("end", end)]):
+                stages[stage] = stages.get(stage, 0.0) + t_next - t
     a, b = fit_disparity(depth.depth, gt, valid & depth.valid_mask)
     fab_disp = a * depth.depth + b
     filled = score(fab_disp, gt, valid)
@@ -94,7 +103,9 @@ def main(argv) -> int:
     print(line("fab photo path, all pixels (holes filled)", filled, min(times)))
     print(line("fab photo path, measured pixels only", measured, min(times)))
     print(line("plain OpenCV StereoSGBM, true calibration", base, plain_s))
-    print(f"fab photo path times: {', '.join(f'{t:.2f}' for t in times)} s")
+    print(f"fab photo path times: {', '.join(f'{t:.2f}' for t in times)} s wall, "
+          f"{', '.join(f'{t:.2f}' for t in cpu_times)} s CPU (all threads); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print("fastest run by stage: " + ", ".join(f"{k} {v:.2f} s" for k, v in stages.items()))
     ok = filled["bad2_pct"] <= TARGET_BAD2_PCT and min(times) <= TARGET_TIME_S
     print(f"target: ≤ {TARGET_BAD2_PCT:.0f} % bad-2.0 (all pixels) in ≤ {TARGET_TIME_S:.0f} s: "
           f"{'met' if ok else 'NOT met'}; ratio bad-2.0 fab/plain {filled['bad2_pct'] / base['bad2_pct']:.2f}")

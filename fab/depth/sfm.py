@@ -118,6 +118,7 @@ def reconstruct(
     names: list[str] | None = None,
     focal_35mm: float | None = None,
     max_features: int = 4096,
+    feature_side_px: int = 1024,
     progress: Progress = no_progress,
     seed: int = 0,
 ) -> Poses:
@@ -153,6 +154,10 @@ def reconstruct(
         reader.camera_params = f"{f0},{w / 2},{h / 2}"
         extraction = pycolmap.FeatureExtractionOptions()
         extraction.sift.max_num_features = max_features
+        # Poses need no more than ~1000 px of features (COLMAP scales keypoints back); at 1600 px
+        # with its default doubled first octave, extraction was 10× slower and took a gigabyte.
+        extraction.max_image_size = feature_side_px
+        extraction.sift.first_octave = 0  # COLMAP doubles the image first: 4× the work for a few more points
         extraction.use_gpu = False
         pycolmap.extract_features(
             db, image_dir, image_names=files, camera_mode=pycolmap.CameraMode.SINGLE,

@@ -219,10 +219,13 @@ def reference_depth(images_bgr, poses, ref: int = 0, max_neighbours: int = 4, bl
     progress("fusing and filling holes", None)
     stack = np.stack(measured_layers)
     count = np.isfinite(stack).sum(axis=0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels are expected here
-        fused = np.nanmedian(stack, axis=0)
-        fill = np.nanmedian(np.stack(filled_layers), axis=0)
+    if len(neighbours) == 1:  # nothing to fuse (and nanmedian is slow)
+        fused, fill = measured_layers[0], filled_layers[0]
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels are expected here
+            fused = np.nanmedian(stack, axis=0)
+            fill = np.nanmedian(np.stack(filled_layers), axis=0)
     with np.errstate(invalid="ignore"):
         agree = (np.abs(stack - fused) <= 0.05 * np.abs(fused)).sum(axis=0)
     measured = count > 0
