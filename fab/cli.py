@@ -57,6 +57,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("fab: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `fab profiles | head`: the reader has gone, which is not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except Exception as err:  # an internal fault: one line for the operator, details on request
         if os.environ.get("FAB_DEBUG"):
             traceback.print_exc()
