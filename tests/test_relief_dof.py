@@ -1,8 +1,9 @@
 """DOF: the layered fast version against the literal per-pixel scatter.
 
-Tolerances: discs up to radius 3 px are exact layers, so CoC < 6.3 px gives the literal result to
-float rounding (1e-5). Beyond, a pixel takes the largest layer radius not above its own and layers
-of radius ≥ 5 px are filtered on a coarser grid: on a smooth relief mean error < 0.01, max < 0.05.
+Tolerances: where every circle's radius is a layer radius (0, 1, 2, 3 px) the fast version gives
+the literal result to float rounding (1e-5). Otherwise a pixel's weight is split between the two
+layers around its radius (a blend of two discs for the literal one disc between them) and layers
+of radius ≥ 6 px are filtered on a coarser grid: on a smooth relief mean error < 0.01, max < 0.05.
 In-focus pixels beside a blurred background change by less than ε = 1e-6.
 """
 
@@ -33,12 +34,22 @@ def test_a_constant_map_stays_constant(mu, cap):
     np.testing.assert_allclose(out, 0.37, atol=1e-6)
 
 
-@pytest.mark.parametrize("mu,cap", [(8.0, 5.0), (12.0, 5.0), (30.0, 4.0)])
-def test_fast_equals_literal_for_small_circles(mu, cap):
+@pytest.mark.parametrize("mu,cap", [(5.0, 20.0), (10.0, 20.0), (15.0, 20.0), (40.0, 4.0)])
+def test_fast_equals_literal_when_circles_are_layer_sized(mu, cap):
     rng = np.random.default_rng(1)
     relief = rng.random((36, 44)).astype(np.float32)
-    fast = dof.dof(relief, scene(), mu, 0.5, cap)
-    np.testing.assert_allclose(fast, dof_literal(relief, scene(), mu, 0.5, cap), atol=1e-5)
+    xx = np.arange(44)[None, :].repeat(36, 0)
+    depth = np.where(xx < 15, 0.9, np.where(xx < 30, 0.5, 0.1)).astype(np.float32)  # |D - f| = 0.4 or 0
+    fast = dof.dof(relief, depth, mu, 0.5, cap)
+    np.testing.assert_allclose(fast, dof_literal(relief, depth, mu, 0.5, cap), atol=1e-5)
+
+
+@pytest.mark.parametrize("mu,cap", [(8.0, 5.0), (12.0, 5.0)])
+def test_fast_matches_literal_for_small_circles_on_a_smooth_relief(mu, cap):
+    yy, xx = np.mgrid[0:36, 0:44]
+    relief = (0.5 + 0.3 * np.sin(xx / 3.0) * np.cos(yy / 4.0)).astype(np.float32)
+    err = np.abs(dof.dof(relief, scene(), mu, 0.5, cap) - dof_literal(relief, scene(), mu, 0.5, cap))
+    assert err.mean() < 0.01 and err.max() < 0.05, (err.mean(), err.max())
 
 
 def test_fast_matches_literal_for_large_circles_on_a_smooth_relief():
@@ -76,7 +87,7 @@ def test_blur_radius_grows_with_distance_from_focus():
     # the reference agrees on the small ones
     relief = np.zeros((21, 21), np.float32)
     relief[10, 10] = 1.0
-    for depth_value in (0.4, 0.45):
+    for depth_value in (0.45, 0.4, 0.35):  # radii 1, 2, 3: layers of their own
         depth = np.full((21, 21), depth_value, np.float32)
         np.testing.assert_allclose(dof.dof(relief, depth, 40.0, 0.5, 40.0), dof_literal(relief, depth, 40.0, 0.5, 40.0), atol=1e-6)
 

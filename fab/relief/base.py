@@ -29,35 +29,31 @@ import cv2
 import numpy as np
 
 # Thresholds at which the clipped mapping is tabulated when k > 0 (linear in between).
-THRESHOLD_LEVELS = 5
+THRESHOLD_LEVELS = 3
 # Window centres: one per cell; a window is this many cells on a side (odd).
-MIN_CELLS_PER_WINDOW = 5
-MAX_CELLS_PER_WINDOW = 9
+CELLS_PER_WINDOW = 5
 # Θ is smoothed with σ = window / this.
 THRESHOLD_SMOOTHING = 16.0
 # Rows handled at once in the per-pixel stage (bounds memory on 12-megapixel photos).
-STRIP_ROWS = 256
+STRIP_ROWS = 128
+# cv2.remap takes sources of fewer than 32767 rows.
+REMAP_ROWS = 32000
 
 
 def window_cells(window_px: float) -> tuple[int, int]:
     """(cell_px, cells_per_window), both odd, so the window (their product) is centred on pixels.
 
-    The cell is the largest odd size giving at least ``MIN_CELLS_PER_WINDOW`` cells per window;
-    the fast and the literal versions both use the window side ``cell_px * cells_per_window``.
+    Windows under 15 px are one centre per pixel; larger ones are 5 cells of the odd size nearest
+    window/5. The fast and the literal versions both use the side ``cell_px * cells_per_window``.
     """
     window_px = max(1.0, float(window_px))
-    best = None
-    largest = max(1, int(window_px // MIN_CELLS_PER_WINDOW))
-    for cell in range(largest - (largest % 2 == 0), 0, -2):
-        if cell * MAX_CELLS_PER_WINDOW < window_px and best is not None:
-            break
-        low = max(1, int(window_px // cell))
-        low -= low % 2 == 0
-        for cells in (low, low + 2):
-            error = abs(cells * cell - window_px)
-            if best is None or error < best[0]:
-                best = (error, cell, cells)
-    return best[1], best[2]
+    if window_px < 3 * CELLS_PER_WINDOW:
+        side = int(round(window_px))
+        return 1, side if side % 2 else side + 1
+    cell = int(round(window_px / CELLS_PER_WINDOW))
+    if cell % 2 == 0:
+        cell += 1 if window_px / CELLS_PER_WINDOW > cell else -1
+    return cell, CELLS_PER_WINDOW
 
 
 def effective_window_px(window_px: float) -> int:
@@ -91,8 +87,7 @@ def depth_weighted_clahe(
     rows, cols = depth.shape
     bins = int(bins)
     cell, cells = window_cells(window_px)
-    index, frac = quantize(depth, bins)
-    counts = _window_histograms(index, bins, cell, cells)  # (gy, gx, bins) float32
+    counts = _window_histograms(bin_index(depth, bins), bins, cell, cells)  # (gy, gx, bins)
     total = counts.sum(axis=-1)  # pixels in each centre's window
 
     spread = spread_k > 0 and clip < 1.0
@@ -101,43 +96,103 @@ def depth_weighted_clahe(
     else:
         thresholds = np.array([clip], dtype=np.float32)
     table = _clipped_mappings(counts, total, thresholds)  # (gy, gx, levels, bins + 1)
+    position = np.clip(depth, 0.0, 1.0) * np.float32(bins)  # bin coordinate: edge e at e
 
+    level = None
     if spread:
-        away = np.abs(depth - np.float32(focal_depth))
-        a_index, a_frac = quantize(away, bins)
-        a_counts = _window_histograms(a_index, bins, cell, cells)
-        a_edges = np.zeros(a_counts.shape[:2] + (bins + 1,), np.float32)
-        np.cumsum(a_counts, axis=-1, out=a_edges[..., 1:])
-        # share of the window at least as far from focus as the edge: (N - C(e)) / N
-        rank_table = (total[..., None] - a_edges) / np.maximum(total[..., None], 1.0)
-        rank_pairs = _pair_table(rank_table[:, :, None, :], levels=1)
-    table_pairs = _pair_table(table, levels=len(thresholds))
-
-    out = np.empty((rows, cols), np.float32)
-    cy = _centre_coords(rows, cell, counts.shape[0])
-    cx = _centre_coords(cols, cell, counts.shape[1])
-    cx = tuple(part[None, :] for part in cx)
-    gx = counts.shape[1]
-    strips = [(r0, min(rows, r0 + STRIP_ROWS)) for r0 in range(0, rows, STRIP_ROWS)]
-    if spread:
-        theta = np.empty((rows, cols), np.float32)
-        for r0, r1 in strips:
-            ys = tuple(part[r0:r1, None] for part in cy)
-            rank = _lookup(rank_pairs, ys, cx, gx, a_index[r0:r1], a_frac[r0:r1], None, bins, 1)
-            theta[r0:r1] = rank
-        theta = threshold_map(theta, clip, spread_k, cell * cells)
-    for r0, r1 in strips:
-        ys = tuple(part[r0:r1, None] for part in cy)
-        idx, frc = index[r0:r1], frac[r0:r1]
-        if spread:
-            q = (theta[r0:r1] - thresholds[0]) / (thresholds[-1] - thresholds[0]) * (len(thresholds) - 1)
-            level = np.clip(q.astype(np.intp), 0, len(thresholds) - 2)
-            w_level = np.clip(q - level, 0.0, 1.0).astype(np.float32)
-            out[r0:r1] = _lookup(table_pairs, ys, cx, gx, idx, frc, (level, w_level), bins, len(thresholds))
-        else:
-            out[r0:r1] = _lookup(table_pairs, ys, cx, gx, idx, frc, None, bins, 1)
+        theta = _threshold_map_fast(depth, focal_depth, bins, cell, cells, counts, total, clip, spread_k)
+        level = (theta - thresholds[0]) * np.float32((len(thresholds) - 1) / (thresholds[-1] - thresholds[0]))
+    out = _interpolate(table, cell, position, level)
     if d_max != 1.0:
         out *= np.float32(d_max)
+    return out
+
+
+def _threshold_map_fast(depth, focal_depth, bins, cell, cells, counts, total, clip, spread_k):
+    """Θ from the window histograms of D itself: the share of a window at least |D(p) - f| from
+    focus is C(f - a) + N - C(f + a) over N, C the window's cumulative count, a = |D(p) - f|.
+    As Θ is smoothed over window/16 anyway, it is looked up on every (σ/2)-th pixel, smoothed
+    there and resized to the image."""
+    rows, cols = depth.shape
+    below = np.zeros(counts.shape[:2] + (1, bins + 1), np.float32)
+    np.cumsum(counts, axis=-1, out=below[..., 0, 1:])
+    below /= np.maximum(total, 1.0)[..., None, None]  # C(e) / N
+    sigma = cell * cells / THRESHOLD_SMOOTHING
+    step = max(1, int(sigma // 2))
+    ys = np.arange(step // 2, rows, step)
+    xs = np.arange(step // 2, cols, step)
+    d = depth[np.ix_(ys, xs)]
+    away = np.abs(d - np.float32(focal_depth))
+    near_side = np.clip(np.float32(focal_depth) - away, 0.0, 1.0) * np.float32(bins)
+    far_side = np.clip(np.float32(focal_depth) + away, 0.0, 1.0) * np.float32(bins)
+    rank = _interpolate(below, cell, near_side, rows_px=ys, cols_px=xs)
+    rank += np.float32(1.0) - _interpolate(below, cell, far_side, rows_px=ys, cols_px=xs)
+    # a pixel's own bin counts in full on one side, so the two sides overlap by up to one bin
+    theta = threshold_map(np.clip(rank, 0.0, 1.0), clip, spread_k, cell * cells / step)
+    if step > 1:
+        theta = cv2.resize(theta, (cols, rows), interpolation=cv2.INTER_LINEAR)
+    return theta
+
+
+def bin_index(values: np.ndarray, bins: int) -> np.ndarray:
+    """The bin (0..bins-1) of each value in [0, 1]."""
+    t = np.clip(values, 0.0, 1.0) * np.float32(bins)
+    return np.minimum(t.astype(np.intp), bins - 1)
+
+
+def _interpolate(table: np.ndarray, cell: int, position: np.ndarray, level=None, rows_px=None, cols_px=None) -> np.ndarray:
+    """Per pixel: table[centre, level, position], bilinear between the four nearest centres,
+    linear in position (inside a bin) and in level. ``table`` is (gy, gx, levels, edges).
+
+    cv2.remap does the position and level interpolation: the table is an image whose rows are
+    (centre, level) and whose columns are bin edges, read once per neighbouring centre. remap
+    takes sources of fewer than 32767 rows, so big grids go in tiles of centres.
+    """
+    gy, gx, levels, edges = table.shape
+    rows, cols = position.shape
+    y_lo, wy = _centre_coords(np.arange(rows) if rows_px is None else rows_px, cell, gy)
+    x_lo, wx = _centre_coords(np.arange(cols) if cols_px is None else cols_px, cell, gx)
+    span = max(2, int(np.sqrt(REMAP_ROWS / levels)))  # centres per tile side
+    out = np.empty((rows, cols), np.float32)
+    for cy0 in range(0, gy, span - 1):  # tiles overlap by one centre: each pixel's +1 neighbour
+        ys = np.nonzero((y_lo >= cy0) & ((y_lo < cy0 + span - 1) | (cy0 + span >= gy)))[0]
+        if ys.size == 0:
+            continue
+        for cx0 in range(0, gx, span - 1):
+            xs = np.nonzero((x_lo >= cx0) & ((x_lo < cx0 + span - 1) | (cx0 + span >= gx)))[0]
+            if xs.size == 0:
+                continue
+            tile = table[cy0 : cy0 + span, cx0 : cx0 + span]
+            th, tw = tile.shape[:2]
+            atlas = np.ascontiguousarray(tile).reshape(th * tw * levels, edges)
+            step_x = np.float32(levels if tw > 1 else 0)  # one centre to the right
+            step_y = np.float32(tw * levels if th > 1 else 0)  # one centre down
+            row_of = ((y_lo - cy0) * (tw * levels)).astype(np.float32)
+            col_of = ((x_lo - cx0) * levels).astype(np.float32)
+            c0, c1 = xs[0], xs[-1] + 1
+            wxs = wx[None, c0:c1]
+            for r0 in range(ys[0], ys[-1] + 1, STRIP_ROWS):
+                r1 = min(ys[-1] + 1, r0 + STRIP_ROWS)
+                map_x = position[r0:r1, c0:c1]
+                map_y = row_of[r0:r1, None] + col_of[None, c0:c1]
+                if level is not None:
+                    map_y += np.clip(level[r0:r1, c0:c1], 0.0, levels - 1)
+
+                def read(offset):
+                    return cv2.remap(atlas, map_x, map_y + offset if offset else map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+                top, right = read(0), read(step_x)
+                right -= top
+                right *= wxs
+                top += right  # blended along x
+                bottom, corner = read(step_y), read(step_y + step_x)
+                corner -= bottom
+                corner *= wxs
+                bottom += corner
+                bottom -= top
+                bottom *= wy[r0:r1, None]
+                top += bottom  # and along y
+                out[r0:r1, c0:c1] = top
     return out
 
 
@@ -160,16 +215,16 @@ def _window_histograms(index: np.ndarray, bins: int, cell: int, cells: int) -> n
     gy, gx = -(-rows // cell), -(-cols // cell)
     cell_of = (np.arange(rows) // cell)[:, None] * gx + (np.arange(cols) // cell)[None, :]
     per_cell = np.bincount((cell_of * bins + index).ravel(), minlength=gy * gx * bins)
-    per_cell = per_cell.reshape(gy, gx, bins)
-    sat = np.zeros((gy + 1, gx + 1, bins), np.int64)  # summed-area table over cells
-    np.cumsum(np.cumsum(per_cell, axis=0), axis=1, out=sat[1:, 1:])
-    half = cells // 2
-    y0 = np.clip(np.arange(gy) - half, 0, gy)
-    y1 = np.clip(np.arange(gy) + half + 1, 0, gy)
-    x0 = np.clip(np.arange(gx) - half, 0, gx)
-    x1 = np.clip(np.arange(gx) + half + 1, 0, gx)
-    win = sat[y1][:, x1] - sat[y0][:, x1] - sat[y1][:, x0] + sat[y0][:, x0]
-    return win.astype(np.float32)
+    counts = per_cell.reshape(gy, gx, bins).astype(np.float32)  # exact: counts stay below 2^24
+    # window sums over cells x cells neighbours (zero outside): box filters down the rows of two
+    # 2-D views, y as rows of (gy, gx*bins) and x as rows of (gy*(gx + pad), bins) with zero pads
+    box = dict(ddepth=-1, ksize=(1, cells), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    counts = cv2.boxFilter(counts.reshape(gy, gx * bins), **box).reshape(gy, gx, bins)
+    pad = cells // 2
+    padded = np.zeros((gy, gx + 2 * pad, bins), np.float32)
+    padded[:, pad : pad + gx] = counts
+    summed = cv2.boxFilter(padded.reshape(gy * (gx + 2 * pad), bins), **box)
+    return summed.reshape(gy, gx + 2 * pad, bins)[:, pad : pad + gx]
 
 
 def _clipped_mappings(counts: np.ndarray, total: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
@@ -181,59 +236,21 @@ def _clipped_mappings(counts: np.ndarray, total: np.ndarray, thresholds: np.ndar
     limit = thresholds[None, None, :, None] * total[..., None, None]  # (gy, gx, L, 1)
     clipped = np.minimum(counts[:, :, None, :], limit)
     excess = total[..., None] - clipped.sum(axis=-1)  # (gy, gx, L)
-    clipped += (excess / bins)[..., None]
-    edges = np.zeros(clipped.shape[:-1] + (bins + 1,), np.float32)
-    np.cumsum(clipped, axis=-1, out=edges[..., 1:])
-    c1 = edges[..., 1:2]
+    clipped += (excess * np.float32(1.0 / bins))[..., None]
+    table = np.zeros(clipped.shape[:-1] + (bins + 1,), np.float32)
+    np.cumsum(clipped, axis=-1, out=table[..., 1:])
+    c1 = table[..., 1:2].copy()
     span = total[..., None, None] - c1
-    with np.errstate(divide="ignore", invalid="ignore"):
-        table = np.where(span > 0, (edges - c1) / span, 0.0)
-    return np.clip(table, 0.0, 1.0).astype(np.float32)
+    span[span <= 0] = np.inf  # a window all in the lowest bin maps to 0
+    table -= c1
+    table /= span
+    return np.maximum(table, 0.0, out=table)
 
 
-def _pair_table(table: np.ndarray, levels: int) -> np.ndarray:
-    """Pack what one pixel needs from one centre into one element, so one gather fetches it.
-
-    levels == 1: (T[e], T[e+1]) as complex64; else (T[l,e], T[l,e+1], T[l+1,e], T[l+1,e+1]) as
-    complex128, indexed [centre, l, e] with l < levels - 1.
-    """
-    if levels == 1:
-        t = table[:, :, 0, :]
-        packed = np.stack([t[..., :-1], t[..., 1:]], axis=-1)
-        return np.ascontiguousarray(packed, dtype=np.float32).view(np.complex64).reshape(-1)
-    lo, hi = table[:, :, :-1, :], table[:, :, 1:, :]
-    packed = np.stack([lo[..., :-1], lo[..., 1:], hi[..., :-1], hi[..., 1:]], axis=-1)
-    return np.ascontiguousarray(packed, dtype=np.float32).view(np.complex128).reshape(-1)
-
-
-def _centre_coords(n: int, cell: int, centres: int):
-    """Per row (or column): lower centre index, upper centre index, weight of the upper one."""
-    u = (np.arange(n, dtype=np.float64) - (cell - 1) / 2.0) / cell
+def _centre_coords(coords_px: np.ndarray, cell: int, centres: int):
+    """Per row (or column): the centre at or before it and the weight of the one after."""
+    u = (np.asarray(coords_px, dtype=np.float64) - (cell - 1) / 2.0) / cell
     lo = np.clip(np.floor(u), 0, centres - 1).astype(np.intp)
-    hi = np.minimum(lo + 1, centres - 1)
     w = np.clip(u - lo, 0.0, 1.0).astype(np.float32)
-    w[hi == lo] = 0.0
-    return lo, hi, w
-
-
-def _lookup(pairs, ys, xs, gx, index, frac, level, bins, levels):
-    """Bilinear in space, linear inside the bin (and between threshold levels) per pixel."""
-    y_lo, y_hi, wy = ys
-    x_lo, x_hi, wx = xs
-    stride = (levels - 1 if levels > 1 else 1) * bins
-    offset = index if level is None else level[0] * bins + index
-    out = None
-    for yc, wyc in ((y_lo, 1.0 - wy), (y_hi, wy)):
-        for xc, wxc in ((x_lo, 1.0 - wx), (x_hi, wx)):
-            flat = (yc * gx + xc) * stride + offset
-            got = np.take(pairs, flat)
-            f = got.view(np.float32).reshape(got.shape + (-1,))
-            if level is None:
-                value = f[..., 0] + frac * (f[..., 1] - f[..., 0])
-            else:
-                low = f[..., 0] + frac * (f[..., 1] - f[..., 0])
-                high = f[..., 2] + frac * (f[..., 3] - f[..., 2])
-                value = low + level[1] * (high - low)
-            term = (wyc * wxc) * value
-            out = term if out is None else out + term
-    return out
+    w[lo == centres - 1] = 0.0
+    return lo, w

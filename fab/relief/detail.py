@@ -2,7 +2,7 @@
 
 G is the Sobel gradient magnitude of the photo (the paper's 3×3 M_x, M_y), scaled so that a
 black-to-white step edge is 1 and clipped there. E is G after the selective Gaussian: each pixel
-becomes the Gaussian-weighted mean of those neighbours (within 3σ, inside the image) whose value
+becomes the Gaussian-weighted mean of those neighbours (within 2.5σ, inside the image) whose value
 differs from its own by at most τ, so steps larger than τ stay sharp and noise below τ is smoothed.
 I_contrast is the photo after adaptive histogram equalisation (the CLAHE of base.py with k = 0).
 """
@@ -18,6 +18,10 @@ from fab.relief.base import depth_weighted_clahe
 
 # Pad value outside the image: farther than any τ from every value, so it is never averaged in.
 _OUTSIDE = np.float32(1e30)
+# Above this σ the selective Gaussian runs on a shrunk image (selective_gaussian_scaled).
+FULL_RES_SIGMA_PX = 1.2
+# The kernel reaches this many σ (weight e^-3.1 = 4 % there).
+TRUNCATE = 2.5
 
 
 def gradient_magnitude(image: np.ndarray) -> np.ndarray:
@@ -31,14 +35,14 @@ def gradient_magnitude(image: np.ndarray) -> np.ndarray:
 def selective_gaussian(values: np.ndarray, sigma_px: float, tau: float) -> np.ndarray:
     """Gaussian mean over neighbours within τ of the centre value (the paper's selective Gaussian).
 
-    Exact: one pass per offset pair of the (2⌈3σ⌉+1)² kernel; the mask |v(q) - v(p)| ≤ τ is
+    Exact: one pass per offset pair of the (2⌈2.5σ⌉+1)² kernel; the mask |v(q) - v(p)| ≤ τ is
     symmetric, so each pair's mask serves both of its pixels.
     """
     values = np.asarray(values, dtype=np.float32)
     if sigma_px <= 0:
         return values.copy()
     rows, cols = values.shape
-    r = max(1, int(math.ceil(3.0 * sigma_px)))
+    r = max(1, int(math.ceil(TRUNCATE * sigma_px)))
     padded = np.full((rows + 2 * r, cols + 2 * r), _OUTSIDE, np.float32)
     padded[r : r + rows, r : r + cols] = values
     num = np.zeros_like(padded)
@@ -67,6 +71,18 @@ def selective_gaussian(values: np.ndarray, sigma_px: float, tau: float) -> np.nd
 def edge_map(image: np.ndarray, sigma_px: float, tau: float) -> np.ndarray:
     """E: the selective-Gaussian-smoothed Sobel magnitude of the photo, in [0, 1]."""
     return selective_gaussian(gradient_magnitude(image), sigma_px, tau)
+
+
+def selective_gaussian_scaled(values: np.ndarray, sigma_px: float, tau: float) -> np.ndarray:
+    """The selective Gaussian; for σ above FULL_RES_SIGMA_PX on the image shrunk ⌈σ/that⌉ times
+    (area average) and enlarged back, as its cost grows with σ² (large photos, scaled sizes)."""
+    factor = max(1, math.ceil(sigma_px / FULL_RES_SIGMA_PX - 1e-9))
+    if factor == 1:
+        return selective_gaussian(values, sigma_px, tau)
+    rows, cols = values.shape
+    small = cv2.resize(values, (max(1, -(-cols // factor)), max(1, -(-rows // factor))), interpolation=cv2.INTER_AREA)
+    smoothed = selective_gaussian(small, sigma_px / factor, tau)
+    return cv2.resize(smoothed, (cols, rows), interpolation=cv2.INTER_LINEAR)
 
 
 def contrast_image(image: np.ndarray, window_px: float, bins: int, clip: float) -> np.ndarray:

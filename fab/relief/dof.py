@@ -8,25 +8,27 @@ in-focus object is never veiled by the background behind it, while background pi
 the same depth still blur into each other). Pixels in front of the focal plane do spread over
 sharper ones behind them, as a blurred foreground does.
 
-Fast version: pixels are grouped by their disc radius into layers (exact disc shapes up to
-radius 2, then about four layers per octave; a pixel takes the largest layer radius not above its
-own). Each layer is one multi-channel disc filter of (value·w, w) for the pixels in front of and
-behind focus; the no-leak rule is a mask on the receiving pixels (radius ≥ half the layer's).
-Layers of radius ≥ 5 px are filtered at a coarser grid (2, 4, ... times), where the disc keeps at
-least 2.5 px radius, and upsampled. Value and weight go through the same filters, so a constant
-map stays exactly constant, and μ = 0 is exactly the identity.
+Fast version: discs of a few radii (0, 1, 2, 3, then ×1.5 each) are layers; a pixel's weight is
+split linearly between the two layers around its own radius, so the blur grows smoothly with
+|D - f|. Each layer is a disc filter of (value·w, w) for the pixels in front of and behind focus,
+over the bounding box of the layer's pixels; the no-leak rule is a mask on the
+receiving pixels (radius ≥ half the layer's). Layers of radius ≥ 6 px are filtered on a coarser
+grid (2, 4, ... times) where the disc keeps at least 3 px radius, and upsampled. Value and weight
+go through the same filters, so a constant map stays exactly constant, and μ = 0 is the identity.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import cv2
 import numpy as np
 
-# Disc radii of the layers (px). Below 2 every distinct discrete disc is a layer.
-_EXACT_RADII = (0.0, 1.0, math.sqrt(2.0), 2.0, math.sqrt(5.0), math.sqrt(8.0), 3.0)
-_COARSE_FROM_PX = 5.0
+_RADIUS_STEP = 1.5
+_COARSE_FROM_PX = 6.0
+# Images wider than this get their blurred layers on a coarser grid (the in-focus share stays).
+GRID_WIDTH_PX = 640
 # A pixel behind focus does not spread onto pixels whose CoC is below this share of its own.
 SHARPER = 0.5
 
@@ -38,16 +40,21 @@ def coc_diameter_px(depth, mu_px: float, focal_depth: float, coc_max_px: float) 
 
 
 def layer_radii(max_radius_px: float) -> list[float]:
-    """Layer radii (px) up to ``max_radius_px``: every distinct disc up to 3 px, then coarser."""
-    radii = list(_EXACT_RADII) + [4.0, 5.0, 6.0, 7.0, 8.0]
-    while radii[-1] <= max_radius_px:
-        radii.append(radii[-1] * 2.0 ** 0.25)
-    keep = [r for r in radii if r <= max_radius_px + 1e-6]
-    if keep[-1] >= _EXACT_RADII[-1] and keep[-1] < max_radius_px - 1e-6:
-        keep.append(radii[len(keep)])  # the layer above, to blend towards
-    return keep
+    """Layer radii (px): 0, 1, 2, 3, then ×1.5 each, up to the first at or above ``max_radius_px``."""
+    radii = [0.0, 1.0, 2.0, 3.0]
+    while radii[-1] < max_radius_px:
+        radii.append(radii[-1] * _RADIUS_STEP)
+    return [r for i, r in enumerate(radii) if i == 0 or radii[i - 1] < max_radius_px]
 
 
+def layer_position(radius_px: np.ndarray) -> np.ndarray:
+    """Fractional layer index of each radius (linear up to 3 px, logarithmic beyond)."""
+    linear = np.minimum(radius_px, np.float32(3.0))
+    beyond = np.log(np.maximum(radius_px, np.float32(3.0)) * np.float32(1.0 / 3.0))
+    return linear + beyond * np.float32(1.0 / math.log(_RADIUS_STEP))
+
+
+@functools.lru_cache(maxsize=64)
 def disc_kernel(radius_px: float) -> np.ndarray:
     """The pixels within ``radius_px`` of the centre, each 1/n (n = their number)."""
     ri = int(math.floor(radius_px + 1e-6))
@@ -60,74 +67,118 @@ def dof(relief: np.ndarray, depth: np.ndarray, mu_px: float, focal_depth: float,
     """The DOF-blurred ``relief`` (float32, same shape) for depths ``depth`` (larger = nearer)."""
     relief = np.asarray(relief, dtype=np.float32)
     depth = np.asarray(depth, dtype=np.float32)
-    radius = coc_diameter_px(depth, mu_px, focal_depth, coc_max_px) / np.float32(2.0)
+    radius = coc_diameter_px(depth, mu_px, focal_depth, coc_max_px) * np.float32(0.5)
     max_radius = float(radius.max()) if radius.size else 0.0
-    if max_radius < 1.0:
+    if max_radius <= 0.0:
         return relief.copy()
     radii = layer_radii(max_radius)
-    lower, upper_share = _layer_shares(radius, radii)
-    behind = depth < np.float32(focal_depth)
+    # layer l takes max(0, 1 - |position - l|) of a pixel's weight: a linear split between two
+    position = layer_position(radius)
+    behind = (depth < np.float32(focal_depth)).astype(np.float32)
 
-    rows, cols = relief.shape
-    num = np.zeros((rows, cols), np.float32)
-    den = np.zeros((rows, cols), np.float32)
-    in_layer0 = lower == 0
-    num[in_layer0] = relief[in_layer0]  # radius 0: only the pixel itself, weight 1
-    den[in_layer0] = 1.0
-    for index in range(1, len(radii)):
-        share = np.where(lower == index, np.float32(1.0) - upper_share, np.float32(0.0))
-        share += np.where(lower == index - 1, upper_share, np.float32(0.0))
-        front = np.where(behind, np.float32(0.0), share)
-        back = np.where(behind, share, np.float32(0.0))
-        planes, parts = [], []
-        for name, w in (("front", front), ("back", back)):
-            if w.any():
-                planes += [relief * w, w]
-                parts.append(name)
-        if not planes:
-            continue
-        spread = _disc_filter(cv2.merge(planes), radii[index]).reshape(rows, cols, -1)
-        for k, name in enumerate(parts):
-            if name == "front":
-                num += spread[..., 2 * k]
-                den += spread[..., 2 * k + 1]
-            else:
-                # no leaking onto clearly sharper pixels (radius below half the layer's)
-                receives = (radius >= np.float32(radii[index] * SHARPER)).astype(np.float32)
-                num += spread[..., 2 * k] * receives
-                den += spread[..., 2 * k + 1] * receives
+    own = np.maximum(np.float32(1.0) - position, np.float32(0.0))  # layer 0: the pixel itself
+    grid = max(1, math.ceil(relief.shape[1] / GRID_WIDTH_PX))
+    if grid == 1:
+        parts = _blurred_layers(relief, None, position, behind, radius, radii, 1)
+        num = relief * own + parts[0] + parts[2]
+        den = own + parts[1] + parts[3]
+    else:
+        num, den = _blurred_on_a_grid(relief, own, position, behind, radius, radii, grid)
     out = relief.copy()
     ok = den > 0
     out[ok] = num[ok] / den[ok]
     return out
 
 
-def _layer_shares(radius: np.ndarray, radii: list[float]):
-    """Per pixel: the layer at or below its radius, and the share it gives the layer above.
+def _blurred_layers(relief, weight, position, behind, radius, radii, scale):
+    """Layers 1.. of the scatter on a grid ``scale`` pixels coarse: (num, den) from in front of
+    focus, (num, den) from behind (no-leak masked). ``weight`` (None = 1) is each cell's share
+    of source weight; radii are in full-resolution pixels."""
+    num_front, den_front = np.zeros_like(relief), np.zeros_like(relief)
+    num_back, den_back = np.zeros_like(relief), np.zeros_like(relief)
+    # which rows and columns hold which layers: layer l needs position in (l - 1, l + 1)
+    row_lo, row_hi = position.min(axis=1), position.max(axis=1)
+    col_lo, col_hi = position.min(axis=0), position.max(axis=0)
+    for index in range(1, len(radii)):
+        r_here = radii[index] / scale
+        box = _layer_box(index, row_lo, row_hi, col_lo, col_hi, _reach_px(r_here))
+        if box is None:
+            continue
+        share = np.float32(1.0) - np.abs(position[box] - np.float32(index))
+        share = np.maximum(share, np.float32(0.0))
+        if weight is not None:
+            share *= weight[box]
+        value = relief[box]
+        w_back = share * behind[box]
+        w_front = share - w_back
+        received = [_disc_filter(plane, r_here) for plane in (value * w_front, w_front, value * w_back, w_back)]
+        # no leaking: what comes from behind focus reaches only pixels not much sharper
+        receives = (radius[box] >= np.float32(radii[index] * SHARPER)).astype(np.float32)
+        num_front[box] += received[0]
+        den_front[box] += received[1]
+        num_back[box] += received[2] * receives
+        den_back[box] += received[3] * receives
+    return num_front, den_front, num_back, den_back
 
-    Up to 3 px every disc shape is a layer, so the pixel goes whole into its own; beyond, its
-    weight is split linearly between the two layers around its radius.
-    """
-    edges = np.asarray(radii, dtype=np.float32)
-    lower = np.searchsorted(edges, radius + np.float32(1e-6), side="right") - 1
-    upper_share = np.zeros(radius.shape, np.float32)
-    coarse = (edges[lower] >= np.float32(_EXACT_RADII[-1])) & (lower + 1 < len(radii))
-    if coarse.any():
-        lo = edges[lower[coarse]]
-        hi = edges[lower[coarse] + 1]
-        upper_share[coarse] = np.clip((radius[coarse] - lo) / (hi - lo), 0.0, 1.0)
-    return lower, upper_share
+
+def _blurred_on_a_grid(relief, own, position, behind, radius, radii, grid):
+    """Large images: the blurred layers on a grid ``grid`` times coarser, the in-focus share at
+    full resolution. Cells average their pixels' blurred weight, value, layer and depth side;
+    pixels sharper than half the smallest circle take nothing from behind (no leaking)."""
+    rows, cols = relief.shape
+    small = (max(1, -(-cols // grid)), max(1, -(-rows // grid)))
+
+    def shrink(image):
+        return cv2.resize(image, small, interpolation=cv2.INTER_AREA)
+
+    def grow(image):
+        return cv2.resize(image, (cols, rows), interpolation=cv2.INTER_LINEAR)
+
+    blurred = np.float32(1.0) - own
+    weight = shrink(blurred)
+    safe = np.maximum(weight, np.float32(1e-12))
+    value = shrink(relief * blurred) / safe
+    where = np.maximum(shrink(position * blurred) / safe, np.float32(1.0))  # all of it in layers ≥ 1
+    side = shrink(behind * blurred) / safe
+    parts = _blurred_layers(value, weight, where, side, shrink(radius), radii, grid)
+    gate = (radius >= np.float32(radii[1] * SHARPER)).astype(np.float32)
+    num = relief * own + grow(parts[0]) + grow(parts[2]) * gate
+    den = own + grow(parts[1]) + grow(parts[3]) * gate
+    return num, den
+
+
+def _reach_px(radius_px: float) -> int:
+    """How far a layer's filter reaches beyond its pixels (disc plus the coarse grid's blur)."""
+    return int(math.ceil(radius_px)) + 2 * _coarse_factor(radius_px) + 1
+
+
+def _layer_box(index, row_lo, row_hi, col_lo, col_hi, margin: int):
+    """Rows and columns that may hold layer ``index`` (a superset), widened by ``margin``."""
+    rows = np.flatnonzero((row_lo < index + 1) & (row_hi > index - 1))
+    cols = np.flatnonzero((col_lo < index + 1) & (col_hi > index - 1))
+    if rows.size == 0 or cols.size == 0:
+        return None
+    y0, y1 = max(0, rows[0] - margin), min(row_lo.size, rows[-1] + 1 + margin)
+    x0, x1 = max(0, cols[0] - margin), min(col_lo.size, cols[-1] + 1 + margin)
+    return slice(y0, y1), slice(x0, x1)
+
+
+def _coarse_factor(radius_px: float) -> int:
+    factor = 1
+    while radius_px / (factor * 2) >= _COARSE_FROM_PX / 2:
+        factor *= 2
+    return factor
 
 
 def _disc_filter(image: np.ndarray, radius_px: float) -> np.ndarray:
     """Scatter (= correlate, the disc is symmetric) ``image`` with a normalised disc; zero outside."""
     rows, cols = image.shape[:2]
-    factor = 1
-    while radius_px / (factor * 2) >= _COARSE_FROM_PX / 2:
-        factor *= 2
+    factor = _coarse_factor(radius_px)
     if factor == 1:
-        return cv2.filter2D(image, -1, disc_kernel(radius_px), borderType=cv2.BORDER_CONSTANT)
-    small_size = (max(1, -(-cols // factor)), max(1, -(-rows // factor)))
-    small = cv2.resize(image, small_size, interpolation=cv2.INTER_AREA)
-    small = cv2.filter2D(small, -1, disc_kernel(radius_px / factor), borderType=cv2.BORDER_CONSTANT)
-    return cv2.resize(small, (cols, rows), interpolation=cv2.INTER_LINEAR)
+        out = cv2.filter2D(image, -1, disc_kernel(radius_px), borderType=cv2.BORDER_CONSTANT)
+    else:
+        small_size = (max(1, -(-cols // factor)), max(1, -(-rows // factor)))
+        small = cv2.resize(image, small_size, interpolation=cv2.INTER_AREA)
+        small = cv2.filter2D(small, -1, disc_kernel(radius_px / factor), borderType=cv2.BORDER_CONSTANT)
+        out = cv2.resize(small, (cols, rows), interpolation=cv2.INTER_LINEAR)
+    return out

@@ -36,14 +36,17 @@ class ReliefMaps:
 def normalize_depth(depth: np.ndarray, valid_mask: Optional[np.ndarray] = None) -> np.ndarray:
     """Depth scaled so the farthest measured pixel is 0 and the nearest 1 (float32, clipped)."""
     depth = np.asarray(depth, dtype=np.float32)
-    sample = depth[valid_mask] if valid_mask is not None and valid_mask.any() else depth
-    sample = sample[np.isfinite(sample)]
-    if sample.size == 0:
+    where = np.isfinite(depth)
+    if valid_mask is not None and (valid_mask & where).any():
+        where &= valid_mask
+    if not where.any():
         raise FabError("depth", "has no finite values")
-    lo, hi = float(sample.min()), float(sample.max())
+    lo = float(depth.min(where=where, initial=np.inf))
+    hi = float(depth.max(where=where, initial=-np.inf))
     if hi <= lo:
         return np.zeros_like(depth)
-    return np.clip((depth - np.float32(lo)) * np.float32(1.0 / (hi - lo)), 0.0, 1.0).astype(np.float32)
+    out = (depth - np.float32(lo)) * np.float32(1.0 / (hi - lo))
+    return np.clip(out, 0.0, 1.0, out=out)
 
 
 def auto_focal_depth(depth01: np.ndarray, valid_mask: Optional[np.ndarray] = None) -> float:
@@ -130,4 +133,4 @@ class MapImplementations:
     dof: Callable
 
 
-FAST = MapImplementations(base=base.depth_weighted_clahe, selective=detail.selective_gaussian, dof=dof.dof)
+FAST = MapImplementations(base=base.depth_weighted_clahe, selective=detail.selective_gaussian_scaled, dof=dof.dof)

@@ -13,45 +13,50 @@ import math
 import numpy as np
 
 from fab.relief.base import effective_window_px, quantize, threshold_map
+from fab.relief.detail import TRUNCATE
 from fab.relief.dof import SHARPER, coc_diameter_px
 
 
-def clahe_literal(values, window_px, bins=256, clip=0.02, d_max=1.0, thresholds=None):
-    """Plain CLAHE with a true per-pixel window histogram; ``thresholds`` (per pixel) overrides θ."""
+def every_pixel(shape):
+    rows, cols = shape
+    return ((y, x) for y in range(rows) for x in range(cols))
+
+
+def clahe_literal(values, window_px, bins=256, clip=0.02, d_max=1.0, thresholds=None, pixels=None):
+    """Plain CLAHE with a true per-pixel window histogram; ``thresholds`` (per pixel) overrides θ.
+
+    ``pixels`` (an iterable of (y, x); default all) limits the work to those pixels, so the
+    benchmark can time a sample of a large image."""
     values = np.asarray(values, dtype=np.float32)
-    rows, cols = values.shape
     radius = effective_window_px(window_px) // 2
     index, frac = quantize(values, bins)
-    out = np.zeros((rows, cols), np.float32)
-    for y in range(rows):
-        for x in range(cols):
-            window = index[max(0, y - radius) : y + radius + 1, max(0, x - radius) : x + radius + 1]
-            n = window.size
-            h = np.bincount(window.ravel(), minlength=bins).astype(np.float64)
-            theta = clip if thresholds is None else thresholds[y, x]
-            limit = theta * n
-            cut = np.minimum(h, limit)
-            cut += (n - cut.sum()) / bins  # the excess, spread evenly over every bin
-            c = np.cumsum(cut)  # c[i] = clipped count up to the top of bin i
-            i = index[y, x]
-            below = c[i - 1] if i > 0 else 0.0
-            inside = below + frac[y, x] * cut[i]  # linear inside bin i; = c_i at the bin's top
-            span = c[-1] - c[0]
-            out[y, x] = max(0.0, (inside - c[0]) / span) * d_max if span > 0 else 0.0
+    out = np.zeros(values.shape, np.float32)
+    for y, x in pixels if pixels is not None else every_pixel(values.shape):
+        window = index[max(0, y - radius) : y + radius + 1, max(0, x - radius) : x + radius + 1]
+        n = window.size
+        h = np.bincount(window.ravel(), minlength=bins).astype(np.float64)
+        theta = clip if thresholds is None else thresholds[y, x]
+        limit = theta * n
+        cut = np.minimum(h, limit)
+        cut += (n - cut.sum()) / bins  # the excess, spread evenly over every bin
+        c = np.cumsum(cut)  # c[i] = clipped count up to the top of bin i
+        i = index[y, x]
+        below = c[i - 1] if i > 0 else 0.0
+        inside = below + frac[y, x] * cut[i]  # linear inside bin i; = c_i at the bin's top
+        span = c[-1] - c[0]
+        out[y, x] = max(0.0, (inside - c[0]) / span) * d_max if span > 0 else 0.0
     return out
 
 
-def rank_ratio_literal(depth, window_px, focal_depth):
+def rank_ratio_literal(depth, window_px, focal_depth, pixels=None):
     """RankRatio(|D - f|) per pixel: share of its window at least as far from focus as it is."""
     depth = np.asarray(depth, dtype=np.float32)
-    rows, cols = depth.shape
     radius = effective_window_px(window_px) // 2
     away = np.abs(depth - np.float32(focal_depth))
-    out = np.zeros((rows, cols), np.float32)
-    for y in range(rows):
-        for x in range(cols):
-            window = away[max(0, y - radius) : y + radius + 1, max(0, x - radius) : x + radius + 1]
-            out[y, x] = np.count_nonzero(window >= away[y, x]) / window.size
+    out = np.zeros(depth.shape, np.float32)
+    for y, x in pixels if pixels is not None else every_pixel(depth.shape):
+        window = away[max(0, y - radius) : y + radius + 1, max(0, x - radius) : x + radius + 1]
+        out[y, x] = np.count_nonzero(window >= away[y, x]) / window.size
     return out
 
 
@@ -65,30 +70,29 @@ def depth_weighted_clahe_literal(depth, window_px, bins=256, clip=0.02, spread_k
     return clahe_literal(depth, window_px, bins, clip, d_max, thresholds=thresholds)
 
 
-def selective_gaussian_literal(values, sigma_px, tau):
+def selective_gaussian_literal(values, sigma_px, tau, pixels=None):
     """Per pixel: Gaussian-weighted mean of the neighbours (inside the image) within τ of it."""
     values = np.asarray(values, dtype=np.float32)
     rows, cols = values.shape
-    radius = max(1, int(math.ceil(3.0 * sigma_px))) if sigma_px > 0 else 0
-    out = np.empty_like(values)
-    for y in range(rows):
-        for x in range(cols):
-            num = den = 0.0
-            for dy in range(-radius, radius + 1):
-                for dx in range(-radius, radius + 1):
-                    qy, qx = y + dy, x + dx
-                    if not (0 <= qy < rows and 0 <= qx < cols):
-                        continue
-                    if abs(values[qy, qx] - values[y, x]) > np.float32(tau):
-                        continue
-                    w = math.exp(-(dy * dy + dx * dx) / (2.0 * sigma_px * sigma_px)) if sigma_px > 0 else 1.0
-                    num += w * values[qy, qx]
-                    den += w
-            out[y, x] = num / den
+    radius = max(1, int(math.ceil(TRUNCATE * sigma_px))) if sigma_px > 0 else 0
+    out = np.zeros_like(values)
+    for y, x in pixels if pixels is not None else every_pixel(values.shape):
+        num = den = 0.0
+        for dy in range(-radius, radius + 1):
+            for dx in range(-radius, radius + 1):
+                qy, qx = y + dy, x + dx
+                if not (0 <= qy < rows and 0 <= qx < cols):
+                    continue
+                if abs(values[qy, qx] - values[y, x]) > np.float32(tau):
+                    continue
+                w = math.exp(-(dy * dy + dx * dx) / (2.0 * sigma_px * sigma_px)) if sigma_px > 0 else 1.0
+                num += w * values[qy, qx]
+                den += w
+        out[y, x] = num / den
     return out
 
 
-def dof_literal(relief, depth, mu_px, focal_depth, coc_max_px):
+def dof_literal(relief, depth, mu_px, focal_depth, coc_max_px, pixels=None):
     """Per-pixel scatter of each pixel's value, evenly over its circle of confusion.
 
     Every pixel p spreads value/n over the n pixels within radius CoC(p)/2; the result at q is the
@@ -110,19 +114,19 @@ def dof_literal(relief, depth, mu_px, focal_depth, coc_max_px):
 
     num = np.zeros((rows, cols))
     den = np.zeros((rows, cols))
-    for y in range(rows):
-        for x in range(cols):
-            disc = disc_of(coc[y, x] / 2.0)
-            share = 1.0 / len(disc)
-            for dy, dx in disc:
-                qy, qx = y + dy, x + dx
-                if not (0 <= qy < rows and 0 <= qx < cols):
-                    continue
-                if behind[y, x] and coc[qy, qx] < SHARPER * coc[y, x]:
-                    continue
-                num[qy, qx] += relief[y, x] * share
-                den[qy, qx] += share
-    return (num / den).astype(np.float32)
+    for y, x in pixels if pixels is not None else every_pixel(relief.shape):  # the sources
+        disc = disc_of(coc[y, x] / 2.0)
+        share = 1.0 / len(disc)
+        for dy, dx in disc:
+            qy, qx = y + dy, x + dx
+            if not (0 <= qy < rows and 0 <= qx < cols):
+                continue
+            if behind[y, x] and coc[qy, qx] < SHARPER * coc[y, x]:
+                continue
+            num[qy, qx] += relief[y, x] * share
+            den[qy, qx] += share
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (num / den).astype(np.float32)
 
 
 def literal_maps():
