@@ -183,9 +183,16 @@ def test_frame_and_hole_are_closed_and_have_the_volume_of_their_shapes(frame_w, 
 
 
 def test_frame_and_hole_on_a_textured_relief():
-    solid = make_solid(_smooth(200, 300), UM2, width_mm=80, frame_width_mm=5, frame_height_mm=4, hole_diameter_mm=4)
+    solid = make_solid(_smooth(200, 300, noise=0.0), UM2, width_mm=80, frame_width_mm=5, frame_height_mm=4, hole_diameter_mm=4)
     mesh = M.relief_mesh(solid, EPS)
     _independent_checks(mesh, genus=1)
+    # against the reference: the same solid with the grid as its top
+    grid = M.grid_mesh(solid, EPS)
+    _independent_checks(grid, genus=1)
+    assert len(mesh.triangles) < 0.5 * len(grid.triangles)
+    assert abs(mesh.volume_mm3 - grid.volume_mm3) <= EPS * solid.width_mm * solid.depth_mm
+    assert np.allclose(mesh.vertices.min(axis=0), grid.vertices.min(axis=0), atol=1e-9)
+    assert np.allclose(mesh.vertices.max(axis=0), grid.vertices.max(axis=0), atol=1e-9)
 
 
 def test_stl_3mf_obj_read_back(tmp_path):
@@ -253,3 +260,18 @@ def test_fab_mesh_bad_input_is_one_line_and_writes_nothing(tmp_path):
     assert_one_line_error(run_fab("mesh", tmp_path / "relief.png", "-o", out / "r.stl", "--set", "machine.nozzle_mm=0.6"),
                           "nozzle_options_mm")
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_demo_mesh_stage_writes_mesh_and_preview(tmp_path):
+    from types import SimpleNamespace
+
+    import cv2
+
+    from fab.demo import mesh_stage
+
+    solid, written = mesh_stage(SimpleNamespace(final=_smooth(100, 150).astype(np.float32)), tmp_path)
+    assert sorted(p.name for p in written) == ["relief.3mf", "relief.preview.png", "relief.stl"]
+    back = trimesh.load(tmp_path / "relief.stl")
+    assert back.is_volume and np.allclose(back.bounds[1][:2], [solid.width_mm, solid.depth_mm], atol=0.01)
+    assert solid.width_mm == pytest.approx(100.0)
+    assert cv2.imread(str(tmp_path / "relief.preview.png")) is not None
