@@ -1,11 +1,16 @@
 """Snapshot tests of each step's screen at 80×24 (pytest-textual-snapshot; update with
 ``pytest tests/test_tui_snapshots.py --snapshot-update`` after looking at the report).
 
-Determinism: the file tree starts in a folder of fixed content, outputs go to a relative folder,
-and the one measured figure on screen (the preview's milliseconds) is replaced before the picture."""
+Determinism: the file tree starts in a folder of fixed content and outputs go to a relative folder.
+The pictures are of the screens, not of the pipeline's numbers: before each picture the previews get a
+fixed test pattern and the figures the pipeline computed become '#', so a better relief, mesher or
+slicer in another room does not change these snapshots (the flow test checks the real results)."""
 
 from __future__ import annotations
 
+import re
+
+import numpy as np
 import pytest
 
 from tests.test_tui_flow import need_pipeline
@@ -36,6 +41,25 @@ async def tree_loaded(pilot):
     await wait_for(pilot, lambda: len(pilot.app.query_one(DirectoryTree).root.children) == 4)
 
 
+FIGURES = ("#rf-timing", "#ms-info", "#sl-info", "#sl-layer", "#status")
+
+
+def steady(app, step: str) -> None:
+    """Replace what the pipeline computed on this step's screen by fixed stand-ins of the same shape."""
+    from fab.tui.image import ImageView
+
+    for view in app.step(step).query(ImageView):
+        if view.image_size is not None:
+            cols, rows = view.image_size
+            pattern = np.zeros((rows, cols, 3), np.uint8)
+            pattern[..., 0] = np.linspace(0, 255, cols)[None, :]
+            pattern[..., 1] = np.linspace(0, 255, rows)[:, None]
+            view.set_image(pattern)
+    for selector in FIGURES:
+        for label in app.step(step).query(selector):
+            label.update(re.sub(r"\d[\d.,:]*", "#", str(label.render())))
+
+
 def test_input_step(app, snap_compare):
     assert snap_compare(app, terminal_size=SIZE, run_before=tree_loaded)
 
@@ -59,7 +83,7 @@ async def test_each_step_on_the_sample(app, snapshot):
                            and (step != "relief" or app.preview_depth is app.depth)
                            and (step != "mesh" or app.solid is not None)
                            and (step != "slice" or app.slice_result is not None), timeout_s=90)
-            app.step("relief").query_one("#rf-timing").update("preview 192×130 px in 50 ms")
+            steady(app, step)
             await pilot.pause(0.1)
             await pilot.wait_for_scheduled_animations()
             if not svg(name=step) == app.export_screenshot(title="fab"):
