@@ -225,3 +225,13 @@ def test_long_sequences_match_sequentially(pair, monkeypatch):
     baseline = np.linalg.norm(poses.centre(1) - poses.centre(0))
     moved = (poses.centre(2) - poses.centre(0)) / baseline
     assert moved[1] == pytest.approx(0.8, abs=0.1) and abs(moved[0]) < 0.1  # the third camera moved along y
+
+
+def test_reference_that_does_not_register(pair):
+    rng = np.random.default_rng(6)
+    size = (444, 300)
+    noise = rng.integers(0, 255, (size[1], size[0], 3), dtype=np.uint8)
+    images = [noise] + [cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in (pair.left_bgr, pair.right_bgr)]
+    with pytest.raises(FabError, match="2 of 3 photos could be placed, but not this first one") as info:
+        sfm.reconstruct(images, ["noise.jpg", "l.jpg", "r.jpg"])
+    assert str(info.value).startswith("noise.jpg")

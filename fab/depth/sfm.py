@@ -177,7 +177,7 @@ def reconstruct(
         progress("placing the cameras", None)
         out = tmp / "sparse"
         out.mkdir()
-        models, mapper = {}, "incremental"
+        models, fallback, mapper = {}, {}, "incremental"
         try:
             models = pycolmap.incremental_mapping(db, image_dir, out, options=mapper_options(pycolmap, n, seed))
         except Exception as err:  # pycolmap raises plain RuntimeErrors on degenerate input
@@ -193,14 +193,23 @@ def reconstruct(
             if other is not None and (best is None or other.num_reg_images() > best.num_reg_images()):
                 best, mapper = other, "global"
         progress("placing the cameras", 1.0)
+        if best is None:
+            others = max((r.num_reg_images() for r in list((models or {}).values()) + list(fallback.values())), default=0)
+            if others >= 2:
+                raise FabError(names[0], f"{others} of {n} photos could be placed, but not this first one, the "
+                                         "reference: put the photo you want the depth of first, taken like the others")
         return _poses(best, files, names, (w, h), mapper)
 
 
+def _registered_names(rec) -> set[str]:
+    return {rec.image(i).name for i in rec.reg_image_ids()}
+
+
 def _best_model(models, files):
-    """The reconstruction that contains the reference photo and places the most photos."""
+    """The reconstruction that places the reference photo and the most photos."""
     best = None
     for rec in (models or {}).values():
-        if rec.find_image_with_name(files[0]) is None:
+        if files[0] not in _registered_names(rec):
             continue
         if best is None or rec.num_reg_images() > best.num_reg_images():
             best = rec
