@@ -235,3 +235,26 @@ def test_reference_that_does_not_register(pair):
     with pytest.raises(FabError, match="2 of 3 photos could be placed, but not this first one") as info:
         sfm.reconstruct(images, ["noise.jpg", "l.jpg", "r.jpg"])
     assert str(info.value).startswith("noise.jpg")
+
+
+def test_rotated_camera_with_the_focal_prior(pair):
+    K = np.array([[995.0, 0, 370.5], [0, 995.0, 250], [0, 0, 1]])  # the dataset's focal length
+    R_true = cv2.Rodrigues(np.radians([1.0, -2.0, 1.5]))[0]
+    turned = cv2.warpPerspective(pair.right_bgr, K @ R_true @ np.linalg.inv(K), (741, 500))  # the right camera, turned
+    poses = sfm.reconstruct([pair.left_bgr, turned], focal_35mm=995.0 / 741 * 36)
+    R, _ = poses.relative(0, 1)
+    assert rotation_deg(R.T @ R_true) < 0.3
+    assert poses.K[0, 0] == pytest.approx(995.0, rel=0.02)
+
+
+def test_nearest_fill_matches_a_slow_reference():
+    rng = np.random.default_rng(7)
+    values = rng.uniform(0, 1, (9, 13)).astype(np.float32)
+    known = rng.random(values.shape) > 0.7
+    fast = stereo.nearest_fill(values, known)
+    ky, kx = np.nonzero(known)
+    for y in range(9):
+        for x in range(13):
+            dist = (ky - y) ** 2 + (kx - x) ** 2
+            nearest = values[ky[dist == dist.min()], kx[dist == dist.min()]]
+            assert fast[y, x] in nearest  # ties may go either way

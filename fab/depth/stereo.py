@@ -126,6 +126,16 @@ def background_fill(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.where(valid, disparity, far).astype(np.float32)
 
 
+def nearest_fill(values: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Each unknown pixel takes the value of the nearest known one (Euclidean)."""
+    if known.all() or not known.any():
+        return values.astype(np.float32)
+    _, labels = cv2.distanceTransformWithLabels((~known).astype(np.uint8), cv2.DIST_L2, 5,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    lut = np.concatenate([[np.nan], values[known]]).astype(np.float32)  # labels: known pixels in raster order
+    return np.where(known, values, lut[labels]).astype(np.float32)
+
+
 def guided_median(values: np.ndarray, guide_bgr: np.ndarray, radius_px: int = 7, sigma: float = 25.5) -> np.ndarray:
     """Edge-aware clean-up of a filled map: a weighted median whose weights follow the photo's colours."""
     finite = np.isfinite(values)
@@ -234,6 +244,7 @@ def reference_depth(images_bgr, poses, ref: int = 0, max_neighbours: int = 4, bl
     if not measured.any():
         return None
     combined = np.where(measured, fused, fill)
+    combined = nearest_fill(combined, np.isfinite(combined))  # rows no neighbour matched at all
     result = guided_median(combined, ref_bgr)
     # Measured pixels: the share of neighbours that agree (at least 0.5, as the left-right check
     # passed); filled pixels: fading with the distance to the nearest measured pixel.
