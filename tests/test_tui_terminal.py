@@ -17,15 +17,7 @@ from tests.conftest import REPO
 pytestmark = pytest.mark.skipif(shutil.which("tmux") is None,
                                 reason="tmux is not installed (CI installs it: .ci/run); the real-terminal check needs it")
 
-NEEDS = [("fab.depth.files", "sample input, issue 2"), ("fab.relief.pipeline", "relief, issue 2"),
-         ("fab.relief.io", "relief outputs, issue 2"), ("fab.mesh", "mesh, issue 4"),
-         ("slicer", "slicer, issue 6"), ("printer.stream", "printer link, issue 5"),
-         ("printer.simulator", "simulated printer, issue 5")]
-
-
-def _need_pipeline():
-    for module, what in NEEDS:
-        pytest.importorskip(module, reason=f"waiting for {module} ({what})")
+from tests.test_tui_flow import need_pipeline
 
 
 class Tmux:
@@ -35,7 +27,8 @@ class Tmux:
         self.socket = f"fab-test-{uuid.uuid4().hex[:8]}"
         self.env = {**os.environ, **env}
         exports = " ".join(f"{k}={v!s}" for k, v in env.items())
-        shell_cmd = f"cd {cwd} && env {exports} {' '.join(command)}; echo FAB-EXITED $?; sleep 30"
+        # COLUMNS/LINES (pytest may set them) would override the pane's real size
+        shell_cmd = f"cd {cwd} && env -u COLUMNS -u LINES {exports} {' '.join(command)}; echo FAB-EXITED $?; sleep 30"
         self._tmux("new-session", "-d", "-s", "fab", "-x", str(width), "-y", str(height), shell_cmd)
 
     def _tmux(self, *args) -> str:
@@ -71,8 +64,9 @@ def terminal(tmp_path):
 
     def start(width=100, height=30):
         (tmp_path / "photos").mkdir(exist_ok=True)
+        pythonpath = os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))
         env = {"XDG_CONFIG_HOME": tmp_path / "config", "XDG_STATE_HOME": tmp_path / "state",
-               "PYTHONPATH": REPO, "TERM": "xterm-256color"}
+               "PYTHONPATH": pythonpath, "TERM": "xterm-256color"}
         command = [sys.executable, "-m", "fab", "tui", "-o", str(tmp_path / "out"), "--dir", str(tmp_path / "photos"),
                    "--sim-time-scale", "1000"]
         session = Tmux(width, height, command, env, tmp_path)
@@ -90,3 +84,38 @@ def test_fab_tui_opens_and_quits_in_a_real_80x24_terminal(terminal):
     assert "F1 Input" in screen and "F5 Print" in screen and "^n Next step" in screen
     term.keys("C-q")
     assert "FAB-EXITED 0" in term.wait_for("FAB-EXITED", timeout_s=20)
+
+
+def test_the_sample_flow_typed_into_a_real_terminal(terminal, tmp_path):
+    """Keys as a person types them; what the terminal shows, as tmux captures it."""
+    need_pipeline("print")
+    config = tmp_path / "config" / "fab"
+    config.mkdir(parents=True)
+    # remembered from "an earlier run": a small relief in thick layers, so the print is short
+    (config / "tui.json").write_text('{"mesh": {"width_mm": 12.0, "relief_mm": 1.5}, "slice": {"layer_mm": 0.3}}')
+    term = terminal(100, 30)
+    term.wait_for("s Sample", timeout_s=30)
+    term.keys("s")
+    assert "741×500 px" in term.wait_for("measured")
+    term.keys("C-n")
+    screen = term.wait_for("preview 192×130 px")
+    assert "D_final" in screen and "α alpha" in screen, screen
+    term.keys("e", "End", "BSpace", "BSpace", "BSpace", "BSpace", "2", "Escape")  # α = 2
+    term.keys("C-n")
+    screen = term.wait_for("triangles", timeout_s=60)
+    assert "12.0 × 8.0" in screen and "fits the 223 × 223 × 205 mm" in screen, screen
+    term.keys("w")
+    term.wait_for("wrote")
+    term.keys("C-n")
+    screen = term.wait_for("G-code written", timeout_s=90)
+    assert "estimated time" in screen and "filament" in screen, screen
+    term.keys("C-n")
+    term.wait_for("c Connect")
+    term.keys("c")
+    screen = term.wait_for("DONE", timeout_s=120)
+    assert "100 %" in screen and "°C" in screen, screen
+    term.keys("C-q")
+    assert "FAB-EXITED 0" in term.wait_for("FAB-EXITED", timeout_s=30)
+    out = tmp_path / "out"
+    assert "alpha = 2.0" in (out / "relief" / "params.toml").read_text()
+    assert (out / "mesh" / "relief.stl").stat().st_size > 0 and (out / "relief-usb.gcode").stat().st_size > 0

@@ -71,6 +71,7 @@ class Step(Vertical):
 
     BINDINGS = [Binding("escape", "cancel_job", "Cancel", show=False)]
 
+
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._latest: dict[str, Worker] = {}
@@ -198,6 +199,13 @@ class Step(Vertical):
             target = focusable[0] if focusable else None
         if target is not None:
             target.focus()
+
+    def action_edit(self) -> None:
+        from textual.widgets import Input
+
+        fields = [w for w in self.query(Input) if w.focusable]
+        if fields:
+            fields[0].focus()
 
     # -- the way on -----------------------------------------------------------------------------
     def entered(self) -> None:

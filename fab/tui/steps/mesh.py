@@ -32,11 +32,11 @@ class MeshStep(Step):
     MeshStep .ms-row { height: 1; }
     MeshStep .ms-row Label { width: 9; }
     MeshStep .ms-row Select { width: 1fr; height: 1; }
-    MeshStep #ms-info { height: auto; padding: 1 0 0 0; }
+    MeshStep #ms-info { height: auto; width: 1fr; padding: 1 0 0 0; }
     MeshStep #ms-preview { width: 1fr; border: round $surface-lighten-2; }
     """
 
-    BINDINGS = [Binding("w", "write", "Write STL+3MF")]
+    BINDINGS = [Binding("e", "edit", "Edit"), Binding("w", "write", "Write STL+3MF")]
 
     def body(self) -> ComposeResult:
         import profiles

@@ -88,7 +88,7 @@ class ReliefStep(Step):
     ReliefStep #rf-timing { height: 1; color: $text-muted; }
     """
 
-    BINDINGS = [Binding("f", "focus_picker", "Pick focus")]
+    BINDINGS = [Binding("e", "edit", "Edit"), Binding("f", "focus_picker", "Pick focus")]
 
     def body(self) -> ComposeResult:
         with Horizontal(classes="step-body"):

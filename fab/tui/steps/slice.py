@@ -51,13 +51,13 @@ class SliceStep(Step):
     HOME = "#sl-view"
     DEFAULT_CSS = """
     SliceStep #sl-left { width: 1fr; min-width: 38; }
-    SliceStep #sl-info { height: auto; padding: 1 0 0 0; }
+    SliceStep #sl-info { height: auto; width: 1fr; padding: 1 0 0 0; }
     SliceStep #sl-layer { height: 1; }
     SliceStep #sl-right { width: 1fr; }
     SliceStep #sl-view { border: round $surface-lighten-2; }
     """
 
-    BINDINGS = [
+    BINDINGS = [Binding("e", "edit", "Edit"), 
         Binding("s", "slice", "Slice"),
         Binding("left_square_bracket,pageup", "layer(-1)", "Layer −"),
         Binding("right_square_bracket,pagedown", "layer(1)", "Layer +"),
