@@ -48,13 +48,14 @@ class FabApp(App):
     ]
 
     def __init__(self, *, start_dir: Path | None = None, out_dir: Path | None = None,
-                 sim_time_scale: float = 1.0, sim_baud: int | None | str = "profile"):
+                 sim_time_scale: float = 1.0, sim_baud: int | None | str = "profile",
+                 simulator_options: dict | None = None):
         super().__init__()
         self.log_path = setup_logging()
         self.start_dir = Path(start_dir or Path.cwd())
         self.out_dir = Path(out_dir or Path.cwd() / "fab-out" / "tui")
         # the simulated printer: faster than life for demos and tests, its link as slow as the profile's
-        self.simulator_options = {"time_scale": sim_time_scale, "baud": sim_baud}
+        self.simulator_options = {"time_scale": sim_time_scale, "baud": sim_baud, **(simulator_options or {})}
         self.settings = config.load()
         self.written: list[Path] = []
         # what the steps hand on

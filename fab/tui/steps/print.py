@@ -72,6 +72,8 @@ class PrintStep(Step):
         self.resume_layer: int | None = None
         self.state = "idle"
         self.progress_fraction = 0.0
+        self.gcode_job = None
+        self._traffic_seen_s = 0.0
 
     def body(self) -> ComposeResult:
         with Horizontal(classes="step-body"):
@@ -129,6 +131,23 @@ class PrintStep(Step):
         event, self._pending_progress = self._pending_progress, None
         if event is not None:
             self.handle_event(event)
+        if self.job is not None and time.monotonic() < getattr(self, "_echo_until_s", 0.0):
+            self._echo_replies()
+
+    def _echo_replies(self) -> None:
+        """For a few seconds after a line sent by hand, what the printer answered (from the job's
+        traffic log; the job's own lines and their plain ``ok`` are left out)."""
+        traffic = self.job.traffic
+        new = []
+        for t_s, direction, text in reversed(traffic):
+            if t_s <= self._traffic_seen_s:
+                break
+            new.append((t_s, direction, text))
+        if new:
+            self._traffic_seen_s = new[0][0]
+        for _, direction, text in reversed(new):
+            if direction == "<-" and text.strip() != "ok":
+                self._write(f"< {text}")
 
     @guarded
     def action_connect(self, from_layer: int | None = None) -> None:
@@ -138,15 +157,18 @@ class PrintStep(Step):
         if self.app.gcode_path is None:
             self.show_error("no G-code yet: go back to Slice (F4)")
             return
-        if self.app.gcode_flavor != "usb":
-            self.show_error("this G-code is for the SD card; slice with flavour usb to print over the cable")
-            return
         PrintJob = need("printer.stream", "PrintJob", "printer link (issue 5)")
+        read_job = need("printer.gcode", "read_job", "printer link (issue 5)")
+        require_ok = need("printer.preflight", "require_ok", "printer pre-flight check (issue 5)")
         port = self.query_one("#pr-port", Select).value
         profile = self.app.printer
+        path = self.app.gcode_path
+        if from_layer is None or self.job is None:
+            with open(path, encoding="utf-8", errors="replace") as f:
+                self.gcode_job = read_job(f)
+            require_ok(self.gcode_job, profile, path)  # nothing is sent unless the file suits the printer
         if port == ports.SIMULATED:
             port = self._start_simulator(profile)
-        lines = self.app.gcode_path.read_text().splitlines()
         self.resume_layer = None
         self.query_one("#pr-offer", Label).update("")
         self.progress_fraction = 0.0
@@ -154,7 +176,8 @@ class PrintStep(Step):
         if from_layer is not None and self.job is not None:
             self.job.resume_from(layer=from_layer, port=port)
             return
-        self.job = PrintJob(port, profile, lines, on_event=self._post)
+        self.job = PrintJob(port, profile, self.gcode_job, on_event=self._post)
+        self._traffic_seen_s = 0.0
         self.job.start()
 
     def _start_simulator(self, profile) -> str:
@@ -222,6 +245,8 @@ class PrintStep(Step):
             self.show_error("not connected: press c to connect")
             return
         self._write(f"> {line}")
+        self._traffic_seen_s = time.monotonic()
+        self._echo_until_s = self._traffic_seen_s + 3.0
         self.job.send_manual(line)
 
     # -- events from the job --------------------------------------------------------------------

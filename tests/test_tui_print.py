@@ -1,0 +1,108 @@
+"""The print step against the simulated printer on a real pty: G-code by hand and its reply, cancel
+and emergency stop behind one confirming key, a reset mid-print and the offer to resume."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.test_tui_flow import need_pipeline
+from tests.tui_support import async_test, isolated, screen_text, wait_for  # noqa: F401 (fixture)
+
+
+def ramp_gcode(folder, width_mm: float):
+    """A real G-code file for a ramp: fab.solid → slicer → write_gcode, as the slice step does."""
+    need_pipeline("print")
+    import profiles
+    from fab.solid import make_solid
+    from slicer import SliceSettings, slice_solid
+    from slicer.gcode import write_gcode
+
+    printer, material = profiles.load_printer("ultimaker2"), profiles.load_material("pla")
+    ramp = np.tile(np.linspace(0.0, 1.0, 40, dtype=np.float32), (30, 1))
+    solid = make_solid(ramp, printer, width_mm=width_mm, relief_mm=1.2, base_mm=0.9)
+    result = slice_solid(solid, printer, material, settings=SliceSettings(layer_mm=0.3))
+    path = folder / f"ramp-{width_mm:g}mm.gcode"
+    write_gcode(result, path, "usb")
+    return path
+
+
+@pytest.fixture
+def small_gcode(isolated):
+    """About 600 lines: prints in a few seconds."""
+    return ramp_gcode(isolated, 12.0)
+
+
+
+
+def at_print_step(app, gcode_path):
+    app.gcode_path, app.gcode_flavor = gcode_path, "usb"
+    app.action_goto("print")
+    return app.step("print")
+
+
+@async_test
+async def test_a_line_by_hand_shows_the_reply_and_cancel_asks_first(isolated, small_gcode):
+    from fab.tui.app import FabApp
+
+    # a slow link (9600 baud, some 40 lines a second) keeps the job running while the test acts on it
+    app = FabApp(start_dir=isolated / "photos", out_dir=isolated / "out", sim_time_scale=2000.0, sim_baud=9600)
+    async with app.run_test(size=(100, 32)) as pilot:
+        step = at_print_step(app, small_gcode)
+        await pilot.press("c")
+        await wait_for(pilot, lambda: step.state == "printing")
+        await pilot.press("p")
+        await wait_for(pilot, lambda: step.state == "paused")
+        await pilot.press("g", *"M115", "enter")
+        await wait_for(pilot, lambda: "FIRMWARE_NAME" in screen_text(app))
+        assert "> M115" in screen_text(app)
+        await pilot.press("escape", "p")
+        await wait_for(pilot, lambda: step.state == "printing")
+        await pilot.press("x")
+        assert "press y to confirm" in screen_text(app) and step.state == "printing"
+        await pilot.press("y")
+        await wait_for(pilot, lambda: step.state == "cancelled", timeout_s=30)
+        assert "CANCELLED" in screen_text(app)
+        assert step.simulator.firmware.hotend_target_c == 0  # the heaters are off
+        await pilot.press("ctrl+q")
+
+
+@async_test
+async def test_emergency_stop_needs_its_confirming_key(isolated, small_gcode):
+    from fab.tui.app import FabApp
+
+    # a slow link (9600 baud, some 40 lines a second) keeps the job running while the test acts on it
+    app = FabApp(start_dir=isolated / "photos", out_dir=isolated / "out", sim_time_scale=2000.0, sim_baud=9600)
+    async with app.run_test(size=(100, 32)) as pilot:
+        step = at_print_step(app, small_gcode)
+        await pilot.press("c")
+        await wait_for(pilot, lambda: step.state == "printing")
+        await pilot.press("exclamation_mark")
+        assert "EMERGENCY STOP" in screen_text(app)
+        await pilot.press("n")  # any other key: nothing happens
+        await pilot.pause(0.2)
+        assert step.state == "printing"
+        await pilot.press("exclamation_mark", "y")
+        await wait_for(pilot, lambda: step.state in ("stopped", "halted"), timeout_s=30)
+        await pilot.press("ctrl+q")
+
+
+@async_test
+async def test_after_a_reset_the_print_resumes_from_the_last_layer(isolated, small_gcode):
+    from printer.simulator import Faults
+
+    from fab.tui.app import FabApp
+
+    app = FabApp(start_dir=isolated / "photos", out_dir=isolated / "out",
+                 simulator_options={"time_scale": 2000.0, "faults": Faults(reset_after=450)})
+    async with app.run_test(size=(100, 32)) as pilot:
+        step = at_print_step(app, small_gcode)
+        await pilot.press("c")
+        await wait_for(pilot, lambda: step.state == "reset", timeout_s=60)
+        layer = step.resume_layer
+        assert layer is not None and layer > 0
+        assert f"press r to resume from layer {layer}" in screen_text(app)
+        await pilot.press("r")
+        await wait_for(pilot, lambda: step.state == "done", timeout_s=60)
+        assert "DONE" in screen_text(app)
+        await pilot.press("ctrl+q")
