@@ -52,7 +52,7 @@ async def test_the_whole_way_on_the_sample(isolated):
         await pilot.click("#p-alpha")
         await pilot.pause()
         assert "weight of the base map D_base" in screen_text(app)  # the focused parameter's meaning in full
-        await pilot.press("end", *["backspace"] * 6, "2", ".", "5")
+        await pilot.press("end", "ctrl+u", "2", ".", "5")
         await wait_for(pilot, lambda: app.params.alpha == 2.5 and not app.step("relief").busy())
         assert not np.array_equal(app.step("relief").query_one("#rf-final")._rgb, first_final)
         view = app.step("relief").query_one("#rf-orig")
@@ -76,8 +76,8 @@ async def test_the_whole_way_on_the_sample(isolated):
 
         # 3. mesh: a small relief so the print is short; fits, layers, triangles, preview
         await pilot.click("#p-width_mm")
-        await pilot.press("end", *["backspace"] * 6, "1", "2", "enter")
-        await pilot.press("tab", "end", *["backspace"] * 6, "1", ".", "5", "escape")  # past "fit bed" to the relief
+        await pilot.press("end", "ctrl+u", "1", "2", "enter")
+        await pilot.press("tab", "end", "ctrl+u", "1", ".", "5", "escape")  # past "fit bed" to the relief
         await wait_for(pilot, lambda: app.solid is not None and abs(app.solid.width_mm - 12) < 0.01
                        and app.solid.height_mm < 2.0 + 1.5 + 0.01 and not app.step("mesh").busy(), timeout_s=60)
         text = screen_text(app)
@@ -93,7 +93,7 @@ async def test_the_whole_way_on_the_sample(isolated):
         await pilot.press("ctrl+n")
         await wait_for(pilot, lambda: app.current == "slice" and app.slice_result is not None, timeout_s=90)
         await pilot.click("#p-layer_mm")
-        await pilot.press("end", *["backspace"] * 6, "0", ".", "3", "escape")
+        await pilot.press("end", "ctrl+u", "0", ".", "3", "escape")
         await wait_for(pilot, lambda: app.slice_result is not None and app.slice_result.settings.layer_mm == 0.3
                        and not app.step("slice").busy(), timeout_s=90)
         gcode = out / "relief-usb.gcode"

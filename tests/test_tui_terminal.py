@@ -100,7 +100,8 @@ def test_the_sample_flow_typed_into_a_real_terminal(terminal, tmp_path):
     term.keys("C-n")
     screen = term.wait_for("preview 192×130 px")
     assert "D_final" in screen and "α alpha" in screen, screen
-    term.keys("e", "End", "BSpace", "BSpace", "BSpace", "BSpace", "2", "Escape")  # α = 2
+    term.keys("e", "End", "C-u", "2", "Escape")  # α = 2
+    time.sleep(0.5)  # a lone Escape byte is told from the start of a key sequence by a pause
     term.keys("C-n")
     screen = term.wait_for("triangles", timeout_s=60)
     assert "12.0 × 8.0" in screen and "fits the 223 × 223 × 205 mm" in screen, screen

@@ -158,9 +158,8 @@ class Step(Vertical):
         from textual.widgets import Input
 
         if isinstance(self.app.focused, Input):
-            self.focus_home()
-            if not isinstance(self.app.focused, Input):
-                return
+            self.focus_home()  # takes effect after this handler: do not also cancel
+            return
         running = list(self._latest.values())
         for worker in running:
             worker.cancel()
