@@ -81,7 +81,7 @@ def focal_prior_px(width_px: int, height_px: int, focal_35mm: float | None) -> f
     return DEFAULT_FOCAL_FACTOR * max(width_px, height_px)
 
 
-def mapper_options(pycolmap, n_photos: int, seed: int = 0):
+def mapper_options(pycolmap, seed: int = 0):
     """Incremental-mapper options relaxed for a short sweep of a few photos."""
     opts = pycolmap.IncrementalPipelineOptions()
     opts.min_model_size = 2
@@ -179,7 +179,7 @@ def reconstruct(
         out.mkdir()
         models, fallback, mapper = {}, {}, "incremental"
         try:
-            models = pycolmap.incremental_mapping(db, image_dir, out, options=mapper_options(pycolmap, n, seed))
+            models = pycolmap.incremental_mapping(db, image_dir, out, options=mapper_options(pycolmap, seed))
         except Exception as err:  # pycolmap raises plain RuntimeErrors on degenerate input
             log.info("incremental mapping failed: %s", err)
         best = _best_model(models, files)

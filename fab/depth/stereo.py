@@ -3,9 +3,11 @@
 For each chosen neighbour the reference and the neighbour are rotated to a common orientation whose
 x axis runs along the baseline (so the neighbour always sits to the right and rows are epipolar
 lines), matched by OpenCV's StereoSGBM both ways, cleaned by a left-right check, and turned into
-inverse depth in the reference camera's own grid. Neighbours are fused by the median; the holes
-(occlusions, untextured areas) are filled by a normalised, image-guided smoothing (cv2.ximgproc's
-fast global smoother), which keeps edges where the photo has edges.
+inverse depth in the reference camera's own grid. Unmatched pixels along a rectified row are
+filled from the farther of their two ends (most are occlusions, which belong to the background).
+Neighbours are fused by the median (pixels where they disagree are not trusted), rows nobody matched
+take the nearest value, and a weighted median guided by the photo's colours (cv2.ximgproc) puts the
+depth edges where the photo has edges.
 
 All inverse depths are in 1 / (SfM units): the scale of a reconstruction is arbitrary.
 """
