@@ -258,3 +258,19 @@ def test_nearest_fill_matches_a_slow_reference():
             dist = (ky - y) ** 2 + (kx - x) ** 2
             nearest = values[ky[dist == dist.min()], kx[dist == dist.min()]]
             assert fast[y, x] in nearest  # ties may go either way
+
+
+def test_global_mapping_when_incremental_gives_up(pair, monkeypatch):
+    incremental = sfm.mapper_options
+
+    def impossible(pycolmap, seed=0):  # no initial pair can have this many inliers
+        options = incremental(pycolmap, seed)
+        options.mapper.init_min_num_inliers = 10**6
+        return options
+
+    monkeypatch.setattr(sfm, "mapper_options", impossible)
+    images = [cv2.resize(im, (444, 300), interpolation=cv2.INTER_AREA) for im in (pair.left_bgr, pair.right_bgr)]
+    poses = sfm.reconstruct(images)
+    assert poses.mapper == "global" and poses.placed == [0, 1]
+    R, t = poses.relative(0, 1)
+    assert rotation_deg(R) < 0.5 and (-R.T @ t / np.linalg.norm(t))[0] > 0.99

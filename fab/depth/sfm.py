@@ -108,8 +108,14 @@ def global_options(pycolmap, seed: int = 0):
     opts.random_seed = seed
     opts.mapper.bundle_adjustment.refine_principal_point = False
     opts.mapper.bundle_adjustment.refine_extra_params = False
+    # GLOMAP's defaults want tracks of 3 views and 1° of triangulation: a pair has neither.
+    opts.mapper.track_min_num_views_per_track = 2
+    opts.mapper.min_tri_angle_deg = 0.25
     opts.mapper.bundle_adjustment.min_track_length = 2
     opts.mapper.global_positioning.min_num_view_per_track = 2
+    opts.mapper.global_positioning.use_gpu = False
+    opts.mapper.retriangulation.ignore_two_view_tracks = False
+    opts.mapper.retriangulation.min_angle = 0.25
     return opts
 
 
