@@ -1,13 +1,15 @@
-"""Depth of the first photo of a short phone sequence (2–30 photos): SfM poses, then CPU stereo."""
+"""Depth of the first photo of a short phone sequence (2–30 photos): SfM poses, then dense stereo
+(pycolmap PatchMatch where it has CUDA, else fab.depth.stereo on the CPU)."""
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from fab.depth import sfm, stereo
+from fab.depth import patchmatch, sfm, stereo
 from fab.depth.model import Depth
 from fab.errors import FabError
 from fab.progress import Progress, no_progress
@@ -87,8 +89,15 @@ def depth_from_images(images_bgr: list[np.ndarray], names: list[str] | None = No
         raise FabError(odd, f"photo is {_size(images_bgr, names, odd)} but {names[0]} is "
                             f"{images_bgr[0].shape[1]}×{images_bgr[0].shape[0]}: take all photos with the same camera and size")
     small = [downscale(img, max_side_px) for img in images_bgr]
-    poses = sfm.reconstruct(small, names, focal_35mm=focal_35mm, progress=progress)
-    result = stereo.reference_depth(small, poses, progress=progress)
+    result = None
+    if patchmatch.available():  # pycolmap built with CUDA: its PatchMatch, the CPU path as fallback
+        with tempfile.TemporaryDirectory(prefix="fab-dense-") as work:
+            poses = sfm.reconstruct(small, names, focal_35mm=focal_35mm, progress=progress, workdir=work)
+            result = patchmatch.reference_depth(small, work, max_side_px, progress)
+    else:
+        poses = sfm.reconstruct(small, names, focal_35mm=focal_35mm, progress=progress)
+    if result is None:
+        result = stereo.reference_depth(small, poses, progress=progress)
     if result is None:
         raise FabError(names[0], "no pixel could be matched between the photos: "
                                  "photograph a textured scene and " + sfm.NOT_PLACED_HINT)

@@ -127,10 +127,13 @@ def reconstruct(
     feature_side_px: int = 1024,
     progress: Progress = no_progress,
     seed: int = 0,
+    workdir=None,
 ) -> Poses:
     """Poses of ``images_bgr`` (all the same size, photo 0 the reference) in one shared camera.
 
-    Raises :class:`FabError` when fewer than 2 photos (or not the reference) can be placed.
+    With ``workdir``, the images (``images/000.png``, ...) and the model (``model/``) stay there for
+    pycolmap's dense stereo. Raises :class:`FabError` when fewer than 2 photos (or not the
+    reference) can be placed.
     """
     import pycolmap
 
@@ -143,8 +146,8 @@ def reconstruct(
     pycolmap.set_random_seed(seed)
     if not os.environ.get("FAB_DEBUG"):
         pycolmap.logging.minloglevel = 3  # COLMAP's log would bury the operator's progress bar
-    with tempfile.TemporaryDirectory(prefix="fab-sfm-") as tmp:
-        tmp = Path(tmp)
+    with tempfile.TemporaryDirectory(prefix="fab-sfm-") as scratch:
+        tmp = Path(workdir) if workdir is not None else Path(scratch)
         image_dir = tmp / "images"
         image_dir.mkdir()
         files = []
@@ -199,6 +202,9 @@ def reconstruct(
             if other is not None and (best is None or other.num_reg_images() > best.num_reg_images()):
                 best, mapper = other, "global"
         progress("placing the cameras", 1.0)
+        if best is not None and workdir is not None:
+            (tmp / "model").mkdir(exist_ok=True)
+            best.write(tmp / "model")
         if best is None:
             others = max((r.num_reg_images() for r in list((models or {}).values()) + list(fallback.values())), default=0)
             if others >= 2:

@@ -248,8 +248,11 @@ def reference_depth(images_bgr, poses, ref: int = 0, max_neighbours: int = 4, bl
     combined = np.where(measured, fused, fill)
     combined = nearest_fill(combined, np.isfinite(combined))  # rows no neighbour matched at all
     result = guided_median(combined, ref_bgr)
-    # Measured pixels: the share of neighbours that agree (at least 0.5, as the left-right check
-    # passed); filled pixels: fading with the distance to the nearest measured pixel.
+    return result, measured, confidence_map(measured, agree / len(neighbours))
+
+
+def confidence_map(measured: np.ndarray, agreement) -> np.ndarray:
+    """Measured pixels: the share of views that agree (at least 0.5: the consistency check passed);
+    filled pixels: fading from 0.5 with the distance to the nearest measured pixel."""
     dist_px = cv2.distanceTransform((~measured).astype(np.uint8), cv2.DIST_L2, 3)
-    confidence = np.where(measured, np.maximum(agree / len(neighbours), 0.5), 0.5 * np.exp(-dist_px / 8.0))
-    return result, measured, confidence.astype(np.float32)
+    return np.where(measured, np.maximum(agreement, 0.5), 0.5 * np.exp(-dist_px / 8.0)).astype(np.float32)
