@@ -1,0 +1,634 @@
+"""The host side of the Marlin serial protocol as a state machine without I/O (like h11).
+
+Feed it what the printer sent, ask it what to send, tell it the time::
+
+    proto = Protocol(rx_buffer_bytes=128, command_slots=8, baud=250000)
+    proto.begin(now_s)                      # after the printer's `start`: M110, numbering from 1
+    proto.queue("G28")                      # commands in order; ``tag`` comes back in Acked events
+    wire.write(proto.data_to_send(now_s))   # framed lines that fit the printer's buffers now
+    for event in proto.receive_data(wire.read(), now_s): ...
+    for event in proto.tick(now_s): ...     # timeouts; call it a few times a second
+
+What it does (facts in shared/reference/marlin-protocol.md):
+
+- Frames every line as ``N<n> <command>*<xor>\\n``; ``begin()`` sends ``N0 M110 N0`` so the printer
+  expects N1 next.
+- Flow control by character counting: lines in flight never exceed the printer's receive buffer
+  (``rx_buffer_bytes - 1`` usable, as on the AVR) nor its command slots; ``max_in_flight=1`` is the
+  one-line-at-a-time fallback, which it also falls back to by itself when resends pile up.
+- ``ok`` frees the oldest line in flight; ``ok N<n> P<p> B<b>`` (ADVANCED_OK) frees every line up to
+  N. An ``ok T:...`` is the reply to an M105 and proves that every line sent before that M105 has
+  been acknowledged, so lost ``ok``s are written off there (that is how it resynchronises).
+- ``Resend: <n>`` (with or without a following ``ok``): rewinds once. The lines that were in flight
+  behind the bad one each cause another ``Resend: <n>`` (or are flushed silently); those repeats are
+  ignored, and nothing is resent until they have drained (or a short quiet time has passed), so the
+  printer's buffer flush cannot eat the retransmission.
+- ``echo:busy:``, temperature reports (M105 replies, M155 auto-reports, the lines printed during
+  M109/M190 in both dialects), M114 positions, ``wait``, ``//action:`` host actions.
+- ``start`` (the printer was reset): everything in flight is void, nothing more is sent until
+  ``begin()`` is called again; a ``PrinterReset`` event says so.
+- ``Error:Printer halted``, thermal errors and other ``Error:`` lines that are not about line
+  numbers or checksums: ``PrinterHalted`` and nothing more is sent.
+- Unknown lines become ``Message`` events, undecodable ones ``Garbage``; nothing raises.
+- No reply for ``timeout_s`` while lines are in flight: sends a numbered ``M105`` probe (every Marlin
+  answers it; a printer still waiting for a lost line answers with a Resend instead), and after
+  ``max_timeouts`` silent probes in a row gives up with ``LinkLost``.
+"""
+
+from __future__ import annotations
+
+import re
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+# ---------------------------------------------------------------------------------------------
+# Events
+
+
+@dataclass(frozen=True)
+class Acked:
+    """The printer acknowledged the line queued with ``tag`` (or wrote its ok off at a resync)."""
+
+    line_number: int
+    command: str
+    tag: Any
+
+
+@dataclass(frozen=True)
+class Temperatures:
+    hotend_c: Optional[float]
+    hotend_target_c: Optional[float]
+    bed_c: Optional[float]
+    bed_target_c: Optional[float]
+
+
+@dataclass(frozen=True)
+class Position:
+    x: float
+    y: float
+    z: float
+    e: float
+
+
+@dataclass(frozen=True)
+class ResendRequested:
+    line_number: int
+    ignored: bool  # a repeat caused by lines already in flight, or a number never sent
+    reason: str
+
+
+@dataclass(frozen=True)
+class Busy:
+    text: str
+
+
+@dataclass(frozen=True)
+class Message:
+    text: str
+
+
+@dataclass(frozen=True)
+class HostAction:
+    """``//action:<name>`` from the printer (its own menu asked the host to pause, cancel ...)."""
+
+    action: str
+
+
+@dataclass(frozen=True)
+class Garbage:
+    data: bytes
+
+
+@dataclass(frozen=True)
+class PrinterReset:
+    """The printer sent ``start``: it rebooted. Lines in flight are lost, the job must resume."""
+
+
+@dataclass(frozen=True)
+class PrinterHalted:
+    """The printer stopped itself (kill, heater fault ...). ``text`` is its own words."""
+
+    text: str
+
+
+@dataclass(frozen=True)
+class Timeout:
+    tries: int
+    quiet_s: float
+
+
+@dataclass(frozen=True)
+class LinkLost:
+    text: str
+
+
+@dataclass(frozen=True)
+class FallbackToSingleLine:
+    text: str
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def frame(line_number: int, command: str) -> bytes:
+    """``N<n> <command>*<checksum>\\n``: checksum = XOR of every byte before the ``*``."""
+    prefix = f"N{line_number} {command}".encode("ascii", "replace")
+    cs = 0
+    for b in prefix:
+        cs ^= b
+    return prefix + b"*%d\n" % cs
+
+
+_RESEND = re.compile(r"^(?:resend|rs)[:\s]\s*N?:?\s*(-?\d+)", re.I)
+_TEMP = re.compile(r"(?<![A-Za-z@])(T0?|B):\s*(-?\d+(?:\.\d+)?)(?:\s*/\s*(-?\d+(?:\.\d+)?))?")
+_POSITION = re.compile(r"X:\s*(-?[\d.]+)\s*Y:\s*(-?[\d.]+)\s*Z:\s*(-?[\d.]+)\s*E:\s*(-?[\d.]+)")
+_ADV_OK = re.compile(r"\b([NPB])(-?\d+)")
+# Errors that are about the link itself: a Resend follows (or, for the last, nothing at all).
+_LINK_ERRORS = ("last line", "checksum", "line number", "rx buf overflow")
+
+
+@dataclass
+class _InFlight:
+    line_number: int
+    command: str
+    tag: Any
+    nbytes: int
+    is_m105: bool
+
+
+@dataclass
+class _Stats:
+    lines_sent: int = 0
+    bytes_sent: int = 0
+    resends: int = 0
+    ignored_resends: int = 0
+    timeouts: int = 0
+    written_off_oks: int = 0
+    garbage_lines: int = 0
+
+
+class Protocol:
+    """See the module docstring. All times are seconds on the caller's monotonic clock."""
+
+    def __init__(
+        self,
+        rx_buffer_bytes: int = 128,
+        command_slots: int = 8,
+        *,
+        baud: Optional[int] = 250000,
+        max_in_flight: Optional[int] = None,
+        timeout_s: float = 5.0,
+        max_timeouts: int = 12,
+        history_lines: int = 4096,
+        fallback_resends: int = 8,
+        fallback_window_lines: int = 200,
+    ):
+        self.rx_usable_bytes = max(rx_buffer_bytes - 1, 16)  # AVR ring: one byte stays empty
+        self.max_lines = max(1, min(command_slots, max_in_flight or command_slots))
+        self.bytes_per_s = (baud / 10.0) if baud else None  # 8N1: ten bits a byte
+        self.timeout_s = timeout_s
+        self.max_timeouts = max_timeouts
+        self.history_lines = history_lines
+        self.fallback_resends = fallback_resends
+        self.fallback_window_lines = fallback_window_lines
+        self.stats = _Stats()
+
+        self.state = "idle"  # idle (before begin) | ready | reset | halted | lost
+        self._pending: deque = deque()  # (command, tag) not yet numbered
+        self._history: dict = {}  # line number -> (command, tag)
+        self._next_n = 1  # number of the next new line
+        self._resend_from: Optional[int] = None  # next history line to retransmit
+        self._in_flight: deque = deque()
+        self._in_flight_bytes = 0
+        self._urgent = bytearray()
+        self._rx = bytearray()
+        self._last_was_resend = False
+        self._resend_n: Optional[int] = None  # the rewind in progress
+        self._ignore_left = 0
+        self._hold_until_s = 0.0
+        self._last_heard_s: Optional[float] = None
+        self._timeouts = 0
+        self._recent_resends: deque = deque()
+        self._force_probe = False
+        self._halt_text: Optional[str] = None
+        self._now_s = 0.0
+        self._stale_resends = 0
+        self._after_error = False
+
+    # -- what the caller asks ------------------------------------------------------------------
+
+    def begin(self, now_s: float) -> None:
+        """(Re)start numbering: forget everything in flight and queue ``N0 M110 N0`` first."""
+        self.state = "ready"
+        self._history.clear()
+        self._in_flight.clear()
+        self._in_flight_bytes = 0
+        self._resend_from = None
+        self._resend_n = None
+        self._ignore_left = 0
+        self._hold_until_s = 0.0
+        self._timeouts = 0
+        self._last_was_resend = False
+        self._force_probe = False
+        self._last_heard_s = now_s
+        self._urgent += frame(0, "M110 N0")
+        # M110's own ok: counted like a line so the window stays honest
+        self._push_in_flight(_InFlight(0, "M110 N0", None, len(frame(0, "M110 N0")), False))
+        self._next_n = 1
+
+    def queue(self, command: str, tag: Any = None) -> None:
+        """Append a stripped command to the outgoing queue (sent in order, numbered when sent)."""
+        self._pending.append((command, tag))
+
+    def clear_queue(self) -> list:
+        """Drop commands not yet sent (pause, cancel); returns them as (command, tag)."""
+        dropped = list(self._pending)
+        self._pending.clear()
+        return dropped
+
+    def send_immediately(self, command: str) -> None:
+        """Bytes sent before anything else, unnumbered and outside flow control (M112)."""
+        self._urgent += command.encode("ascii", "replace") + b"\n"
+
+    @property
+    def queued(self) -> int:
+        return len(self._pending)
+
+    @property
+    def in_flight(self) -> int:
+        return len(self._in_flight)
+
+    @property
+    def in_flight_bytes(self) -> int:
+        return self._in_flight_bytes
+
+    @property
+    def idle(self) -> bool:
+        """Nothing queued, nothing to resend, nothing in flight."""
+        return not self._pending and not self._in_flight and self._resend_from is None
+
+    @property
+    def single_line(self) -> bool:
+        return self.max_lines == 1
+
+    def abandon(self) -> list:
+        """Give up the queue and any retransmission in progress (cancel): the printer is renumbered
+        with M110 so that whatever is queued next is accepted. Returns the dropped (command, tag)."""
+        dropped = self.clear_queue()
+        if self._resend_from is not None:
+            dropped = [self._history[n] for n in range(self._resend_from, self._next_n) if n in self._history] + dropped
+            self._resend_from = None
+            self._renumber(self._next_n)
+        return dropped
+
+    def data_to_send(self, now_s: float) -> bytes:
+        self._now_s = now_s
+        out = bytearray(self._urgent)
+        self._urgent.clear()
+        if self.state != "ready":
+            return bytes(out)
+        if self._force_probe:
+            self._force_probe = False
+            if self._resend_from is None:  # a rewind pending is its own probe: the line goes next
+                out += self._send_new("M105", None, force=True)
+        if now_s < self._hold_until_s:
+            return bytes(out)
+        while True:
+            if self._resend_from is not None:
+                n = self._resend_from
+                if n >= self._next_n:
+                    self._resend_from = None
+                    continue
+                command, tag = self._history[n]
+                data = frame(n, command)
+                if not self._fits(len(data)):
+                    break
+                self._resend_from = n + 1
+                self._push_in_flight(_InFlight(n, command, tag, len(data), _is_m105(command)))
+                out += data
+                self._count_sent(data)
+                continue
+            if not self._pending:
+                break
+            command, tag = self._pending[0]
+            if not self._fits(len(frame(self._next_n, command))):
+                break
+            self._pending.popleft()
+            out += self._send_new(command, tag)
+        return bytes(out)
+
+    def next_deadline_s(self) -> Optional[float]:
+        """When ``tick``/``data_to_send`` next has something to do by itself (None: only on input)."""
+        times = []
+        if self._in_flight and self._last_heard_s is not None:
+            times.append(self._last_heard_s + self.timeout_s)
+        if self._hold_until_s:
+            times.append(self._hold_until_s)
+        return min(times) if times else None
+
+    def tick(self, now_s: float) -> list:
+        self._now_s = now_s
+        if self.state != "ready":
+            return []
+        if self._hold_until_s and now_s >= self._hold_until_s:
+            self._hold_until_s = 0.0
+        if not self._in_flight or self._last_heard_s is None:
+            self._last_heard_s = now_s
+            return []
+        quiet_s = now_s - self._last_heard_s
+        if quiet_s < self.timeout_s:
+            return []
+        self._timeouts += 1
+        self.stats.timeouts += 1
+        self._last_heard_s = now_s
+        if self._timeouts > self.max_timeouts:
+            self.state = "lost"
+            return [
+                LinkLost(
+                    f"no reply from the printer after {self._timeouts - 1} probes "
+                    f"({self._timeouts * self.timeout_s:.0f} s): check the cable, the port and that the printer is on"
+                )
+            ]
+        # A silent printer is not working through our lines: whatever we think is in flight was
+        # processed or lost, so it is written off (the window opens again), and a probe goes out
+        self.stats.written_off_oks += len(self._in_flight)
+        self._in_flight.clear()
+        self._in_flight_bytes = 0
+        self._resend_n = None
+        self._ignore_left = 0
+        self._hold_until_s = 0.0
+        self._force_probe = True
+        return [Timeout(self._timeouts, quiet_s)]
+
+    # -- what the printer said -----------------------------------------------------------------
+
+    def receive_data(self, data: bytes, now_s: float) -> list:
+        self._now_s = now_s
+        events: list = []
+        self._rx += data
+        while True:
+            i = self._rx.find(b"\n")
+            if i < 0:
+                if len(self._rx) > 4096:  # no newline for ages: noise, not a line
+                    events.append(Garbage(bytes(self._rx)))
+                    self.stats.garbage_lines += 1
+                    self._rx.clear()
+                break
+            raw = bytes(self._rx[:i])
+            del self._rx[: i + 1]
+            try:
+                self._line(raw, now_s, events)
+            except Exception as err:  # never let one odd line break the link; say what it was
+                events.append(Message(f"unreadable reply {raw!r}: {type(err).__name__}"))
+        return events
+
+    def _line(self, raw: bytes, now_s: float, events: list) -> None:
+        raw = raw.strip(b"\r\x00 \t")
+        if not raw:
+            return
+        try:
+            text = raw.decode("ascii")
+        except UnicodeDecodeError:
+            try:
+                text = raw.decode("utf-8")
+            except UnicodeDecodeError:
+                self.stats.garbage_lines += 1
+                events.append(Garbage(raw))
+                self._last_was_resend = False
+                return
+        if not text.isprintable():
+            self.stats.garbage_lines += 1
+            events.append(Garbage(raw))
+            self._last_was_resend = False
+            return
+        after_resend, self._last_was_resend = self._last_was_resend, False
+        low = text.lower()
+        self._last_heard_s = now_s
+        self._timeouts = 0
+
+        if low == "start":
+            self._reset(events)
+            return
+        if low.startswith("ok") and (len(low) == 2 or low[2] == " "):
+            self._ok(text, after_resend, events)
+            return
+        m = _RESEND.match(text)
+        if m:
+            self._resend(int(m.group(1)), now_s, events)
+            self._last_was_resend = True
+            return
+        if low.startswith("error:"):
+            self._error(text[6:].strip(), events)
+            return
+        if self._halt_text is not None:  # the line after UM2's "Error:0" says what happened
+            events.append(self._halt(f"{self._halt_text}{text}"))
+            return
+        if low.startswith("printer stopped due to errors") or "kill() called" in low:
+            events.append(self._halt(text))
+            return
+        if low.startswith("echo:busy:"):
+            events.append(Busy(text[5:].strip()))
+            return
+        if low == "wait":
+            if self._in_flight and not any(f.is_m105 for f in self._in_flight):
+                self._force_probe = True  # printer idle yet we think lines are pending: resync
+            return
+        if low.startswith("//action:"):
+            events.append(HostAction(text[9:].strip()))
+            return
+        if self._temperatures(text, events):
+            return
+        if self._position(text, events):
+            return
+        events.append(Message(text))
+
+    def _ok(self, text: str, after_resend: bool, events: list) -> None:
+        rest = text[2:].strip()
+        if after_resend and not rest:
+            return  # the ok UM2 and Marlin 2.1 send after every Resend: not a line's ok
+        if rest:
+            self._temperatures(rest, events)
+        adv = dict(_ADV_OK.findall(rest)) if rest and not ("T:" in rest or "B:" in rest) else {}
+        if "N" in adv:
+            n = int(adv["N"])
+            while self._in_flight and self._in_flight[0].line_number <= n:
+                self._ack(self._in_flight[0], events)
+            return
+        if "T:" in rest:
+            # an M105's reply: every line sent before that M105 was acknowledged already
+            for i, entry in enumerate(self._in_flight):
+                if entry.is_m105:
+                    for _ in range(i):
+                        self.stats.written_off_oks += 1
+                        self._ack(self._in_flight[0], events)
+                    break
+        if self._in_flight:
+            self._ack(self._in_flight[0], events)
+
+    def _ack(self, entry: _InFlight, events: list) -> None:
+        self._in_flight.popleft()
+        self._in_flight_bytes -= entry.nbytes
+        if entry.tag is not None or entry.line_number > 0:
+            events.append(Acked(entry.line_number, entry.command, entry.tag))
+
+    def _resend(self, n: int, now_s: float, events: list) -> None:
+        if self.state != "ready":
+            events.append(ResendRequested(n, True, "not printing"))
+            return
+        if n < self._next_n - 64:
+            # A sane printer only ever asks for a line within the window just sent: it lost track
+            # (a reset whose `start` was garbled). Rewinding that far would print old lines again.
+            self._stale_resends += 1
+            events.append(ResendRequested(n, True, "far behind the lines in flight"))
+            if self._stale_resends >= 3:
+                self._reset(events)
+            return
+        self._stale_resends = 0
+        if n >= self._next_n:
+            # The printer has every line up to n-1, i.e. all we ever sent: nothing to resend (a
+            # spurious request). Beyond that (it expects a line we never sent: the M110 was lost)
+            # renumber it to our next line, which cannot make it run anything twice.
+            self._resend_from = None
+            self._resend_n = None
+            self._ignore_left = 0
+            self._hold_until_s = 0.0
+            self.stats.ignored_resends += 1
+            if n > self._next_n:
+                self._renumber(self._next_n)
+                events.append(ResendRequested(n, True, f"a line never sent: printer renumbered to {self._next_n}"))
+            else:
+                events.append(ResendRequested(n, True, "asks for the next new line: nothing to resend"))
+            return
+        if n not in self._history:
+            self._stale_resends += 1
+            events.append(ResendRequested(n, True, "a line no longer in the history"))
+            if self._stale_resends >= 3:
+                self._reset(events)
+            return
+        after_error, self._after_error = self._after_error, False
+        if n == self._resend_n and not after_error and self._resend_from is not None:
+            self.stats.ignored_resends += 1  # the same request again, no new error: a duplicate
+            events.append(ResendRequested(n, True, "duplicate request"))
+            return
+        if n == self._resend_n and self._ignore_left > 0:
+            self._ignore_left -= 1
+            self.stats.ignored_resends += 1
+            if self._ignore_left == 0:
+                self._hold_until_s = 0.0  # every line behind the bad one is accounted for
+            events.append(ResendRequested(n, True, "repeat caused by lines already in flight"))
+            return
+        self.stats.resends += 1
+        behind = [f for f in self._in_flight if f.line_number > n]
+        self._drop_in_flight_from(n)
+        self._resend_n = n
+        self._ignore_left = len(behind)
+        self._resend_from = n
+        if behind:
+            drain_s = 0.01 + (2.0 * sum(f.nbytes for f in behind) / self.bytes_per_s if self.bytes_per_s else 0.0)
+            self._hold_until_s = now_s + drain_s
+        events.append(ResendRequested(n, False, "line rejected by the printer"))
+        self._recent_resends.append(self._next_n)
+        while self._recent_resends and self._recent_resends[0] < self._next_n - self.fallback_window_lines:
+            self._recent_resends.popleft()
+        if not self.single_line and len(self._recent_resends) >= self.fallback_resends:
+            self.max_lines = 1
+            events.append(
+                FallbackToSingleLine(
+                    f"{len(self._recent_resends)} resends in {self.fallback_window_lines} lines: "
+                    "sending one line at a time from now on"
+                )
+            )
+
+    def _error(self, text: str, events: list) -> None:
+        low = text.lower()
+        if any(k in low for k in _LINK_ERRORS):
+            self._after_error = True
+            events.append(Message(f"Error:{text}"))
+            return
+        if text.isdigit():  # UM2: "Error:0" then ": Extruder switched off. MAXTEMP triggered !"
+            self._halt_text = f"Error:{text}"
+            return
+        events.append(self._halt(f"Error:{text}"))
+
+    def _halt(self, text: str) -> PrinterHalted:
+        self._halt_text = None
+        self.state = "halted"
+        self._pending.clear()
+        self._resend_from = None
+        return PrinterHalted(text)
+
+    def _reset(self, events: list) -> None:
+        self.state = "reset"
+        self._in_flight.clear()
+        self._in_flight_bytes = 0
+        self._resend_from = None
+        self._resend_n = None
+        self._hold_until_s = 0.0
+        self._force_probe = False
+        self._halt_text = None
+        events.append(PrinterReset())
+
+    def _temperatures(self, text: str, events: list) -> bool:
+        found = _TEMP.findall(text)
+        if not found:
+            return False
+        values: dict = {}
+        for name, current, target in found:
+            key = "B" if name == "B" else "T"
+            if key in values:
+                continue
+            values[key] = (float(current), float(target) if target else None)
+        hot = values.get("T", (None, None))
+        bed = values.get("B", (None, None))
+        events.append(Temperatures(hot[0], hot[1], bed[0], bed[1]))
+        return True
+
+    def _position(self, text: str, events: list) -> bool:
+        m = _POSITION.search(text.split("Count")[0])
+        if not m:
+            return False
+        events.append(Position(*(float(v) for v in m.groups())))
+        return True
+
+    # -- internals -----------------------------------------------------------------------------
+
+    def _drop_in_flight_from(self, n: int) -> None:
+        kept = deque(f for f in self._in_flight if f.line_number < n)
+        self._in_flight = kept
+        self._in_flight_bytes = sum(f.nbytes for f in kept)
+
+    def _renumber(self, next_n: int) -> None:
+        """M110 skips the sequence check: afterwards the printer expects ``next_n``."""
+        data = frame(next_n - 1, f"M110 N{next_n - 1}")
+        self._urgent += data
+        self._push_in_flight(_InFlight(-1, "M110", None, len(data), False))
+
+    def _fits(self, nbytes: int) -> bool:
+        if not self._in_flight:
+            return True  # one line always goes (a line longer than the buffer is the file's problem)
+        return len(self._in_flight) < self.max_lines and self._in_flight_bytes + nbytes <= self.rx_usable_bytes
+
+    def _send_new(self, command: str, tag: Any, force: bool = False) -> bytes:
+        n = self._next_n
+        self._next_n += 1
+        self._history[n] = (command, tag)
+        self._history.pop(n - self.history_lines, None)
+        data = frame(n, command)
+        self._push_in_flight(_InFlight(n, command, tag, len(data), _is_m105(command)))
+        self._count_sent(data)
+        return data
+
+    def _push_in_flight(self, entry: _InFlight) -> None:
+        if not self._in_flight:
+            self._last_heard_s = self._now_s  # the reply clock starts with the first line in flight
+        self._in_flight.append(entry)
+        self._in_flight_bytes += entry.nbytes
+
+    def _count_sent(self, data: bytes) -> None:
+        self.stats.lines_sent += 1
+        self.stats.bytes_sent += len(data)
+
+
+def _is_m105(command: str) -> bool:
+    return command.split(" ", 1)[0].upper() == "M105"

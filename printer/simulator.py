@@ -1,0 +1,760 @@
+"""A simulated Marlin printer behind a real pseudo-terminal, for tests, the demo and `fab simulate`.
+
+    sim = Simulator(profiles.load_printer("ultimaker2"), time_scale=50, faults=Faults(corrupt_byte_rate=0.001))
+    path = sim.start()          # e.g. /dev/pts/7 — pyserial opens it like a USB printer
+    ...                         # print to it
+    sim.executed                # [Executed(line_number, command, state), ...] in execution order
+    sim.stop()
+
+Two dialects, as shared/reference/marlin-protocol.md describes them (``dialect`` defaults to the
+profile's ``link.dialect``):
+
+- ``"um2"`` (Ultimaker2Marlin): 8 command slots, reads serial only while fewer than 7 are queued,
+  acknowledges G0-G3 on receipt and everything else after execution, ``N`` anywhere makes a line
+  numbered, checksum up to the first ``*``, ``*`` without ``N`` is an error with neither Resend nor
+  ok, Resend always followed by ok, no M112/M155, unknown M codes get a bare ok, M105 with one
+  decimal, M114 without spaces, M115 without Cap: lines.
+- ``"marlin2"`` (Marlin 2.1 defaults): 4 slots (or the profile's), ok after execution, checksum up to
+  the last ``*``, M110 takes the second N, Resend followed by ok (``marlin_resend_ok=False``
+  emulates 2.0.x, which sends none), ``echo:busy: processing`` every 2 s while blocked, M155
+  auto-reports, M112 kills when read, ``echo:Unknown command``, Cap: lines.
+
+Both: exact error strings (``Error:checksum mismatch, Last Line: 41`` ...), flush of the receive
+buffer on a bad line, a receive buffer of ``link.rx_buffer_bytes`` that silently drops bytes
+arriving while it is full (the AVR ring keeps one byte free), a 16-block planner whose moves take
+their real duration divided by ``time_scale``, a thermal model (M104/M109/M140/M190, the reports
+printed while waiting), M105/M114/M115/M400/G4/G28, bytes paced at ``baud``/10 bytes per second
+each way (``baud=None``: as fast as the pty goes), and the reset a USB printer does when the host
+opens the port (``start`` after a boot delay).
+
+``Faults`` injects: corrupted bytes at a rate (to the printer and from it; at most one per line, so
+the XOR checksum always catches it — framing bytes are never hit), dropped ``ok``, spurious and
+duplicated ``Resend:``, and once-only events after N executed commands: reset, disconnect (the pty
+goes away; a new one appears at ``sim.path`` and the board resets when it is opened), kill, and a
+thermal-runaway error.
+
+``Firmware`` is the printer without any I/O (fed bytes, told the time); ``Simulator`` wires it to a
+pty in a thread.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pty
+import random
+import select
+import threading
+import time
+import tty
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Optional
+
+from printer import gcode
+
+PLANNER_BLOCKS = 16
+AMBIENT_C = 21.0
+
+
+@dataclass(frozen=True)
+class Faults:
+    corrupt_byte_rate: float = 0.0  # per byte to the printer (at most one per line)
+    corrupt_reply_rate: float = 0.0  # per byte from the printer (at most one per line)
+    drop_ok_rate: float = 0.0  # per ok
+    spurious_resend_rate: float = 0.0  # per accepted line: a Resend for the next line, unasked
+    duplicate_resend_rate: float = 0.0  # per Resend: sent twice
+    reset_after: Optional[int] = None  # executed commands, then the board reboots
+    disconnect_after: Optional[int] = None
+    kill_after: Optional[int] = None
+    thermal_runaway_after: Optional[int] = None
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Executed:
+    line_number: Optional[int]  # None for a line sent without N
+    command: str
+    state: gcode.MachineState  # the planned position and targets after the command
+    t_s: float
+
+
+class Firmware:
+    """A Marlin printer without I/O: ``feed(bytes, now)`` (bytes as they arrive off the wire),
+    ``step(now)``, ``take_output()``, ``next_event_s(now)``."""
+
+    def __init__(self, profile, dialect=None, time_scale=1.0, faults=Faults(), marlin_resend_ok=True, rng=None):
+        self.dialect = dialect or profile.link.dialect
+        if self.dialect not in ("um2", "marlin2"):
+            raise ValueError(f"unknown dialect {self.dialect!r} (um2 or marlin2)")
+        self.um2 = self.dialect == "um2"
+        self.rx_size = profile.link.rx_buffer_bytes
+        self.slots = 8 if self.um2 else profile.link.command_slots
+        self.time_scale = float(time_scale)
+        self.faults = faults
+        self.marlin_resend_ok = marlin_resend_ok
+        self.rng = rng or random.Random(faults.seed)
+        self.max_hotend_c = profile.limits.max_hotend_c
+        self.executed: list = []
+        self.dropped_bytes = 0
+        self.log: list = []  # (t_s, "rx"|"tx", text) of whole lines, for debugging
+        self._fired: set = set()
+        self._out = bytearray()
+        self.killed = False
+        self.hotend_c = AMBIENT_C
+        self.bed_c = AMBIENT_C
+        self._reset_state(0.0)
+        self.booting_until: Optional[float] = None
+
+    # -- state ------------------------------------------------------------------------------------
+
+    def _reset_state(self, now_s: float) -> None:
+        self.rx = bytearray()
+        self.ring: deque = deque()  # (line_number, command)
+        self.planner: deque = deque()  # durations_s (real time)
+        self.head_end_s = 0.0
+        self.state = gcode.MachineState()
+        self.last_n = 0
+        self.stopped = False
+        self.blocked = None  # (kind, data) while a command blocks the main loop
+        self.hotend_target_c = 0.0
+        self.bed_target_c = 0.0
+        self.autoreport_s = 0.0
+        self._next_autoreport_s = None
+        self._next_report_s = None
+        self._next_busy_s = None
+        self._last_thermal_s = now_s
+        self._line_corrupted_rx = False
+        self._line_corrupted_tx = False
+
+    def reset(self, now_s: float, boot_s: float = 0.3) -> None:
+        """The board reboots (DTR on open, a reset fault): everything volatile is gone."""
+        self._reset_state(now_s)
+        self.killed = False
+        self._out.clear()
+        self.booting_until = now_s + boot_s
+
+    def _boot_banner(self) -> None:
+        self._say("start")
+        if self.um2:
+            for line in (
+                "echo: External Reset",
+                "Marlin 1.0.0",
+                "echo: Last Updated: fab simulator | Author: Version DEV",
+                "Compiled: fab simulator",
+                "echo: Free Memory: 2786  PlannerBufferBytes: 1232",
+                "echo:Stored settings retrieved",
+            ):
+                self._say(line)
+        else:
+            for line in (
+                "echo:External Reset",
+                "Marlin 2.1.2 (fab simulator)",
+                "echo: Last Updated: fab simulator | Author: (fab)",
+                "echo: Compiled: fab simulator",
+                "echo: Free Memory: 2786  PlannerBufferBytes: 1232",
+            ):
+                self._say(line)
+
+    # -- wire ---------------------------------------------------------------------------------------
+
+    def feed(self, data: bytes, now_s: float) -> None:
+        """Bytes arriving at the UART: into the receive ring, dropped when it is full."""
+        if self.killed or self.booting_until is not None:
+            return  # nobody listens (halted) or the bootloader eats them
+        for i in range(len(data)):
+            if len(self.rx) >= self.rx_size - 1:
+                self._read_lines(now_s)  # the main loop may have a free slot
+                if len(self.rx) >= self.rx_size - 1:
+                    self.dropped_bytes += 1
+                    continue
+            b = data[i]
+            self.rx.append(b)
+            if b == 10 or b == 13:
+                self._read_lines(now_s)  # the AVR main loop takes a line as soon as it is complete
+
+    def take_output(self) -> bytes:
+        out = bytes(self._out)
+        self._out.clear()
+        return out
+
+    def _say(self, line: str) -> None:
+        self.log.append((None, "tx", line))
+        self._out += line.encode("ascii", "replace") + b"\n"
+
+    def _ok(self, extra: str = "") -> None:
+        if self.faults.drop_ok_rate and self.rng.random() < self.faults.drop_ok_rate:
+            return
+        self._say("ok" + (" " + extra if extra else ""))
+
+    # -- main loop --------------------------------------------------------------------------------
+
+    def step(self, now_s: float) -> None:
+        if self.booting_until is not None:
+            if now_s < self.booting_until:
+                return
+            self.booting_until = None
+            self._last_thermal_s = now_s
+            self._boot_banner()
+        self._thermal(now_s)
+        self._planner(now_s)
+        if self.killed:
+            return
+        self._autoreport(now_s)
+        for _ in range(64):  # bounded: one main-loop pass per command
+            if self.blocked is not None and not self._unblock(now_s):
+                break
+            self._read_lines(now_s)
+            if not self.ring or self.killed:
+                break
+            n, command, acked = self.ring.popleft()
+            self._execute(n, command, acked, now_s)
+
+    def next_event_s(self, now_s: float) -> float:
+        """When ``step`` should run again at the latest (input wakes it earlier)."""
+        times = [now_s + 0.25]
+        if self.booting_until is not None:
+            times.append(self.booting_until)
+        if self.planner:
+            times.append(self.head_end_s)
+        if self.blocked is not None:
+            kind = self.blocked[0]
+            if kind == "heat":
+                times.append(now_s + 0.02)
+            elif kind == "dwell":
+                times.append(self.blocked[1])
+        for t in (self._next_report_s, self._next_busy_s, self._next_autoreport_s):
+            if t is not None:
+                times.append(t)
+        if self.ring:
+            times.append(now_s)
+        return min(times)
+
+    # -- reading lines ------------------------------------------------------------------------------
+
+    def _read_lines(self, now_s: float) -> None:
+        if self.blocked is not None or self.killed:
+            return  # the main loop is stuck in a command: nobody reads serial
+        if self.um2 and len(self.ring) >= self.slots - 1:
+            return
+        while len(self.ring) < self.slots:
+            ends = [j for j in (self.rx.find(b"\n"), self.rx.find(b"\r"), self.rx.find(b":") if self.um2 else -1) if j >= 0]
+            i = min(ends) if ends else -1  # '\n', '\r', and ':' on the UM2 end a line
+            if i < 0:
+                if len(self.rx) >= 95 and self.um2:  # MAX_CMD_SIZE-1: the rest becomes a new line
+                    i = 95
+                    raw = bytes(self.rx[:i])
+                    del self.rx[:i]
+                else:
+                    return
+            else:
+                raw = bytes(self.rx[:i])
+                del self.rx[: i + 1]
+            text = raw.decode("latin-1")
+            self.log.append((now_s, "rx", text))
+            self._check_line(text, now_s)
+            if self.killed:
+                return
+
+    def _check_line(self, text: str, now_s: float) -> None:
+        line = text.split(";", 1)[0].strip()
+        if not self.um2:
+            line = line[:95]
+        if not line:
+            return
+        numbered = ("N" in line) if self.um2 else line.startswith("N")
+        n = None
+        if numbered:
+            start = line.index("N") + 1
+            n = _leading_int(line[start:])
+            if "M110" in line and not self.um2:
+                second = line.find("N", start)
+                if second >= 0:
+                    n = _leading_int(line[second + 1 :])
+            if n is None:
+                n = 0
+            if "M110" not in line and n != self.last_n + 1:
+                return self._reject(f"Line Number is not Last Line Number+1, Last Line: {self.last_n}")
+            if "*" not in line:
+                return self._reject(f"No Checksum with line number, Last Line: {self.last_n}")
+            star = line.find("*") if self.um2 else line.rfind("*")
+            cs = 0
+            for ch in line[:star].encode("latin-1"):
+                cs ^= ch
+            given = _leading_int(line[star + 1 :].strip())
+            if given != cs:
+                return self._reject(f"checksum mismatch, Last Line: {self.last_n}")
+            self.last_n = n
+            body = line[start:star]
+            command = body.lstrip("-0123456789").strip()
+        else:
+            if self.um2 and "*" in line:
+                self._say(f"Error:No Line Number with checksum, Last Line: {self.last_n}")
+                return
+            command = line
+        if not self.um2 and gcode.code(command) == "M112":  # "critical commands early"
+            self._say("echo:M112 Shutdown")
+            return self._kill()
+        if self.faults.spurious_resend_rate and self.rng.random() < self.faults.spurious_resend_rate:
+            self._say(f"Resend: {self.last_n + 1}")
+            if self.um2 or self.marlin_resend_ok:
+                self._say("ok")
+        if self.um2 and gcode.code(command) in ("G0", "G1", "G2", "G3"):
+            if self.stopped:
+                self._say(_STOPPED_TEXT)
+            self._ok()  # the UM2 acknowledges moves when it stores them
+            self.ring.append((n, command, True))
+        else:
+            self.ring.append((n, command, False))
+
+    def _reject(self, error: str) -> None:
+        self._say(f"Error:{error}")
+        self.rx.clear()  # FlushSerialRequestResend / flush_and_request_resend
+        times = 2 if self.faults.duplicate_resend_rate and self.rng.random() < self.faults.duplicate_resend_rate else 1
+        for _ in range(times):
+            self._say(f"Resend: {self.last_n + 1}")
+            if self.um2 or self.marlin_resend_ok:
+                self._say("ok")
+
+    # -- executing ----------------------------------------------------------------------------------
+
+    def _execute(self, n: Optional[int], command: str, acked: bool, now_s: float) -> None:
+        c = gcode.code(command)
+        w = gcode.words(command)
+        if not c:  # not a G/M/T command: nothing runs
+            self._say(f'echo:Unknown command: "{command}"')
+            return self._ok()
+        if c in ("G0", "G1", "G2", "G3"):
+            if self.stopped:
+                return self._done(n, command, now_s, acked, log=False)
+            if len(self.planner) >= PLANNER_BLOCKS:
+                self.blocked = ("move", (n, command, acked))
+                return
+            return self._move(n, command, acked, now_s)
+        if c in ("G28", "G4", "M400"):
+            if self.planner:
+                self.blocked = ("drain", (n, command, acked))
+                self._next_busy_s = now_s + 2.0 / self.time_scale
+                return
+            return self._after_drain(n, command, acked, now_s)
+        if c in ("M109", "M190"):
+            self._log(n, command, now_s)
+            if "S" in w or "R" in w:
+                target = w.get("S", w.get("R"))
+                if c == "M109":
+                    self.hotend_target_c = target
+                else:
+                    self.bed_target_c = target
+                self.state = self.state.after(command)
+            self.blocked = ("heat", (n, command, acked, c, "R" in w, None))
+            self._next_report_s = now_s + 1.0 / self.time_scale
+            self._next_busy_s = now_s + 2.0 / self.time_scale
+            return
+        self._log(n, command, now_s)
+        self.state = self.state.after(command)
+        if c == "M104" and "S" in w:
+            self.hotend_target_c = w["S"]
+        elif c == "M140" and "S" in w:
+            self.bed_target_c = w["S"]
+        elif c == "M105":
+            return self._ok(self._temps_text())
+        elif c == "M114":
+            s = self.state
+            if self.um2:
+                self._say(f"X:{s.x:.2f}Y:{s.y:.2f}Z:{s.z:.2f}E:{s.e:.2f} Count X: {s.x:.2f}Y:{s.y:.2f}Z:{s.z:.2f}")
+            else:
+                self._say(f"X:{s.x:.2f} Y:{s.y:.2f} Z:{s.z:.2f} E:{s.e:.2f} Count X:{round(s.x * 80)} Y:{round(s.y * 80)} Z:{round(s.z * 200)}")
+        elif c == "M115":
+            if self.um2:
+                self._say(
+                    "FIRMWARE_NAME:Marlin Ultimaker2; Sprinter/grbl mashup for gen6 FIRMWARE_URL:http://github.com/Ultimaker "
+                    "PROTOCOL_VERSION:1.0 MACHINE_TYPE:Ultimaker EXTRUDER_COUNT:1"
+                )
+            else:
+                self._say(
+                    "FIRMWARE_NAME:Marlin 2.1.2 (fab simulator) SOURCE_CODE_URL:github.com/MarlinFirmware/Marlin "
+                    "PROTOCOL_VERSION:1.0 MACHINE_TYPE:fab simulator EXTRUDER_COUNT:1 UUID:00000000-0000-0000-0000-000000000000"
+                )
+                for cap in ("SERIAL_XON_XOFF:0", "EEPROM:1", "AUTOREPORT_TEMP:1", "PROGRESS:0", "PRINT_JOB:1",
+                            "EMERGENCY_PARSER:0", "THERMAL_PROTECTION:1", "ARCS:1"):
+                    self._say(f"Cap:{cap}")
+        elif c == "M155" and not self.um2:
+            self.autoreport_s = w.get("S", 0.0)
+            self._next_autoreport_s = now_s + self.autoreport_s / self.time_scale if self.autoreport_s else None
+        elif c == "M999" and self.stopped:
+            self.stopped = False
+        elif c == "M112":
+            pass  # UM2: no M112 at all, a bare ok
+        self._ok()
+
+    def _done(self, n, command, now_s, acked, log=True) -> None:
+        if log:
+            self._log(n, command, now_s)
+        if not acked:
+            self._ok()
+
+    def _move(self, n, command, acked, now_s) -> None:
+        before = self.state
+        self._log(n, command, now_s)
+        after = self.state
+        dist = math.dist((before.x, before.y, before.z), (after.x, after.y, after.z))
+        if dist == 0.0:
+            dist = abs(after.e - before.e)
+        feed_mm_s = max(after.f / 60.0, 0.1)
+        duration_s = max(dist / feed_mm_s, 0.0) / self.time_scale
+        if duration_s > 0:
+            if not self.planner:
+                self.head_end_s = now_s + duration_s
+            self.planner.append(duration_s)
+        if not acked:
+            self._ok()
+
+    def _after_drain(self, n, command, acked, now_s) -> None:
+        c = gcode.code(command)
+        w = gcode.words(command)
+        if c == "M400":
+            return self._done(n, command, now_s, acked)
+        if c == "G4":
+            wait_s = w.get("P", 0.0) / 1000.0 + w.get("S", 0.0)
+        else:  # G28: a few seconds of homing
+            wait_s = 3.0
+        self._log(n, command, now_s)
+        self.blocked = ("dwell", now_s + wait_s / self.time_scale, (n, command, acked))
+
+    def _unblock(self, now_s: float) -> bool:
+        kind = self.blocked[0]
+        if kind == "move":
+            if len(self.planner) >= PLANNER_BLOCKS:
+                return False
+            n, command, acked = self.blocked[1]
+            self.blocked = None
+            self._move(n, command, acked, now_s)
+            return True
+        if kind == "drain":
+            if self.planner:
+                self._busy(now_s)
+                return False
+            n, command, acked = self.blocked[1]
+            self.blocked = None
+            self._after_drain(n, command, acked, now_s)
+            return self.blocked is None
+        if kind == "dwell":
+            if now_s < self.blocked[1]:
+                self._busy(now_s)
+                return False
+            n, command, acked = self.blocked[2]
+            self.blocked = None
+            if not acked:
+                self._ok()
+            return True
+        if kind == "heat":
+            n, command, acked, c, both_ways, reached_s = self.blocked[1]
+            if c == "M109":
+                current, target, window = self.hotend_c, self.hotend_target_c, 2.0
+                residency_s = (3.0 if self.um2 else 10.0) / self.time_scale
+            else:
+                current, target, window = self.bed_c, self.bed_target_c, 1.0
+                residency_s = 0.0
+            heating = target > current
+            done = current >= target - window if (heating or not both_ways) else current <= target + window
+            if target <= 0:
+                done = True
+            if done and reached_s is None:
+                reached_s = now_s
+                self.blocked = ("heat", (n, command, acked, c, both_ways, reached_s))
+            if not done:
+                reached_s = None
+                self.blocked = ("heat", (n, command, acked, c, both_ways, None))
+            if reached_s is not None and now_s - reached_s >= residency_s:
+                self.blocked = None
+                self._next_report_s = None
+                self._next_busy_s = None
+                self._ok()
+                return True
+            if self._next_report_s is not None and now_s >= self._next_report_s:
+                self._next_report_s = now_s + 1.0 / self.time_scale
+                left = "?" if reached_s is None else str(int(max(residency_s - (now_s - reached_s), 0) * self.time_scale))
+                if self.um2:
+                    if c == "M109":
+                        self._say(f"T:{self.hotend_c:.1f} E:0 W:{left}")
+                    else:
+                        self._say(f"T:{self.hotend_c:.2f} E:0 B:{self.bed_c:.1f}")
+                else:
+                    self._say(f" {self._temps_text()} W:{left}")
+            self._busy(now_s)
+            return False
+        return True
+
+    def _busy(self, now_s: float) -> None:
+        if self.um2 or self._next_busy_s is None:
+            return
+        if now_s >= self._next_busy_s:
+            self._next_busy_s = now_s + 2.0 / self.time_scale
+            self._say("echo:busy: processing")
+
+    def _log(self, n, command, now_s) -> None:
+        self.state = self.state.after(command)
+        self.executed.append(Executed(n, command, self.state, now_s))
+        count = len(self.executed)
+        f = self.faults
+        for name, after in (("reset", f.reset_after), ("disconnect", f.disconnect_after),
+                            ("kill", f.kill_after), ("thermal", f.thermal_runaway_after)):
+            if after is not None and count >= after and name not in self._fired:
+                self._fired.add(name)
+                self.pending_fault = name
+
+    pending_fault: Optional[str] = None
+
+    def _kill(self) -> None:
+        self._say("Error:Printer halted. kill() called!")
+        self.killed = True
+        self.hotend_target_c = self.bed_target_c = 0.0
+        self.ring.clear()
+        self.planner.clear()
+        self.blocked = None
+
+    def thermal_runaway(self) -> None:
+        if self.um2:
+            self._say("Error:0")
+            self._say(": Extruder switched off. MAXTEMP triggered !")
+            self._say("Error:" + _STOPPED_TEXT)
+            self.stopped = True
+            self.hotend_target_c = self.bed_target_c = 0.0
+        else:
+            self._say("Error:Thermal Runaway, system stopped! Heater_ID: 0")
+            self._kill()
+
+    # -- physics ------------------------------------------------------------------------------------
+
+    def _planner(self, now_s: float) -> None:
+        while self.planner and now_s >= self.head_end_s:
+            self.planner.popleft()
+            if self.planner:
+                self.head_end_s += self.planner[0]
+
+    def _thermal(self, now_s: float) -> None:
+        dt = max(now_s - self._last_thermal_s, 0.0) * self.time_scale
+        self._last_thermal_s = now_s
+        if dt == 0:
+            return
+        self.hotend_c = _heat(self.hotend_c, self.hotend_target_c, dt, rate_c_s=4.0, tau_s=60.0)
+        self.bed_c = _heat(self.bed_c, self.bed_target_c, dt, rate_c_s=0.6, tau_s=400.0)
+
+    def _temps_text(self) -> str:
+        d = 1 if self.um2 else 2
+        hp = 127 if self.hotend_c < self.hotend_target_c - 1 else (40 if self.hotend_target_c > 0 else 0)
+        bp = 127 if self.bed_c < self.bed_target_c - 1 else (30 if self.bed_target_c > 0 else 0)
+        return (f"T:{self.hotend_c:.{d}f} /{self.hotend_target_c:.{d}f} B:{self.bed_c:.{d}f} "
+                f"/{self.bed_target_c:.{d}f} @:{hp} B@:{bp}")
+
+    def _autoreport(self, now_s: float) -> None:
+        if self._next_autoreport_s is not None and now_s >= self._next_autoreport_s:
+            self._next_autoreport_s = now_s + self.autoreport_s / self.time_scale
+            self._say(" " + self._temps_text())
+
+
+_STOPPED_TEXT = ("Printer stopped due to errors. Fix the error and use M999 to restart. "
+                 "(Temperature is reset. Set it after restarting)")
+
+
+def _leading_int(text: str) -> Optional[int]:
+    i = 0
+    if text[:1] in ("-", "+"):
+        i = 1
+    j = i
+    while j < len(text) and text[j].isdigit():
+        j += 1
+    return int(text[:j]) if j > i else None
+
+
+def _heat(current_c: float, target_c: float, dt_s: float, rate_c_s: float, tau_s: float) -> float:
+    if target_c > current_c:
+        return min(current_c + rate_c_s * dt_s, target_c)
+    floor = max(target_c, AMBIENT_C) if target_c > 0 else AMBIENT_C
+    cooled = AMBIENT_C + (current_c - AMBIENT_C) * math.exp(-dt_s / tau_s)
+    return max(cooled, floor) if target_c > 0 else cooled
+
+
+# ---------------------------------------------------------------------------------------------------
+
+
+class Simulator:
+    """A ``Firmware`` on a real pty, run by a thread. See the module docstring."""
+
+    def __init__(self, profile, dialect=None, time_scale=1.0, faults=None, baud="profile",
+                 boot_s=None, marlin_resend_ok=True):
+        self.profile = profile
+        self.faults = faults or Faults()
+        self.rng = random.Random(self.faults.seed)
+        self.firmware = Firmware(profile, dialect, time_scale, self.faults, marlin_resend_ok, self.rng)
+        self.baud = profile.link.baud if baud == "profile" else baud
+        self.bytes_per_s = self.baud / 10.0 if self.baud else None
+        self.boot_s = boot_s if boot_s is not None else max(1.5 / time_scale, 0.05)
+        self.path: Optional[str] = None
+        self.disconnects = 0
+        self._master: Optional[int] = None
+        self._thread: Optional[threading.Thread] = None
+        self._running = False
+        self._lock = threading.Lock()
+        self.connected = threading.Event()
+
+    @property
+    def executed(self) -> list:
+        return self.firmware.executed
+
+    @property
+    def dialect(self) -> str:
+        return self.firmware.dialect
+
+    def start(self) -> str:
+        """Open the pty, start the printer thread; returns the path pyserial should open."""
+        self._open_pty()
+        self._running = True
+        self._thread = threading.Thread(target=self._run, name="printer-simulator", daemon=True)
+        self._thread.start()
+        return self.path
+
+    def stop(self) -> None:
+        self._running = False
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+        if self._master is not None:
+            os.close(self._master)
+            self._master = None
+
+    def __enter__(self):
+        self.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    def _open_pty(self) -> None:
+        master, slave = pty.openpty()
+        tty.setraw(slave)
+        self.path = os.ttyname(slave)
+        os.close(slave)  # the host opens it by path; no one holds it meanwhile (POLLHUP = nobody)
+        os.set_blocking(master, False)
+        self._master = master
+
+    def _run(self) -> None:
+        fw = self.firmware
+        wire_in = bytearray()
+        in_clock = 0.0
+        wire_out = bytearray()
+        out_clock = 0.0
+        connected = False
+        corrupting_in = corrupting_out = False
+        poller = select.poll()
+        poller.register(self._master, select.POLLIN | select.POLLHUP | select.POLLERR)
+        while self._running:
+            now = time.monotonic()
+            timeout_s = max(fw.next_event_s(now) - now, 0.0)
+            if wire_in or wire_out:
+                timeout_s = min(timeout_s, 0.001)
+            events = poller.poll(min(timeout_s, 0.05) * 1000.0)
+            now = time.monotonic()
+            mask = 0
+            for _, ev in events:
+                mask |= ev
+            if mask & select.POLLHUP:  # nobody has the port open (poll() returns at once then)
+                if connected:
+                    connected = False
+                    self.connected.clear()
+                    wire_in.clear()
+                    wire_out.clear()
+                time.sleep(0.002)
+            elif not connected:
+                connected = True
+                self.connected.set()
+                with self._lock:
+                    fw.reset(now, self.boot_s)  # DTR on open resets the board
+            if connected and mask & select.POLLIN and len(wire_in) < 4096:
+                try:
+                    data = os.read(self._master, 4096 - len(wire_in))
+                except (BlockingIOError, OSError):
+                    data = b""
+                if data:
+                    data, corrupting_in = _corrupt(data, self.faults.corrupt_byte_rate, self.rng, corrupting_in)
+                    if not wire_in:
+                        in_clock = now
+                    wire_in += data
+            with self._lock:
+                if wire_in:
+                    k = len(wire_in) if self.bytes_per_s is None else min(len(wire_in), int((now - in_clock) * self.bytes_per_s))
+                    if k > 0:
+                        chunk = bytes(wire_in[:k])
+                        del wire_in[:k]
+                        in_clock += k / self.bytes_per_s if self.bytes_per_s else 0.0
+                        fw.feed(chunk, now)
+                fw.step(now)
+                reopened = self._faults(now)
+                out = fw.take_output()
+            if reopened:
+                poller = select.poll()
+                poller.register(self._master, select.POLLIN | select.POLLHUP | select.POLLERR)
+                connected = False
+                wire_in.clear()
+                wire_out.clear()
+                continue
+            if not connected:
+                continue
+            if out:
+                out, corrupting_out = _corrupt(out, self.faults.corrupt_reply_rate, self.rng, corrupting_out)
+                if not wire_out:
+                    out_clock = now
+                wire_out += out
+            if wire_out:
+                k = len(wire_out) if self.bytes_per_s is None else min(len(wire_out), int((now - out_clock) * self.bytes_per_s))
+                if k > 0:
+                    try:
+                        written = os.write(self._master, bytes(wire_out[:k]))
+                    except (BlockingIOError, OSError):
+                        written = 0
+                    del wire_out[:written]
+                    out_clock += written / self.bytes_per_s if self.bytes_per_s else 0.0
+
+    def _faults(self, now: float) -> bool:
+        """Fire a once-only fault the firmware flagged; True if the pty was replaced."""
+        fw = self.firmware
+        name = fw.pending_fault
+        if name is None:
+            return False
+        fw.pending_fault = None
+        if name == "reset":
+            fw.reset(now, self.boot_s)
+        elif name == "kill":
+            fw._kill()
+        elif name == "thermal":
+            fw.thermal_runaway()
+        elif name == "disconnect":
+            # The cable is pulled: the port vanishes; a new one appears (reset on the next open).
+            self.disconnects += 1
+            old = self._master
+            self._open_pty()
+            os.close(old)
+            self.connected.clear()
+            return True
+        return False
+
+
+def _corrupt(data: bytes, rate: float, rng: random.Random, in_line: bool):
+    """Flip one bit of a byte at ``rate`` per byte, at most once per line, never touching or
+    making framing bytes, so that every corrupted line is detectable (a single changed byte
+    always changes the XOR checksum)."""
+    if not rate:
+        return data, in_line
+    out = bytearray(data)
+    for i, b in enumerate(out):
+        if b == 10:
+            in_line = False
+            continue
+        if in_line or rng.random() >= rate:
+            continue
+        for _ in range(8):
+            flipped = b ^ (1 << rng.randrange(7))
+            if 32 <= flipped < 127 and chr(flipped) not in ";:*\n\r" and b not in (13,):
+                out[i] = flipped
+                in_line = True
+                break
+    return bytes(out), in_line
