@@ -649,13 +649,20 @@ class Simulator:
         poller.register(self._master, select.POLLIN | select.POLLHUP | select.POLLERR)
         while self._running:
             now = time.monotonic()
-            timeout_s = max(fw.next_event_s(now) - now, 0.0)
-            if wire_in or wire_out:
-                timeout_s = min(timeout_s, 0.001)
-            events = poller.poll(min(timeout_s, 0.05) * 1000.0)
+            wake_s = fw.next_event_s(now)
+            if wire_in:  # wake when the next line has arrived in full (or the chunk has)
+                j = wire_in.find(b"\n")
+                j = len(wire_in) - 1 if j < 0 else j
+                wake_s = min(wake_s, in_clock + (j + 1) / self.bytes_per_s if self.bytes_per_s else now)
+            if wire_out:
+                wake_s = min(wake_s, out_clock + 1.0 / self.bytes_per_s if self.bytes_per_s else now)
+            timeout_s = min(max(wake_s - now, 0.0), 0.05)
+            # select() sleeps with microsecond resolution (poll() only whole milliseconds)
+            last_look_s = now
+            select.select([self._master], [], [], timeout_s)
             now = time.monotonic()
             mask = 0
-            for _, ev in events:
+            for _, ev in poller.poll(0):
                 mask |= ev
             if mask & select.POLLHUP:  # nobody has the port open (poll() returns at once then)
                 if connected:
@@ -676,8 +683,8 @@ class Simulator:
                     data = b""
                 if data:
                     data, corrupting_in = _corrupt(data, self.faults.corrupt_byte_rate, self.rng, corrupting_in)
-                    if not wire_in:
-                        in_clock = now
+                    if not wire_in:  # written at the earliest since we last looked: our lateness is not the host's
+                        in_clock = max(in_clock, last_look_s)
                     wire_in += data
             with self._lock:
                 if wire_in:
@@ -702,10 +709,11 @@ class Simulator:
             if out:
                 out, corrupting_out = _corrupt(out, self.faults.corrupt_reply_rate, self.rng, corrupting_out)
                 if not wire_out:
-                    out_clock = now
+                    out_clock = max(out_clock, now - 1.0 / self.bytes_per_s) if self.bytes_per_s else now
                 wire_out += out
             if wire_out:
-                k = len(wire_out) if self.bytes_per_s is None else min(len(wire_out), int((now - out_clock) * self.bytes_per_s))
+                # a byte goes out once the one before it has: the first of a reply at once
+                k = len(wire_out) if self.bytes_per_s is None else min(len(wire_out), int((now - out_clock) * self.bytes_per_s) + 1)
                 if k > 0:
                     try:
                         written = os.write(self._master, bytes(wire_out[:k]))

@@ -238,7 +238,7 @@ class PrintJob:
         try:
             ser = serial.serial_for_url(self.port, baudrate=self.profile.link.baud, timeout=0.005, write_timeout=10)
         except (serial.SerialException, OSError, ValueError) as err:
-            self._set_state("failed", f"{self.port}: cannot open the port ({err}); is the printer connected, "
+            self._set_state("failed", f"cannot open the port ({err}); is the printer connected, "
                                       "and is no other program (Cura, OctoPrint) using it?")
             return
         with self._write_lock:
