@@ -757,7 +757,7 @@ def _corrupt(data: bytes, rate: float, rng: random.Random, in_line: bool):
         if b == 10:
             in_line = False
             continue
-        if in_line or rng.random() >= rate:
+        if in_line or b in (13, 42) or rng.random() >= rate:
             continue
         for _ in range(8):
             flipped = b ^ (1 << rng.randrange(7))

@@ -1,0 +1,242 @@
+"""The sans-I/O host protocol on scripted exchanges (both dialects) and on arbitrary bytes."""
+
+import re
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from printer import protocol as P
+from printer.protocol import Protocol, frame
+
+FRAME = re.compile(rb"^N(-?\d+) (.*)\*(\d+)$")
+
+
+def sent_lines(data: bytes):
+    """[(n, command)] of framed lines, checking every checksum on the way."""
+    out = []
+    for raw in data.split(b"\n"):
+        if not raw:
+            continue
+        m = FRAME.match(raw)
+        assert m, raw
+        prefix = raw[: raw.rindex(b"*")]
+        cs = 0
+        for b in prefix:
+            cs ^= b
+        assert int(m.group(3)) == cs, raw
+        out.append((int(m.group(1)), m.group(2).decode()))
+    return out
+
+
+def started(commands, **kw):
+    p = Protocol(128, 8, **kw)
+    p.begin(0.0)
+    for i, c in enumerate(commands):
+        p.queue(c, i)
+    return p
+
+
+def test_frame_checksum_is_xor_of_prefix():
+    assert frame(1, "G28") == b"N1 G28*18\n"  # 'N'^'1'^' '^'G'^'2'^'8' = 18
+    assert sent_lines(frame(-1, "M110 N-1")) == [(-1, "M110 N-1")]
+
+
+def test_begin_renumbers_then_window_respects_rx_buffer_and_slots():
+    p = started([f"G1 X{i}.123 Y{i}.456 E{i}.78901" for i in range(40)])
+    data = p.data_to_send(0.0)
+    lines = sent_lines(data)
+    assert lines[0] == (0, "M110 N0")
+    assert [n for n, _ in lines[1:]] == list(range(1, len(lines)))
+    assert len(data) <= 127 and p.in_flight_bytes == len(data)
+    assert p.data_to_send(0.0) == b""  # full: nothing more until an ok
+    p.receive_data(b"ok\nok\n", 0.01)  # M110's and line 1's
+    more = sent_lines(p.data_to_send(0.01))
+    assert more and more[0][0] == lines[-1][0] + 1
+    assert p.in_flight_bytes <= 127
+
+
+def test_slots_limit_short_lines():
+    p = started(["M400"] * 30, )
+    lines = sent_lines(p.data_to_send(0.0))
+    assert len(lines) == 8  # M110 + 7: never more lines in flight than command slots
+
+
+def test_single_line_fallback_mode():
+    p = started(["G1 X1", "G1 X2", "G1 X3"], max_in_flight=1)
+    assert sent_lines(p.data_to_send(0.0)) == [(0, "M110 N0")]
+    p.receive_data(b"ok\n", 0.0)
+    assert sent_lines(p.data_to_send(0.0)) == [(1, "G1 X1")]
+
+
+def _um2_resend_exchange(with_ok: bool):
+    p = started([f"G1 X{i}" for i in range(1, 9)])
+    first = sent_lines(p.data_to_send(0.0))
+    assert [n for n, _ in first] == list(range(0, 8))  # M110 + 7 lines: 8 slots
+    ok = b"ok\n" if with_ok else b""
+    # line 3 corrupted: error + resend (+ ok); lines 4.. behind it repeat the request
+    reply = b"ok\nok\nok\nError:checksum mismatch, Last Line: 2\nResend: 3\n" + ok
+    reply += b"Error:Line Number is not Last Line Number+1, Last Line: 2\nResend: 3\n" + ok
+    events = p.receive_data(reply, 0.001)
+    resends = [e for e in events if isinstance(e, P.ResendRequested)]
+    assert [(e.line_number, e.ignored) for e in resends] == [(3, False), (3, True)]
+    return p, events
+
+
+def test_resend_with_ok_resends_once_after_the_lines_behind_have_drained():
+    p, _ = _um2_resend_exchange(with_ok=True)
+    assert p.data_to_send(0.002) == b""  # hold: lines 5..8 may still be flushed or rejected
+    for _ in range(3):  # lines 4..7 were behind line 3: one repeat came already, three more
+        p.receive_data(b"Error:Line Number is not Last Line Number+1, Last Line: 2\nResend: 3\nok\n", 0.003)
+    again = sent_lines(p.data_to_send(0.004))
+    assert [n for n, _ in again] == [3, 4, 5, 6, 7, 8][: len(again)] and again[0] == (3, "G1 X3")
+    assert p.stats.resends == 1 and p.stats.ignored_resends == 4
+
+
+def test_resend_without_ok_marlin_20x():
+    p, _ = _um2_resend_exchange(with_ok=False)
+    again = sent_lines(p.data_to_send(1.0))  # after the hold
+    assert again[0] == (3, "G1 X3")
+    # the ok after Resend was not sent: the window must not think lines 1-2 are still in flight
+    p.receive_data(b"ok\n" * len(again), 1.01)
+    assert p.in_flight == 0 or p.in_flight_bytes <= 127
+
+
+def test_spurious_resend_for_next_line_is_ignored():
+    p = started(["G1 X1"])
+    p.data_to_send(0.0)
+    p.receive_data(b"ok\nok\n", 0.0)
+    events = p.receive_data(b"Resend: 2\nok\n", 0.0)
+    assert [e.ignored for e in events if isinstance(e, P.ResendRequested)] == [True]
+    assert p.data_to_send(0.1) == b""
+
+
+def test_resend_for_line_beyond_renumbers():
+    p = started(["G1 X1"])
+    p.data_to_send(0.0)
+    p.receive_data(b"ok\nok\n", 0.0)
+    p.receive_data(b"Resend: 50\n", 0.0)  # the printer missed our M110: it expects 50
+    assert sent_lines(p.data_to_send(0.0)) == [(1, "M110 N1")]
+
+
+def test_advanced_ok_frees_up_to_its_line():
+    p = started([f"G1 X{i}" for i in range(1, 6)])
+    p.data_to_send(0.0)
+    events = p.receive_data(b"ok N3 P15 B3\n", 0.0)
+    assert [e.line_number for e in events if isinstance(e, P.Acked)] == [1, 2, 3]
+
+
+def test_temperatures_both_dialects_and_m109_lines():
+    p = started([])
+    parse = lambda b: [e for e in p.receive_data(b, 0.0) if isinstance(e, P.Temperatures)]
+    assert parse(b"ok T:210.0 /210.0 B:60.0 /60.0 @:64 B@:127\n") == [P.Temperatures(210.0, 210.0, 60.0, 60.0)]
+    assert parse(b" T:180.31 /210.00 B:60.02 /60.00 @:127 B@:30 W:?\n") == [P.Temperatures(180.31, 210.0, 60.02, 60.0)]
+    assert parse(b"T:180.3 E:0 W:?\n") == [P.Temperatures(180.3, None, None, None)]
+    assert parse(b"T:210.00 E:0 B:58.2\n") == [P.Temperatures(210.0, None, 58.2, None)]
+
+
+def test_m114_both_dialects():
+    p = started([])
+    for line in (b"X:1.00Y:2.50Z:0.30E:4.00 Count X: 1.00Y:2.50Z:0.30\n", b"X:1.00 Y:2.50 Z:0.30 E:4.00 Count X:80 Y:200 Z:60\n"):
+        assert [e for e in p.receive_data(line, 0.0) if isinstance(e, P.Position)] == [P.Position(1.0, 2.5, 0.3, 4.0)]
+
+
+def test_start_means_reset_and_stops_sending():
+    p = started(["G1 X1", "G1 X2"])
+    p.data_to_send(0.0)
+    events = p.receive_data(b"start\necho: External Reset\n", 0.0)
+    assert any(isinstance(e, P.PrinterReset) for e in events)
+    p.queue("G1 X3")
+    assert p.data_to_send(0.0) == b""
+
+
+def test_halted_and_um2_maxtemp_stop_the_job():
+    p = started(["G1 X1"])
+    events = p.receive_data(b"Error:Printer halted. kill() called!\n", 0.0)
+    assert [e.text for e in events if isinstance(e, P.PrinterHalted)] == ["Error:Printer halted. kill() called!"]
+    p = started(["G1 X1"])
+    p.data_to_send(0.0)
+    events = p.receive_data(b"Error:0\n: Extruder switched off. MAXTEMP triggered !\n", 0.0)
+    assert [e.text for e in events if isinstance(e, P.PrinterHalted)] == ["Error:0: Extruder switched off. MAXTEMP triggered !"]
+    assert p.data_to_send(0.0) == b""
+
+
+def test_busy_and_wait_and_garbage_are_tolerated():
+    p = started(["G1 X1"])
+    p.data_to_send(0.0)
+    events = p.receive_data(b"echo:busy: processing\n\xff\xfe\x80ok\nwait\n", 0.0)
+    assert any(isinstance(e, P.Busy) for e in events)
+    assert any(isinstance(e, P.Garbage) for e in events)
+    # 'wait' while we think lines are pending: a probe M105 resynchronises
+    assert [c for _, c in sent_lines(p.data_to_send(0.0))] == ["M105"]
+
+
+def test_timeout_probes_then_gives_up():
+    p = started(["G1 X1"], timeout_s=1.0, max_timeouts=3)
+    p.data_to_send(0.0)
+    kinds = []
+    t = 0.0
+    for _ in range(10):
+        t += 1.01
+        events = p.tick(t)
+        kinds += [type(e).__name__ for e in events]
+        data = p.data_to_send(t)
+        if events and isinstance(events[0], P.Timeout):
+            assert [c for _, c in sent_lines(data)] == ["M105"]
+    assert kinds == ["Timeout", "Timeout", "Timeout", "LinkLost"]
+    assert p.state == "lost"
+
+
+def test_timeout_recovers_lost_ok():
+    p = started(["G1 X1", "G1 X2"], timeout_s=0.5, max_in_flight=1)
+    p.data_to_send(0.0)
+    p.receive_data(b"ok\n", 0.0)
+    assert sent_lines(p.data_to_send(0.0)) == [(1, "G1 X1")]
+    # its ok is lost: the probe's reply resynchronises and the job goes on
+    assert isinstance(p.tick(0.6)[0], P.Timeout)
+    assert [c for _, c in sent_lines(p.data_to_send(0.6))] == ["M105"]
+    p.receive_data(b"ok T:20.0 /0.0 B:20.0 /0.0 @:0 B@:0\n", 0.61)
+    assert sent_lines(p.data_to_send(0.61)) == [(3, "G1 X2")]
+
+
+REPLIES = st.sampled_from([
+    b"ok\n", b"ok T:20.0 /0.0 B:20.0 /0.0 @:0 B@:0\n", b"ok N4 P15 B3\n", b"start\n", b"wait\n",
+    b"Error:checksum mismatch, Last Line: 2\n", b"Error:Line Number is not Last Line Number+1, Last Line: 5\n",
+    b"echo:busy: processing\n", b"\xff\xfe\n", b"T:180.3 E:0 W:?\n", b"//action:pause\n", b"Error:0\n",
+])
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.one_of(REPLIES, st.binary(max_size=24), st.integers(-3, 40).map(lambda n: b"Resend: %d\n" % n),
+                          st.floats(0, 3).map(lambda dt: dt)), max_size=60))
+def test_arbitrary_bytes_never_raise_and_never_send_out_of_order(script):
+    p = started([f"G1 X{i} Y{i * 2}" for i in range(40)], timeout_s=1.0)
+    t = 0.0
+    sent = {}  # n -> command
+    highest = 0
+    resend_allowed = set()  # line numbers a non-ignored resend request has opened
+    for step in script:
+        data = p.data_to_send(t)
+        for n, command in sent_lines(data):
+            assert p.in_flight_bytes <= 127 or p.in_flight == 1 or command.startswith(("M110", "M105"))
+            if command.startswith("M110"):
+                continue
+            if n > highest:
+                assert n == highest + 1, (n, highest)  # a new line is always the next number
+                highest = n
+                sent[n] = command
+            else:
+                assert sent[n] == command  # a retransmission is the same line
+                assert any(k <= n for k in resend_allowed), (n, resend_allowed)
+        if isinstance(step, float):
+            t += step
+            events = p.tick(t)
+        else:
+            events = p.receive_data(step, t)
+        for e in events:
+            if isinstance(e, P.ResendRequested) and not e.ignored:
+                resend_allowed.add(e.line_number)
+            if isinstance(e, P.PrinterReset):
+                p.begin(t)
+                highest = 0
+                sent.clear()
+                resend_allowed.clear()
