@@ -665,10 +665,9 @@ class Simulator:
             for _, ev in poller.poll(0):
                 mask |= ev
             if mask & select.POLLHUP:  # nobody has the port open (poll() returns at once then)
-                if connected:
+                if connected:  # what is on the wire still arrives; replies go nowhere
                     connected = False
                     self.connected.clear()
-                    wire_in.clear()
                     wire_out.clear()
                 time.sleep(0.002)
             elif not connected:
@@ -705,6 +704,8 @@ class Simulator:
                 wire_out.clear()
                 continue
             if not connected:
+                if wire_in:
+                    time.sleep(0.001)
                 continue
             if out:
                 out, corrupting_out = _corrupt(out, self.faults.corrupt_reply_rate, self.rng, corrupting_out)

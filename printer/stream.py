@@ -46,6 +46,7 @@ TERMINAL = ("done", "cancelled", "stopped", "halted", "reset", "disconnected", "
 # Lines the printer may hold without having executed them yet (UM2: 8 slots + 16 planner blocks):
 # after a reset, resume from the layer where the oldest of those lies.
 UNEXECUTED_MARGIN_LINES = 24
+ESTOP_GRACE_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -123,6 +124,10 @@ class PrintJob:
         self._parked_state: Optional[gcode.MachineState] = None
         self._prelude: list = []
         self._end_state: Optional[str] = None  # state to enter once the protocol is idle
+        self._estop_confirmed: Optional[str] = None
+        self._estop_reason = ""
+        self._estop_deadline_s = 0.0
+        self._estop_next_s = 0.0
 
     # -- the API (any thread) -----------------------------------------------------------------------
 
@@ -268,6 +273,15 @@ class PrintJob:
             self._handle_controls(proto)
             if self.state in TERMINAL:
                 return
+            if self.state == "stopping":
+                if self._estop_confirmed or now >= self._estop_deadline_s:
+                    said = f"; the printer: {self._estop_confirmed}" if self._estop_confirmed else ""
+                    self._set_state("stopped", self._estop_reason + said)
+                    return
+                if now >= self._estop_next_s:
+                    self._estop_next_s = now + 0.25
+                    if not self._write(ser, b"M112\n"):
+                        return
             if self.state == "printing":
                 while proto.queued < 4 and self._next < self.total:
                     jl = self.job.lines[self._next]
@@ -348,7 +362,10 @@ class PrintJob:
             self._set_state("reset", f"printer reset — offer resume from layer {layer}")
         elif isinstance(ev, P.PrinterHalted):
             self._emit(PrinterMessage(ev.text))
-            self._set_state("halted", f"the printer stopped itself: {ev.text}")
+            if self.state == "stopping":
+                self._estop_confirmed = ev.text
+            else:
+                self._set_state("halted", f"the printer stopped itself: {ev.text}")
         elif isinstance(ev, P.LinkLost):
             self._set_state("failed", ev.text)
         elif isinstance(ev, P.HostAction):
@@ -399,6 +416,7 @@ class PrintJob:
                         proto.queue(command, None)
                 else:
                     self._parked_state = None
+                proto.queue("M400", None)  # its ok comes when the head has stopped: then "paused"
                 self._set_state("pausing")
             elif kind == "resume" and self.state in ("paused", "pausing"):
                 if self._parked_state is not None:
@@ -414,7 +432,7 @@ class PrintJob:
                     proto.queue(command, None)
                 self._end_state = "heaters off"
                 self._set_state("cancelling")
-            elif kind == "estop":
+            elif kind == "estop" and self.state != "stopping":
                 proto.abandon()
                 self._next = self.total
                 reason = "emergency stop: M112 sent"
@@ -425,10 +443,12 @@ class PrintJob:
                         "switch the printer off if it still moves or heats")
                     for command in ("M104 S0", "M140 S0"):
                         proto.queue(command, None)
-                    data = proto.data_to_send(time.monotonic())
-                    if data:
-                        self._write(self._serial, data)
-                self._set_state("stopped", reason)
+                self._estop_reason = reason
+                # Marlin reads M112 only when it reads serial at all (not while its queue is full):
+                # keep repeating it for a moment until the printer says it halted.
+                self._estop_deadline_s = time.monotonic() + ESTOP_GRACE_S
+                self._estop_next_s = time.monotonic() + 0.25
+                self._set_state("stopping", reason)
 
     def _take_back(self, dropped: list) -> None:
         tags = [tag for _, tag in dropped if isinstance(tag, int)]
