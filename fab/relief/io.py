@@ -1,0 +1,107 @@
+"""Relief maps to and from files: 16-bit PNGs, the parameters, a shaded render, a contact sheet.
+
+PNG scales (value 65535 =): D_orig 1 (nearest), D_base d_max, D_detail β + γ, D_final 1 (highest).
+All files of one run appear together or not at all (fab.outputs.OutputSet).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from fab.depth.model import Depth
+from fab.errors import FabError
+from fab.outputs import OutputSet
+from fab.relief import render
+from fab.relief.params import ReliefParams
+from fab.relief.pipeline import ReliefMaps
+
+MAP_FILES = ("D_orig.png", "D_base.png", "D_detail.png", "D_final.png")
+PARAMS_FILE = "params.toml"
+SHADED_FILE = "D_final_shaded.png"
+SHEET_FILE = "contact_sheet.png"
+
+
+def to_png16(image: np.ndarray, full_scale: float = 1.0) -> np.ndarray:
+    scale = 65535.0 / full_scale if full_scale > 0 else 0.0
+    return np.clip(np.asarray(image, dtype=np.float64) * scale + 0.5, 0, 65535).astype(np.uint16)
+
+
+def _imwrite(path: Path, image: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), image):
+        raise FabError(path, "could not be written (is the folder writable?)")
+
+
+def write_relief_outputs(depth: Depth, maps: ReliefMaps, params: ReliefParams, out_dir) -> list[Path]:
+    """Write the maps, the parameters used (focal depth resolved), the render and the sheet."""
+    used = dataclasses.replace(params, focal_depth=maps.focal_depth)
+    detail_scale = params.beta + params.gamma
+    shaded = render.shaded(maps.final)
+    sheet = render.contact_sheet(
+        [
+            ("photo", render.to_u8(depth.image_gray)),
+            ("D_orig (filled depth)", render.to_u8(maps.orig)),
+            ("D_base (depth-weighted CLAHE)", render.to_u8(maps.base / params.d_max)),
+            ("D_detail", render.to_u8(maps.detail / detail_scale if detail_scale > 0 else maps.detail)),
+            (f"D_final (focal depth {maps.focal_depth:.2f})", render.to_u8(maps.final)),
+            ("D_final, shaded", shaded),
+        ]
+    )
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise FabError(out_dir, f"cannot create the output folder ({err.strerror})") from None
+    with OutputSet(out_dir) as out:
+        _imwrite(out.path("D_orig.png"), to_png16(maps.orig))
+        _imwrite(out.path("D_base.png"), to_png16(maps.base, params.d_max))
+        _imwrite(out.path("D_detail.png"), to_png16(maps.detail, detail_scale))
+        _imwrite(out.path("D_final.png"), to_png16(maps.final))
+        out.path(PARAMS_FILE).write_text(f"# source: {depth.source}\n" + used.to_toml())
+        _imwrite(out.path(SHADED_FILE), shaded)
+        _imwrite(out.path(SHEET_FILE), sheet)
+    return out.finals
+
+
+def read_relief_map(path) -> np.ndarray:
+    """A relief map (16/8-bit PNG such as D_final.png, float TIFF or .npy) as float32 in [0, 1],
+    larger = higher; NaN where an alpha channel is 0 (outside the footprint)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FabError(path, "no such file")
+    if path.suffix.lower() == ".npy":
+        try:
+            image = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as err:
+            raise FabError(path, f"cannot be read as a .npy relief map ({err})") from None
+    else:
+        image = cv2.imdecode(np.fromfile(str(path), dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        if image is None or image.size == 0:
+            raise FabError(path, "cannot be read as a relief map image (8/16-bit PNG, float TIFF or .npy)")
+    alpha = None
+    if image.ndim == 3:
+        if image.shape[2] == 4:
+            alpha = image[..., 3]
+        image = cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_BGR2GRAY) if image.shape[2] >= 3 else image[..., 0]
+    if image.ndim != 2:
+        raise FabError(path, f"is not a 2-D relief map (shape {image.shape})")
+    if image.dtype == np.uint16:
+        relief = image.astype(np.float32) / np.float32(65535.0)
+    elif image.dtype == np.uint8:
+        relief = image.astype(np.float32) / np.float32(255.0)
+    elif np.issubdtype(image.dtype, np.floating) or np.issubdtype(image.dtype, np.integer):
+        relief = image.astype(np.float32)
+        finite = np.isfinite(relief)
+        if not finite.any():
+            raise FabError(path, "relief map has no finite values")
+        lo, hi = float(relief[finite].min()), float(relief[finite].max())
+        if lo < 0.0 or hi > 1.0:  # other ranges: stretched to [0, 1]
+            relief = (relief - lo) / (hi - lo) if hi > lo else np.zeros_like(relief)
+    else:
+        raise FabError(path, f"pixel type {image.dtype} is not a relief map")
+    if alpha is not None:
+        relief[alpha == 0] = np.nan
+    return relief.astype(np.float32)

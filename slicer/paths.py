@@ -1,0 +1,397 @@
+"""Toolpaths of one layer: walls, infill, skins, adhesion, and the order and travels between them.
+
+All geometry is computed in the layer raster's pixel coordinates (see ``slicer.layers``) and turned
+into bed millimetres at the end. Walls are iso-lines of the layer's inside distance field at
+(k + ½)·line width; infill and skin are straight scan lines sampled against the same field (and,
+for skins, against the height field N layers up), with each end placed on the level set by linear
+interpolation between samples.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from slicer import layers as L
+
+WALL_OUTER = "WALL-OUTER"
+WALL_INNER = "WALL-INNER"
+SKIN = "SKIN"
+FILL = "FILL"
+SKIRT = "SKIRT"
+KINDS = (WALL_OUTER, WALL_INNER, SKIN, FILL, SKIRT)
+
+
+@dataclass(frozen=True)
+class SliceSettings:
+    """Slicer choices that are not machine or material facts (those live in profiles/).
+
+    ``None`` means "from the printer profile" (layer heights, line width = nozzle, Z-hop, retraction
+    travel threshold) or a derived default (max deviation = nozzle/10).
+    """
+
+    layer_mm: float | None = None
+    first_layer_mm: float | None = None
+    variable_layers: bool = False  # thick layers in the flat base, thin ones in the relief
+    base_layer_mm: float | None = None  # thickness of those base layers (default: 2 × layer, ≤ profile max)
+    line_width_mm: float | None = None
+    walls: int = 2
+    infill_percent: float = 20.0
+    infill_angle_deg: float = 45.0
+    top_mm: float = 0.8
+    bottom_mm: float = 0.8
+    adhesion: str = "skirt"  # skirt | brim | none
+    skirt_distance_mm: float = 3.0
+    skirt_min_length_mm: float = 250.0
+    brim_width_mm: float = 8.0
+    max_deviation_mm: float | None = None
+    min_segment_mm: float = 0.5
+    raster_mm: float = 0.1  # target raster resolution (the node pitch is divided evenly down to it)
+    retract_min_travel_mm: float | None = None
+    comb_max_mm: float = 20.0  # a travel inside the part this long retracts anyway
+    z_hop_mm: float | None = None
+    min_layer_speed_mm_s: float = 10.0  # slowest speed the minimum layer time may ask for
+    fan_from_layer: int = 1  # fan off on the first layer(s), material's fan speed from this layer on
+    center_on_bed: bool = True
+
+    def __post_init__(self):
+        if self.adhesion not in ("skirt", "brim", "none"):
+            raise ValueError("adhesion must be skirt, brim or none")
+        if not 0 < self.infill_percent <= 100:
+            raise ValueError("infill_percent must be in (0, 100]")
+        if self.walls < 0:
+            raise ValueError("walls must be >= 0")
+
+
+@dataclass(slots=True)
+class Path:
+    kind: str
+    points_mm: np.ndarray  # (N, 2) bed coordinates; a closed loop repeats its first point at the end
+    width_mm: float
+    retract: bool = False  # retract before travelling to this path's start
+
+
+@dataclass
+class Layer:
+    """One layer's toolpaths in print order, stored flat: path j is ``points_mm[starts[j]:starts[j+1]]``
+    (a closed loop repeats its first point), of kind ``KINDS[kind[j]]``; ``retract[j]``: retract
+    before travelling to it."""
+
+    index: int
+    z_mm: float  # top of the layer: nozzle height
+    height_mm: float
+    width_mm: float
+    points_mm: np.ndarray
+    starts: np.ndarray
+    kind: np.ndarray
+    retract: np.ndarray
+    area_mm2: float = 0.0  # cross-section area
+
+    @property
+    def paths(self) -> list[Path]:
+        s = self.starts
+        return [Path(KINDS[self.kind[j]], self.points_mm[s[j]:s[j + 1]], self.width_mm, bool(self.retract[j]))
+                for j in range(len(self.kind))]
+
+    def prepend(self, paths: list[Path]) -> None:
+        if not paths:
+            return
+        pts = [p.points_mm for p in paths]
+        sizes = np.array([len(p) for p in pts])
+        self.points_mm = np.concatenate(pts + [self.points_mm])
+        self.starts = np.concatenate([[0], np.cumsum(sizes), self.starts[1:] + sizes.sum()])
+        self.kind = np.concatenate([[KINDS.index(p.kind) for p in paths], self.kind]).astype(np.int8)
+        self.retract = np.concatenate([[p.retract for p in paths], self.retract]).astype(bool)
+
+
+def _scan_runs(fields, levels_ok, d, n, spacing_px, step_px, bbox, phase_px=0.0):
+    """Sample straight parallel lines across ``bbox`` and return runs where ``levels_ok`` holds.
+
+    ``fields``: images sampled bilinearly along the lines; ``levels_ok(samples) -> (bool mask,
+    list of (field index, sign) for interpolating run ends)``. Lines have direction ``d`` and lie at
+    normal offsets v = phase + k·spacing. Returns (a (M,2), b (M,2), line index (M,), mid (M,2)).
+    """
+    x0, y0, x1, y1 = bbox
+    corners = np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]], np.float64)
+    u = corners @ d
+    v = corners @ n
+    k0 = math.floor((v.min() - phase_px) / spacing_px)
+    k1 = math.ceil((v.max() - phase_px) / spacing_px)
+    vs = phase_px + np.arange(k0, k1 + 1) * spacing_px
+    us = np.arange(u.min() - step_px, u.max() + 2 * step_px, step_px)
+    if len(vs) == 0 or len(us) < 2:
+        e = np.zeros((0, 2))
+        return e, e, np.zeros(0, np.intp), e
+    px = (us[None, :] * d[0] + vs[:, None] * n[0]).astype(np.float32)
+    py = (us[None, :] * d[1] + vs[:, None] * n[1]).astype(np.float32)
+    samples = [cv2.remap(f, px, py, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=-1e9)
+               for f in fields]
+    ok = levels_ok(samples)
+    ok[:, 0] = False
+    ok[:, -1] = False
+    dif = np.diff(ok.view(np.int8), axis=1)
+    sl, sj = np.nonzero(dif == 1)  # sample sj false, sj+1 true
+    el, ej = np.nonzero(dif == -1)  # sample ej true, ej+1 false
+    if len(sl) == 0:
+        e = np.zeros((0, 2))
+        return e, e, np.zeros(0, np.intp), e
+    t_start = _crossing(samples, sl, sj)
+    t_end = _crossing(samples, el, ej)
+    ua = us[sj] + t_start * step_px
+    ub = us[ej] + t_end * step_px
+    vv = vs[sl]
+    a = ua[:, None] * d[None, :] + vv[:, None] * n[None, :]
+    b = ub[:, None] * d[None, :] + vv[:, None] * n[None, :]
+    jm = (sj + 1 + ej) // 2
+    mid = np.stack([px[sl, jm], py[sl, jm]], axis=1)
+    return a, b, sl, mid
+
+
+def _crossing(samples, li, j):
+    """Fraction between sample j and j+1 where the first field that changes sign crosses zero."""
+    t = np.full(len(li), 0.5)
+    done = np.zeros(len(li), bool)
+    for f in samples:
+        fa = f[li, j].astype(np.float64)
+        fb = f[li, j + 1].astype(np.float64)
+        flips = ((fa > 0) != (fb > 0)) & ~done
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tt = fa / (fa - fb)
+        t = np.where(flips & np.isfinite(tt), np.clip(tt, 0, 1), t)
+        done |= flips
+    return t
+
+
+@dataclass
+class _Geometry:
+    """What depends only on a layer's region (shared by the identical layers of a flat base)."""
+
+    mask: np.ndarray
+    dist_px: np.ndarray
+    labels: np.ndarray
+    walls: list  # per wall index: list of (loop px (N,2), label)
+    bbox: tuple
+    area_mm2: float
+    gaps: np.ndarray | None = None  # +1 where no wall or fill road reaches (thinner than a road), else -1
+
+
+def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float, max_dev_px: float,
+                    min_seg_px: float) -> _Geometry:
+    mask = raster.height_mm >= z_mid_mm
+    dist = L.inside_distance_px(mask)
+    n_labels, labels = cv2.connectedComponents(mask.view(np.uint8), connectivity=8)
+    walls = []
+    for k in range(n_walls):
+        level = (k + 0.5) * w_px
+        loops = L.iso_contours_px(dist, level, max_dev_px=max_dev_px, min_seg_px=min_seg_px,
+                                  surface=(raster.height_mm, z_mid_mm))
+        walls.append([(lp, _label_of_loop(labels, dist, lp, level)) for lp in loops])
+    ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
+    bbox = (float(xs[0]) - 1, float(ys[0]) - 1, float(xs[-1]) + 1, float(ys[-1]) + 1) if len(xs) else None
+    area = float(np.count_nonzero(mask)) * raster.res_mm ** 2
+    return _Geometry(mask, dist, labels, walls, bbox, area, _gaps(mask, dist, n_walls, w_px))
+
+
+def _gaps(mask, dist, n_walls, w_px):
+    """Parts of the region that no wall road reaches and that lie outside the fill area: features
+    thinner than a road, and strips between walls where the region is too thin for the next wall.
+    Wall k covers the pixels within half a road of its level set (k + ½)·w, which are those within
+    half a road of {dist >= (k + ½)·w} and less than (k + 1)·w deep."""
+    if n_walls == 0:
+        return None
+    r = max(1, int(round(w_px / 2)))
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    gap = mask & (dist < n_walls * w_px)
+    for k in range(n_walls):
+        core = (dist >= (k + 0.5) * w_px).view(np.uint8)
+        covered = cv2.dilate(core, kernel).view(bool)
+        gap &= ~(covered & (dist < (k + 1) * w_px + 0.5))
+    if not gap.any():
+        return None
+    return np.where(gap, np.float32(1), np.float32(-1))
+
+
+def _label_of_loop(labels, dist, loop, level):
+    # The pixel of the loop's vertex furthest inside the field belongs to the loop's island.
+    xi = np.clip(np.rint(loop[:, 0]).astype(np.intp), 0, labels.shape[1] - 1)
+    yi = np.clip(np.rint(loop[:, 1]).astype(np.intp), 0, labels.shape[0] - 1)
+    best = int(np.argmax(dist[yi, xi]))
+    return int(labels[yi[best], xi[best]])
+
+
+def fill_runs(geom: _Geometry, skin_field: np.ndarray | None, *, all_skin: bool, n_walls: int, w_px: float,
+              infill_spacing_px: float, angle_rad: float, step_px: float):
+    """Skin runs (spacing one line width) and infill runs (spacing width / density) of one layer.
+
+    Returns two tuples (a, b, label) of run ends in px, in boustrophedon order. ``skin_field`` is the
+    height minus the mid-height of the layer N above (>= 0: covered within N layers, so infill; None:
+    all of this layer is covered); ``all_skin`` for solid bottom/top layers.
+    """
+    empty = (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.intp))
+    if geom.bbox is None:
+        return empty, empty
+    inner = geom.dist_px - np.float32(n_walls * w_px)
+    d = np.array([math.cos(angle_rad), math.sin(angle_rad)])
+    n = np.array([-d[1], d[0]])
+
+    def runs(fields, ok, spacing, min_len_px):
+        a, b, line, mid = _scan_runs(fields, ok, d, n, spacing, step_px, geom.bbox, 0.5 * spacing)
+        keep = np.hypot(*(b - a).T) >= min_len_px
+        a, b, line, mid = a[keep], b[keep], line[keep], mid[keep]
+        xi = np.clip(np.rint(mid[:, 0]).astype(np.intp), 0, geom.labels.shape[1] - 1)
+        yi = np.clip(np.rint(mid[:, 1]).astype(np.intp), 0, geom.labels.shape[0] - 1)
+        lab = geom.labels[yi, xi]
+        # Boustrophedon: every other scan line runs backwards, its runs in reverse order.
+        odd = (line % 2) == 1
+        a2 = np.where(odd[:, None], b, a)
+        b2 = np.where(odd[:, None], a, b)
+        idx = np.arange(len(line))
+        order = np.lexsort((np.where(odd, -idx, idx), line))
+        return a2[order], b2[order], lab[order]
+
+    skin_min, fill_min = 0.25 * w_px, w_px
+    if all_skin:
+        skin, fill = runs([inner], lambda s: s[0] > 0, w_px, skin_min), empty
+    elif skin_field is None:
+        skin, fill = empty, runs([inner], lambda s: s[0] > 0, infill_spacing_px, fill_min)
+    else:
+        skin = runs([inner, -skin_field], lambda s: (s[0] > 0) & (s[1] > 0), w_px, skin_min)
+        fill = runs([inner, skin_field], lambda s: (s[0] > 0) & (s[1] >= 0), infill_spacing_px, fill_min)
+    if geom.gaps is not None:
+        # Gaps are filled solid in every layer: they are too thin for anything else.
+        gap = runs([geom.gaps], lambda s: s[0] > 0, w_px, 0.2 * w_px)
+        skin = tuple(np.concatenate([x, y]) for x, y in zip(skin, gap))
+    return skin, fill
+
+
+def order_layer(geom: _Geometry, skin, fill, start_px: np.ndarray):
+    """Order one layer's work island by island (nearest island next): inner walls, outer wall, skin,
+    infill; loops start at the vertex nearest the nozzle, line groups are run from their nearer end.
+
+    Returns (points px (M, 2), starts (P+1,), kind (P,)) and the final nozzle position."""
+    by_island: dict[int, list] = {}
+    for k in range(len(geom.walls) - 1, -1, -1):
+        kind = WALL_OUTER if k == 0 else WALL_INNER
+        for loop, lab in geom.walls[k]:
+            by_island.setdefault(lab, [[], [], []])[0].append((kind, loop))
+    for slot, (kind, (a, b, lab)) in ((1, (SKIN, skin)), (2, (FILL, fill))):
+        if len(lab) == 0:
+            continue
+        order = np.argsort(lab, kind="stable")
+        ls = lab[order]
+        cuts = np.flatnonzero(np.diff(ls)) + 1
+        for sel in np.split(order, cuts):
+            by_island.setdefault(int(lab[sel[0]]), [[], [], []])[slot].append((kind, a[sel], b[sel]))
+    islands = list(by_island.values())
+    anchors = np.array([(loops[0][1].mean(axis=0) if loops else (sk[0][1][0] if sk else fi[0][1][0]))
+                        for loops, sk, fi in islands], np.float64).reshape(-1, 2)
+    pos = np.asarray(start_px, np.float64)
+    done = np.zeros(len(islands), bool)
+    chunks, sizes, kinds = [], [], []
+    for _ in range(len(islands)):
+        dd = np.hypot(*(anchors - pos).T)
+        dd[done] = np.inf
+        i = int(np.argmin(dd))
+        done[i] = True
+        loops, sk, fi = islands[i]
+        pos = _emit_loops(loops, pos, chunks, sizes, kinds)
+        for group in (sk, fi):
+            for kind, a, b in group:
+                if np.hypot(*(b[-1] - pos)) < np.hypot(*(a[0] - pos)):
+                    a, b = b[::-1], a[::-1]
+                chunks.append(np.stack([a, b], axis=1).reshape(-1, 2))
+                sizes.append(np.full(len(a), 2))
+                kinds.append(np.full(len(a), KINDS.index(kind)))
+                pos = b[-1]
+    if not chunks:
+        return (np.zeros((0, 2)), np.zeros(1, np.intp), np.zeros(0, np.int8)), pos
+    sizes = np.concatenate(sizes)
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    return (np.concatenate(chunks), starts, np.concatenate(kinds).astype(np.int8)), pos
+
+
+def _emit_loops(loops, pos, chunks, sizes, kinds):
+    """Loops in nearest-next order, inner walls before the outer wall."""
+    for kind in (WALL_INNER, WALL_OUTER):
+        group = [lp for k, lp in loops if k == kind]
+        if not group:
+            continue
+        centres = np.array([lp.mean(axis=0) for lp in group])
+        done = np.zeros(len(group), bool)
+        for _ in range(len(group)):
+            dd = np.hypot(*(centres - pos).T)
+            dd[done] = np.inf
+            i = int(np.argmin(dd))
+            done[i] = True
+            lp = group[i].astype(np.float64)
+            j = int(np.argmin(np.hypot(*(lp - pos).T)))
+            lp = np.concatenate([lp[j:], lp[:j + 1]])
+            chunks.append(lp)
+            sizes.append([len(lp)])
+            kinds.append([KINDS.index(kind)])
+            pos = lp[-1]
+    return pos
+
+
+def mark_retractions(points: np.ndarray, starts: np.ndarray, mask: np.ndarray, start_px, res_mm: float,
+                     min_travel_mm: float, comb_max_mm: float) -> np.ndarray:
+    """Which travels retract: those at least ``min_travel_mm`` long that cross open space (leave the
+    layer's region) or are longer than ``comb_max_mm`` (a travel within the part is left unretracted
+    up to that length, as Cura's combing does)."""
+    if len(starts) < 2:
+        return np.zeros(0, bool)
+    first = points[starts[:-1]]
+    last = points[starts[1:] - 1]
+    prev = np.vstack([np.asarray(start_px, np.float64)[None, :], last[:-1]])
+    vec = first - prev
+    length_px = np.hypot(*vec.T)
+    length_mm = length_px * res_mm
+    candidates = np.nonzero(length_mm >= min_travel_mm)[0]
+    retract = length_mm > comb_max_mm
+    check = candidates[~retract[candidates]]
+    if len(check):
+        n = np.ceil(length_px[check]).astype(np.intp) + 1
+        which = np.repeat(np.arange(len(check)), n)
+        offs = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
+        t = offs / np.repeat(np.maximum(n - 1, 1), n)
+        pts = prev[check][which] + vec[check][which] * t[:, None]
+        xi = np.clip(np.rint(pts[:, 0]).astype(np.intp), 0, mask.shape[1] - 1)
+        yi = np.clip(np.rint(pts[:, 1]).astype(np.intp), 0, mask.shape[0] - 1)
+        outside = ~mask[yi, xi]
+        crosses = np.bincount(which, weights=outside, minlength=len(check)) > 0
+        retract[check[crosses]] = True
+    return retract
+
+
+def skirt_loops(first_layer_pts_mm: np.ndarray, settings: SliceSettings, width_mm: float) -> list[np.ndarray]:
+    """Skirt: loops around the first layer's convex hull at the skirt distance, as many as it takes to
+    prime ``skirt_min_length_mm`` of line. Brim: loops hugging the outline outward."""
+    if len(first_layer_pts_mm) < 3 or settings.adhesion == "none":
+        return []
+    hull = cv2.convexHull(first_layer_pts_mm.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+    if settings.adhesion == "brim":
+        offsets = [width_mm * (k + 0.5) for k in range(max(1, int(settings.brim_width_mm / width_mm)))]
+    else:
+        offsets = []
+        total = 0.0
+        k = 0
+        while not offsets or total < settings.skirt_min_length_mm and k < 20:
+            off = settings.skirt_distance_mm + width_mm * (k + 0.5)
+            offsets.append(off)
+            total += _perimeter(hull) + 2 * math.pi * off
+            k += 1
+    loops = []
+    ang = np.linspace(0, 2 * math.pi, 33)[:-1]
+    circle = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    for off in sorted(offsets, reverse=True):  # outermost first, ending next to the part
+        pts = (hull[:, None, :] + off * circle[None, :, :]).reshape(-1, 2)
+        loop = cv2.convexHull(pts.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+        loops.append(np.vstack([loop, loop[:1]]))
+    return loops
+
+
+def _perimeter(poly):
+    return float(np.hypot(*(np.roll(poly, -1, axis=0) - poly).T).sum())
