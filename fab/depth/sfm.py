@@ -81,7 +81,7 @@ def focal_prior_px(width_px: int, height_px: int, focal_35mm: float | None) -> f
     return DEFAULT_FOCAL_FACTOR * max(width_px, height_px)
 
 
-def mapper_options(pycolmap, n_photos: int, seed: int = 0):
+def mapper_options(pycolmap, seed: int = 0):
     """Incremental-mapper options relaxed for a short sweep of a few photos."""
     opts = pycolmap.IncrementalPipelineOptions()
     opts.min_model_size = 2
@@ -108,8 +108,14 @@ def global_options(pycolmap, seed: int = 0):
     opts.random_seed = seed
     opts.mapper.bundle_adjustment.refine_principal_point = False
     opts.mapper.bundle_adjustment.refine_extra_params = False
+    # GLOMAP's defaults want tracks of 3 views and 1° of triangulation: a pair has neither.
+    opts.mapper.track_min_num_views_per_track = 2
+    opts.mapper.min_tri_angle_deg = 0.25
     opts.mapper.bundle_adjustment.min_track_length = 2
     opts.mapper.global_positioning.min_num_view_per_track = 2
+    opts.mapper.global_positioning.use_gpu = False
+    opts.mapper.retriangulation.ignore_two_view_tracks = False
+    opts.mapper.retriangulation.min_angle = 0.25
     return opts
 
 
@@ -179,7 +185,7 @@ def reconstruct(
         out.mkdir()
         models, fallback, mapper = {}, {}, "incremental"
         try:
-            models = pycolmap.incremental_mapping(db, image_dir, out, options=mapper_options(pycolmap, n, seed))
+            models = pycolmap.incremental_mapping(db, image_dir, out, options=mapper_options(pycolmap, seed))
         except Exception as err:  # pycolmap raises plain RuntimeErrors on degenerate input
             log.info("incremental mapping failed: %s", err)
         best = _best_model(models, files)
