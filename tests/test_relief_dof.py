@@ -1,6 +1,6 @@
 """DOF: the layered fast version against the literal per-pixel scatter.
 
-Tolerances: where every circle's radius is a layer radius (0, 1, 2, 3 px) the fast version gives
+Tolerances: where every circle's radius is a layer radius (0, 1.5, 3 px) the fast version gives
 the literal result to float rounding (1e-5). Otherwise a pixel's weight is split between the two
 layers around its radius (a blend of two discs for the literal one disc between them) and layers
 of radius ≥ 6 px are filtered on a coarser grid: on a smooth relief mean error < 0.01, max < 0.05.
@@ -34,7 +34,7 @@ def test_a_constant_map_stays_constant(mu, cap):
     np.testing.assert_allclose(out, 0.37, atol=1e-6)
 
 
-@pytest.mark.parametrize("mu,cap", [(5.0, 20.0), (10.0, 20.0), (15.0, 20.0), (40.0, 4.0)])
+@pytest.mark.parametrize("mu,cap", [(7.5, 20.0), (15.0, 20.0), (40.0, 3.0), (40.0, 6.0)])
 def test_fast_equals_literal_when_circles_are_layer_sized(mu, cap):
     rng = np.random.default_rng(1)
     relief = rng.random((36, 44)).astype(np.float32)
@@ -82,12 +82,12 @@ def test_blur_radius_grows_with_distance_from_focus():
         depth = np.full((41, 41), depth_value, np.float32)
         out = dof.dof(relief, depth, 40.0, 0.5, 40.0)
         spread.append(int(np.count_nonzero(out > 1e-7)))
-    assert spread[0] == 5  # CoC 2 px: radius 1, the centre and its 4 neighbours
+    assert spread[0] == 9  # CoC 2 px: radius 1, between the pixel alone and the 3×3 disc (1.5)
     assert all(a < b for a, b in zip(spread, spread[1:])), spread
     # the reference agrees on the small ones
     relief = np.zeros((21, 21), np.float32)
     relief[10, 10] = 1.0
-    for depth_value in (0.45, 0.4, 0.35):  # radii 1, 2, 3: layers of their own
+    for depth_value in (0.4625, 0.425):  # radii 1.5 and 3: layers of their own
         depth = np.full((21, 21), depth_value, np.float32)
         np.testing.assert_allclose(dof.dof(relief, depth, 40.0, 0.5, 40.0), dof_literal(relief, depth, 40.0, 0.5, 40.0), atol=1e-6)
 

@@ -8,7 +8,7 @@ in-focus object is never veiled by the background behind it, while background pi
 the same depth still blur into each other). Pixels in front of the focal plane do spread over
 sharper ones behind them, as a blurred foreground does.
 
-Fast version: discs of a few radii (0, 1, 2, 3, then ×1.5 each) are layers; a pixel's weight is
+Fast version: discs of a few radii (0, 1.5, 3, then ×1.5 each) are layers; a pixel's weight is
 split linearly between the two layers around its own radius, so the blur grows smoothly with
 |D - f|. Each layer is a disc filter of (value·w, w) for the pixels in front of and behind focus,
 over the bounding box of the layer's pixels; the no-leak rule is a mask on the
@@ -40,8 +40,8 @@ def coc_diameter_px(depth, mu_px: float, focal_depth: float, coc_max_px: float) 
 
 
 def layer_radii(max_radius_px: float) -> list[float]:
-    """Layer radii (px): 0, 1, 2, 3, then ×1.5 each, up to the first at or above ``max_radius_px``."""
-    radii = [0.0, 1.0, 2.0, 3.0]
+    """Layer radii (px): 0, 1.5, 3, then ×1.5 each, up to the first at or above ``max_radius_px``."""
+    radii = [0.0, 1.5, 3.0]
     while radii[-1] < max_radius_px:
         radii.append(radii[-1] * _RADIUS_STEP)
     return [r for i, r in enumerate(radii) if i == 0 or radii[i - 1] < max_radius_px]
@@ -49,7 +49,7 @@ def layer_radii(max_radius_px: float) -> list[float]:
 
 def layer_position(radius_px: np.ndarray) -> np.ndarray:
     """Fractional layer index of each radius (linear up to 3 px, logarithmic beyond)."""
-    linear = np.minimum(radius_px, np.float32(3.0))
+    linear = np.minimum(radius_px, np.float32(3.0)) * np.float32(1.0 / 1.5)
     beyond = np.log(np.maximum(radius_px, np.float32(3.0)) * np.float32(1.0 / 3.0))
     return linear + beyond * np.float32(1.0 / math.log(_RADIUS_STEP))
 
@@ -111,13 +111,14 @@ def _blurred_layers(relief, weight, position, behind, radius, radii, scale):
         value = relief[box]
         w_back = share * behind[box]
         w_front = share - w_back
-        received = [_disc_filter(plane, r_here) for plane in (value * w_front, w_front, value * w_back, w_back)]
-        # no leaking: what comes from behind focus reaches only pixels not much sharper
-        receives = (radius[box] >= np.float32(radii[index] * SHARPER)).astype(np.float32)
-        num_front[box] += received[0]
-        den_front[box] += received[1]
-        num_back[box] += received[2] * receives
-        den_back[box] += received[3] * receives
+        if w_front.any():
+            num_front[box] += _disc_filter(value * w_front, r_here)
+            den_front[box] += _disc_filter(w_front, r_here)
+        if w_back.any():
+            # no leaking: what comes from behind focus reaches only pixels not much sharper
+            receives = radius[box] >= np.float32(radii[index] * SHARPER)
+            num_back[box] += np.where(receives, _disc_filter(value * w_back, r_here), np.float32(0.0))
+            den_back[box] += np.where(receives, _disc_filter(w_back, r_here), np.float32(0.0))
     return num_front, den_front, num_back, den_back
 
 
