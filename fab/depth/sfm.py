@@ -81,7 +81,7 @@ def focal_prior_px(width_px: int, height_px: int, focal_35mm: float | None) -> f
     return DEFAULT_FOCAL_FACTOR * max(width_px, height_px)
 
 
-def mapper_options(pycolmap, n_photos: int, seed: int = 0):
+def mapper_options(pycolmap, seed: int = 0):
     """Incremental-mapper options relaxed for a short sweep of a few photos."""
     opts = pycolmap.IncrementalPipelineOptions()
     opts.min_model_size = 2
@@ -108,8 +108,14 @@ def global_options(pycolmap, seed: int = 0):
     opts.random_seed = seed
     opts.mapper.bundle_adjustment.refine_principal_point = False
     opts.mapper.bundle_adjustment.refine_extra_params = False
+    # GLOMAP's defaults want tracks of 3 views and 1° of triangulation: a pair has neither.
+    opts.mapper.track_min_num_views_per_track = 2
+    opts.mapper.min_tri_angle_deg = 0.25
     opts.mapper.bundle_adjustment.min_track_length = 2
     opts.mapper.global_positioning.min_num_view_per_track = 2
+    opts.mapper.global_positioning.use_gpu = False
+    opts.mapper.retriangulation.ignore_two_view_tracks = False
+    opts.mapper.retriangulation.min_angle = 0.25
     return opts
 
 
@@ -177,9 +183,9 @@ def reconstruct(
         progress("placing the cameras", None)
         out = tmp / "sparse"
         out.mkdir()
-        models, mapper = {}, "incremental"
+        models, fallback, mapper = {}, {}, "incremental"
         try:
-            models = pycolmap.incremental_mapping(db, image_dir, out, options=mapper_options(pycolmap, n, seed))
+            models = pycolmap.incremental_mapping(db, image_dir, out, options=mapper_options(pycolmap, seed))
         except Exception as err:  # pycolmap raises plain RuntimeErrors on degenerate input
             log.info("incremental mapping failed: %s", err)
         best = _best_model(models, files)
@@ -193,14 +199,23 @@ def reconstruct(
             if other is not None and (best is None or other.num_reg_images() > best.num_reg_images()):
                 best, mapper = other, "global"
         progress("placing the cameras", 1.0)
+        if best is None:
+            others = max((r.num_reg_images() for r in list((models or {}).values()) + list(fallback.values())), default=0)
+            if others >= 2:
+                raise FabError(names[0], f"{others} of {n} photos could be placed, but not this first one, the "
+                                         "reference: put the photo you want the depth of first, taken like the others")
         return _poses(best, files, names, (w, h), mapper)
 
 
+def _registered_names(rec) -> set[str]:
+    return {rec.image(i).name for i in rec.reg_image_ids()}
+
+
 def _best_model(models, files):
-    """The reconstruction that contains the reference photo and places the most photos."""
+    """The reconstruction that places the reference photo and the most photos."""
     best = None
     for rec in (models or {}).values():
-        if rec.find_image_with_name(files[0]) is None:
+        if files[0] not in _registered_names(rec):
             continue
         if best is None or rec.num_reg_images() > best.num_reg_images():
             best = rec

@@ -3,9 +3,11 @@
 For each chosen neighbour the reference and the neighbour are rotated to a common orientation whose
 x axis runs along the baseline (so the neighbour always sits to the right and rows are epipolar
 lines), matched by OpenCV's StereoSGBM both ways, cleaned by a left-right check, and turned into
-inverse depth in the reference camera's own grid. Neighbours are fused by the median; the holes
-(occlusions, untextured areas) are filled by a normalised, image-guided smoothing (cv2.ximgproc's
-fast global smoother), which keeps edges where the photo has edges.
+inverse depth in the reference camera's own grid. Unmatched pixels along a rectified row are
+filled from the farther of their two ends (most are occlusions, which belong to the background).
+Neighbours are fused by the median (pixels where they disagree are not trusted), rows nobody matched
+take the nearest value, and a weighted median guided by the photo's colours (cv2.ximgproc) puts the
+depth edges where the photo has edges.
 
 All inverse depths are in 1 / (SfM units): the scale of a reconstruction is arbitrary.
 """
@@ -126,6 +128,16 @@ def background_fill(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.where(valid, disparity, far).astype(np.float32)
 
 
+def nearest_fill(values: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Each unknown pixel takes the value of the nearest known one (Euclidean)."""
+    if known.all() or not known.any():
+        return values.astype(np.float32)
+    _, labels = cv2.distanceTransformWithLabels((~known).astype(np.uint8), cv2.DIST_L2, 5,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    lut = np.concatenate([[np.nan], values[known]]).astype(np.float32)  # labels: known pixels in raster order
+    return np.where(known, values, lut[labels]).astype(np.float32)
+
+
 def guided_median(values: np.ndarray, guide_bgr: np.ndarray, radius_px: int = 7, sigma: float = 25.5) -> np.ndarray:
     """Edge-aware clean-up of a filled map: a weighted median whose weights follow the photo's colours."""
     finite = np.isfinite(values)
@@ -234,6 +246,7 @@ def reference_depth(images_bgr, poses, ref: int = 0, max_neighbours: int = 4, bl
     if not measured.any():
         return None
     combined = np.where(measured, fused, fill)
+    combined = nearest_fill(combined, np.isfinite(combined))  # rows no neighbour matched at all
     result = guided_median(combined, ref_bgr)
     # Measured pixels: the share of neighbours that agree (at least 0.5, as the left-right check
     # passed); filled pixels: fading with the distance to the nearest measured pixel.
