@@ -3,7 +3,7 @@
 
 Determinism: the file tree starts in a folder of fixed content and outputs go to a relative folder.
 The pictures are of the screens, not of the pipeline's numbers: before each picture the previews get a
-fixed test pattern and the figures the pipeline computed become '#', so a better relief, mesher or
+fixed test pattern (of a fixed size) and the figures the pipeline computed become '#', so a better relief, mesher or
 slicer in another room does not change these snapshots (the flow test checks the real results)."""
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ def steady(app, step: str) -> None:
 
     for view in app.step(step).query(ImageView):
         if view.image_size is not None:
-            cols, rows = view.image_size
+            cols, rows = 64, 40
             pattern = np.zeros((rows, cols, 3), np.uint8)
             pattern[..., 0] = np.linspace(0, 255, cols)[None, :]
             pattern[..., 1] = np.linspace(0, 255, rows)[:, None]

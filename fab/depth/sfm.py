@@ -81,7 +81,7 @@ def focal_prior_px(width_px: int, height_px: int, focal_35mm: float | None) -> f
     return DEFAULT_FOCAL_FACTOR * max(width_px, height_px)
 
 
-def mapper_options(pycolmap, n_photos: int, seed: int = 0):
+def mapper_options(pycolmap, seed: int = 0):
     """Incremental-mapper options relaxed for a short sweep of a few photos."""
     opts = pycolmap.IncrementalPipelineOptions()
     opts.min_model_size = 2
@@ -108,8 +108,14 @@ def global_options(pycolmap, seed: int = 0):
     opts.random_seed = seed
     opts.mapper.bundle_adjustment.refine_principal_point = False
     opts.mapper.bundle_adjustment.refine_extra_params = False
+    # GLOMAP's defaults want tracks of 3 views and 1° of triangulation: a pair has neither.
+    opts.mapper.track_min_num_views_per_track = 2
+    opts.mapper.min_tri_angle_deg = 0.25
     opts.mapper.bundle_adjustment.min_track_length = 2
     opts.mapper.global_positioning.min_num_view_per_track = 2
+    opts.mapper.global_positioning.use_gpu = False
+    opts.mapper.retriangulation.ignore_two_view_tracks = False
+    opts.mapper.retriangulation.min_angle = 0.25
     return opts
 
 
@@ -121,10 +127,13 @@ def reconstruct(
     feature_side_px: int = 1024,
     progress: Progress = no_progress,
     seed: int = 0,
+    workdir=None,
 ) -> Poses:
     """Poses of ``images_bgr`` (all the same size, photo 0 the reference) in one shared camera.
 
-    Raises :class:`FabError` when fewer than 2 photos (or not the reference) can be placed.
+    With ``workdir``, the images (``images/000.png``, ...) and the model (``model/``) stay there for
+    pycolmap's dense stereo. Raises :class:`FabError` when fewer than 2 photos (or not the
+    reference) can be placed.
     """
     import pycolmap
 
@@ -137,8 +146,8 @@ def reconstruct(
     pycolmap.set_random_seed(seed)
     if not os.environ.get("FAB_DEBUG"):
         pycolmap.logging.minloglevel = 3  # COLMAP's log would bury the operator's progress bar
-    with tempfile.TemporaryDirectory(prefix="fab-sfm-") as tmp:
-        tmp = Path(tmp)
+    with tempfile.TemporaryDirectory(prefix="fab-sfm-") as scratch:
+        tmp = Path(workdir) if workdir is not None else Path(scratch)
         image_dir = tmp / "images"
         image_dir.mkdir()
         files = []
@@ -179,7 +188,7 @@ def reconstruct(
         out.mkdir()
         models, fallback, mapper = {}, {}, "incremental"
         try:
-            models = pycolmap.incremental_mapping(db, image_dir, out, options=mapper_options(pycolmap, n, seed))
+            models = pycolmap.incremental_mapping(db, image_dir, out, options=mapper_options(pycolmap, seed))
         except Exception as err:  # pycolmap raises plain RuntimeErrors on degenerate input
             log.info("incremental mapping failed: %s", err)
         best = _best_model(models, files)
@@ -193,6 +202,9 @@ def reconstruct(
             if other is not None and (best is None or other.num_reg_images() > best.num_reg_images()):
                 best, mapper = other, "global"
         progress("placing the cameras", 1.0)
+        if best is not None and workdir is not None:
+            (tmp / "model").mkdir(exist_ok=True)
+            best.write(tmp / "model")
         if best is None:
             others = max((r.num_reg_images() for r in list((models or {}).values()) + list(fallback.values())), default=0)
             if others >= 2:

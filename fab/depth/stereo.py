@@ -3,9 +3,11 @@
 For each chosen neighbour the reference and the neighbour are rotated to a common orientation whose
 x axis runs along the baseline (so the neighbour always sits to the right and rows are epipolar
 lines), matched by OpenCV's StereoSGBM both ways, cleaned by a left-right check, and turned into
-inverse depth in the reference camera's own grid. Neighbours are fused by the median; the holes
-(occlusions, untextured areas) are filled by a normalised, image-guided smoothing (cv2.ximgproc's
-fast global smoother), which keeps edges where the photo has edges.
+inverse depth in the reference camera's own grid. Unmatched pixels along a rectified row are
+filled from the farther of their two ends (most are occlusions, which belong to the background).
+Neighbours are fused by the median (pixels where they disagree are not trusted), rows nobody matched
+take the nearest value, and a weighted median guided by the photo's colours (cv2.ximgproc) puts the
+depth edges where the photo has edges.
 
 All inverse depths are in 1 / (SfM units): the scale of a reconstruction is arbitrary.
 """
@@ -246,8 +248,11 @@ def reference_depth(images_bgr, poses, ref: int = 0, max_neighbours: int = 4, bl
     combined = np.where(measured, fused, fill)
     combined = nearest_fill(combined, np.isfinite(combined))  # rows no neighbour matched at all
     result = guided_median(combined, ref_bgr)
-    # Measured pixels: the share of neighbours that agree (at least 0.5, as the left-right check
-    # passed); filled pixels: fading with the distance to the nearest measured pixel.
+    return result, measured, confidence_map(measured, agree / len(neighbours))
+
+
+def confidence_map(measured: np.ndarray, agreement) -> np.ndarray:
+    """Measured pixels: the share of views that agree (at least 0.5: the consistency check passed);
+    filled pixels: fading from 0.5 with the distance to the nearest measured pixel."""
     dist_px = cv2.distanceTransform((~measured).astype(np.uint8), cv2.DIST_L2, 3)
-    confidence = np.where(measured, np.maximum(agree / len(neighbours), 0.5), 0.5 * np.exp(-dist_px / 8.0))
-    return result, measured, confidence.astype(np.float32)
+    return np.where(measured, np.maximum(agreement, 0.5), 0.5 * np.exp(-dist_px / 8.0)).astype(np.float32)
