@@ -4,6 +4,8 @@ and 4032×3024, on the Motorcycle sample resized to each size, default parameter
 
 Each size runs in its own process (so its peak memory is its own): one warm-up, then the best and
 the median of several runs (wall clock; CPU time beside it, since the machine may be shared). The
+maps are also timed one by one; in compute_relief the photo's maps run beside the depth's, so the
+total can be less than their sum. The
 literal reference is timed on a random sample of pixels (its cost is per pixel) and scaled to the
 whole image; it is an estimate and says so. Above 640 px wide the fast DOF puts its blurred layers
 on a coarser grid and above σ = 1.2 px the selective Gaussian runs on a shrunk image, while the
@@ -75,7 +77,9 @@ def _one(argv) -> int:
     from fab.depth.files import sample_depth
     from fab.relief import detail, reference
     from fab.relief.params import ReliefParams
-    from fab.relief.pipeline import auto_focal_depth, compute_relief, normalize_depth
+    from fab.relief.base import depth_weighted_clahe
+    from fab.relief.dof import dof
+    from fab.relief.pipeline import auto_focal_depth, compute_relief, detail_inputs, normalize_depth, smooth
 
     width, height = map(int, argv[argv.index("--one") + 1].split("x"))
     quick = "--quick" in argv
@@ -86,29 +90,33 @@ def _one(argv) -> int:
     base_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
     runs = 1 if width * height > 4e6 else (3 if quick else 7)
+    px = lambda name: params.px(name, width)  # noqa: E731
+    d01 = normalize_depth(depth)
+    focal = auto_focal_depth(d01)
+    maps = compute_relief(image, depth, params)  # warms up, and gives the DOF its input
+    blended = np.float32(params.alpha) * maps.base + maps.detail
+    stages = {  # each map alone (in compute_relief the photo's maps run beside the depth's)
+        "depth-weighted CLAHE": lambda: smooth(depth_weighted_clahe(d01, px("window_px"), params.bins, params.clip, params.spread_k, focal, params.d_max), px("smooth_sigma_px")),
+        "detail map": lambda: detail_inputs(image, params, width),
+        "depth of field": lambda: dof(blended, d01, px("dof_mu_px"), focal, px("coc_max_px")),
+    }
     stage_ms = {s: [] for s in STAGES}
     totals, cpus = [], []
-    for run in range(runs + 1):  # the first one warms up
-        marks = {}
-        progress = lambda stage, f=None: marks.setdefault(stage, []).append(time.perf_counter())  # noqa: E731
+    for _ in range(runs):
         t0, c0 = time.perf_counter(), time.process_time()
-        compute_relief(image, depth, params, progress=progress)
-        t1, c1 = time.perf_counter(), time.process_time()
-        if run == 0:
-            continue
-        totals.append((t1 - t0) * 1e3)
-        cpus.append((c1 - c0) * 1e3)
-        for s in STAGES:
-            stage_ms[s].append((marks[s][-1] - marks[s][0]) * 1e3)
+        compute_relief(image, depth, params)
+        totals.append((time.perf_counter() - t0) * 1e3)
+        cpus.append((time.process_time() - c0) * 1e3)
+        for name, fn in stages.items():
+            t0 = time.perf_counter()
+            fn()
+            stage_ms[name].append((time.perf_counter() - t0) * 1e3)
     peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
     # the literal reference, per pixel, on a sample of pixels
     rng = np.random.default_rng(0)
     count = 40 if quick else 120
     pixels = list(zip(rng.integers(0, height, count).tolist(), rng.integers(0, width, count).tolist()))
-    px = lambda name: params.px(name, width)  # noqa: E731
-    d01 = normalize_depth(depth)
-    focal = auto_focal_depth(d01)
     scale = width * height / count
 
     def timed(fn):

@@ -6,6 +6,7 @@ live in base.py, detail.py and dof.py as pure array functions.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable, Optional
 
@@ -105,16 +106,15 @@ def compute_relief(
     orig = normalize_depth(depth, valid_mask)
     focal = params.focal_depth if params.focal_depth is not None else auto_focal_depth(orig, valid_mask)
 
-    progress("depth-weighted CLAHE", 0.0)
-    d_base = impl.base(orig, px("window_px"), params.bins, params.clip, params.spread_k, focal, params.d_max)
-    d_base = smooth(d_base, px("smooth_sigma_px"))
-    progress("depth-weighted CLAHE", 1.0)
-
-    progress("detail map", 0.0)
-    contrast = impl.base(image, px("photo_window_px"), params.bins, params.photo_clip, 0.0, 0.5, 1.0)
-    contrast = smooth(contrast, px("smooth_sigma_px"))
-    progress("detail map", 0.5)
-    edges = impl.selective(detail.gradient_magnitude(image), px("edge_sigma_px"), params.edge_tau)
+    # the photo's maps do not depend on the depth's: they run beside it (numpy and OpenCV let go
+    # of the interpreter lock inside their loops, so two cores work at once)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        photo_maps = pool.submit(detail_inputs, image, params, width, impl)
+        progress("depth-weighted CLAHE", 0.0)
+        d_base = smooth(impl.base(orig, px("window_px"), params.bins, params.clip, params.spread_k, focal, params.d_max), px("smooth_sigma_px"))
+        progress("depth-weighted CLAHE", 1.0)
+        progress("detail map", 0.0)
+        contrast, edges = photo_maps.result()
     d_detail = detail.detail_map(contrast, edges, params.beta, params.gamma)
     progress("detail map", 1.0)
 
@@ -124,6 +124,16 @@ def compute_relief(
     final = normalize01(blurred)
     progress("depth of field", 1.0)
     return ReliefMaps(orig=orig, base=d_base, detail=d_detail, final=final, focal_depth=float(focal), contrast=contrast, edges=edges)
+
+
+def detail_inputs(image: np.ndarray, params: ReliefParams, width: int, impl=None):
+    """I_contrast (equalised, lightly smoothed) and E (selective-Gaussian Sobel) of the photo."""
+    impl = impl or FAST
+    px = lambda name: params.px(name, width)  # noqa: E731
+    contrast = impl.base(image, px("photo_window_px"), params.bins, params.photo_clip, 0.0, 0.5, 1.0)
+    contrast = smooth(contrast, px("smooth_sigma_px"))
+    edges = impl.selective(detail.gradient_magnitude(image), px("edge_sigma_px"), params.edge_tau)
+    return contrast, edges
 
 
 @dataclass(frozen=True)
