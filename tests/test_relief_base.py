@@ -135,3 +135,25 @@ def test_d_max_scales_the_output_range():
     three = base.depth_weighted_clahe(d, 25, bins=64, clip=0.05, d_max=3.0)
     np.testing.assert_allclose(three, 3.0 * one, rtol=1e-5, atol=1e-6)
     assert one.max() > 0.95
+
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    rows=st.integers(1, 50),
+    cols=st.integers(1, 50),
+    window=st.floats(1.0, 120.0),
+    bins=st.integers(2, 300),
+    clip=st.floats(0.001, 1.0),
+    k=st.floats(0.0, 1.0),
+    focal=st.floats(0.0, 1.0),
+)
+def test_fast_clahe_stays_in_range_for_any_input(seed, rows, cols, window, bins, clip, k, focal):
+    d = np.random.default_rng(seed).random((rows, cols)).astype(np.float32)
+    out = base.depth_weighted_clahe(d, window, bins=bins, clip=clip, spread_k=k, focal_depth=focal, d_max=2.0)
+    assert out.shape == d.shape and np.isfinite(out).all()
+    assert out.min() >= 0.0 and out.max() <= 2.0 + 1e-5

@@ -95,3 +95,28 @@ def test_blur_radius_grows_with_distance_from_focus():
 def test_coc_is_capped():
     coc = dof.coc_diameter_px(np.array([[0.0, 0.5, 1.0]]), 40.0, 0.5, 12.0)
     np.testing.assert_allclose(coc, [[12.0, 0.0, 12.0]])
+
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    rows=st.integers(1, 40),
+    cols=st.integers(1, 40),
+    mu=st.floats(0.0, 80.0),
+    cap=st.floats(0.0, 30.0),
+    focal=st.floats(0.0, 1.0),
+)
+def test_dof_is_a_weighted_mean_of_the_relief(seed, rows, cols, mu, cap, focal):
+    """Every output pixel is a convex combination of input pixels: within their range, and a
+    constant stays that constant, whatever the depths."""
+    rng = np.random.default_rng(seed)
+    depth = rng.random((rows, cols)).astype(np.float32)
+    relief = rng.random((rows, cols)).astype(np.float32)
+    out = dof.dof(relief, depth, mu, focal, cap)
+    assert out.shape == relief.shape and np.isfinite(out).all()
+    assert out.min() >= relief.min() - 1e-5 and out.max() <= relief.max() + 1e-5
+    np.testing.assert_allclose(dof.dof(np.full_like(relief, 0.25), depth, mu, focal, cap), 0.25, atol=1e-6)

@@ -90,10 +90,9 @@ def depth_weighted_clahe(
     counts = _window_histograms(bin_index(depth, bins), bins, cell, cells)  # (gy, gx, bins)
     total = counts.sum(axis=-1)  # pixels in each centre's window
 
-    spread = spread_k > 0 and clip < 1.0
-    if spread:
-        thresholds = np.linspace(clip * (1.0 - spread_k), clip, THRESHOLD_LEVELS, dtype=np.float32)
-    else:
+    thresholds = np.linspace(clip * (1.0 - spread_k), clip, THRESHOLD_LEVELS, dtype=np.float32)
+    spread = clip < 1.0 and thresholds[-1] > thresholds[0]  # k > 0 that makes a difference
+    if not spread:
         thresholds = np.array([clip], dtype=np.float32)
     table = _clipped_mappings(counts, total, thresholds)  # (gy, gx, levels, bins + 1)
     position = np.clip(depth, 0.0, 1.0) * np.float32(bins)  # bin coordinate: edge e at e
@@ -119,8 +118,8 @@ def _threshold_map_fast(depth, focal_depth, bins, cell, cells, counts, total, cl
     below /= np.maximum(total, 1.0)[..., None, None]  # C(e) / N
     sigma = cell * cells / THRESHOLD_SMOOTHING
     step = max(1, int(sigma // 2))
-    ys = np.arange(step // 2, rows, step)
-    xs = np.arange(step // 2, cols, step)
+    ys = np.arange(min(step // 2, rows - 1), rows, step)
+    xs = np.arange(min(step // 2, cols - 1), cols, step)
     d = depth[np.ix_(ys, xs)]
     away = np.abs(d - np.float32(focal_depth))
     near_side = np.clip(np.float32(focal_depth) - away, 0.0, 1.0) * np.float32(bins)
