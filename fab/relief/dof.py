@@ -35,8 +35,10 @@ SHARPER = 0.5
 
 def coc_diameter_px(depth, mu_px: float, focal_depth: float, coc_max_px: float) -> np.ndarray:
     """Circle-of-confusion diameter per pixel: min(μ·|D - f|, cap), float32."""
-    away = np.abs(np.asarray(depth, dtype=np.float32) - np.float32(focal_depth))
-    return np.minimum(np.float32(mu_px) * away, np.float32(coc_max_px))
+    coc = np.subtract(np.asarray(depth, dtype=np.float32), np.float32(focal_depth))
+    np.abs(coc, out=coc)
+    coc *= np.float32(mu_px)
+    return np.minimum(coc, np.float32(coc_max_px), out=coc)
 
 
 def layer_radii(max_radius_px: float) -> list[float]:
@@ -49,9 +51,14 @@ def layer_radii(max_radius_px: float) -> list[float]:
 
 def layer_position(radius_px: np.ndarray) -> np.ndarray:
     """Fractional layer index of each radius (linear up to 3 px, logarithmic beyond)."""
-    linear = np.minimum(radius_px, np.float32(3.0)) * np.float32(1.0 / 1.5)
-    beyond = np.log(np.maximum(radius_px, np.float32(3.0)) * np.float32(1.0 / 3.0))
-    return linear + beyond * np.float32(1.0 / math.log(_RADIUS_STEP))
+    beyond = np.maximum(radius_px, np.float32(3.0))
+    beyond *= np.float32(1.0 / 3.0)
+    np.log(beyond, out=beyond)
+    beyond *= np.float32(1.0 / math.log(_RADIUS_STEP))
+    linear = np.minimum(radius_px, np.float32(3.0))
+    linear *= np.float32(1.0 / 1.5)
+    linear += beyond
+    return linear
 
 
 @functools.lru_cache(maxsize=64)
@@ -67,7 +74,8 @@ def dof(relief: np.ndarray, depth: np.ndarray, mu_px: float, focal_depth: float,
     """The DOF-blurred ``relief`` (float32, same shape) for depths ``depth`` (larger = nearer)."""
     relief = np.asarray(relief, dtype=np.float32)
     depth = np.asarray(depth, dtype=np.float32)
-    radius = coc_diameter_px(depth, mu_px, focal_depth, coc_max_px) * np.float32(0.5)
+    radius = coc_diameter_px(depth, mu_px, focal_depth, coc_max_px)
+    radius *= np.float32(0.5)
     max_radius = float(radius.max()) if radius.size else 0.0
     if max_radius <= 0.0:
         return relief.copy()
@@ -76,7 +84,8 @@ def dof(relief: np.ndarray, depth: np.ndarray, mu_px: float, focal_depth: float,
     position = layer_position(radius)
     behind = (depth < np.float32(focal_depth)).astype(np.float32)
 
-    own = np.maximum(np.float32(1.0) - position, np.float32(0.0))  # layer 0: the pixel itself
+    own = np.subtract(np.float32(1.0), position)  # layer 0: the pixel itself
+    np.maximum(own, np.float32(0.0), out=own)
     grid = max(1, math.ceil(relief.shape[1] / GRID_WIDTH_PX))
     if grid == 1:
         parts = _blurred_layers(relief, None, position, behind, radius, radii, 1)
@@ -135,16 +144,26 @@ def _blurred_on_a_grid(relief, own, position, behind, radius, radii, grid):
     def grow(image):
         return cv2.resize(image, (cols, rows), interpolation=cv2.INTER_LINEAR)
 
-    blurred = np.float32(1.0) - own
+    blurred = np.subtract(np.float32(1.0), own)
+
+    def shrink_weighted(image):  # the cell's mean over its pixels' blurred weight
+        return shrink(np.multiply(image, blurred, out=scratch)) / safe
+
+    scratch = np.empty_like(relief)
     weight = shrink(blurred)
     safe = np.maximum(weight, np.float32(1e-12))
-    value = shrink(relief * blurred) / safe
-    where = np.maximum(shrink(position * blurred) / safe, np.float32(1.0))  # all of it in layers ≥ 1
-    side = shrink(behind * blurred) / safe
+    value = shrink_weighted(relief)
+    where = np.maximum(shrink_weighted(position), np.float32(1.0))  # all of it in layers ≥ 1
+    side = shrink_weighted(behind)
+    del blurred, scratch
     parts = _blurred_layers(value, weight, where, side, shrink(radius), radii, grid)
-    gate = (radius >= np.float32(radii[1] * SHARPER)).astype(np.float32)
-    num = relief * own + grow(parts[0]) + grow(parts[2]) * gate
-    den = own + grow(parts[1]) + grow(parts[3]) * gate
+    gate = radius >= np.float32(radii[1] * SHARPER)
+    num = np.multiply(relief, own)
+    num += grow(parts[0])
+    num += np.where(gate, grow(parts[2]), np.float32(0.0))
+    den = own.copy()
+    den += grow(parts[1])
+    den += np.where(gate, grow(parts[3]), np.float32(0.0))
     return num, den
 
 
