@@ -236,3 +236,43 @@ async def test_a_failing_job_shows_one_readable_line(isolated):
         app.step("input").run_job("loading", fails)
         await wait_for(pilot, lambda: "depth.png: depth map has no valid pixels" in screen_text(app))
         assert "Traceback" not in screen_text(app)
+
+
+def _write_photo_and_depth(folder):
+    import cv2
+
+    rows, cols = 60, 80
+    photo = np.zeros((rows, cols, 3), np.uint8)
+    photo[:, :, 1] = np.arange(cols, dtype=np.uint8)[None, :] * 3
+    depth = np.tile(np.linspace(1.0, 5.0, cols, dtype=np.float32), (rows, 1))
+    depth[10:20, 10:20] = np.nan  # unknown: filled by the loader, reported in the mask
+    cv2.imwrite(str(folder / "a_photo.png"), photo)
+    np.save(folder / "b_depth.npy", depth)
+    (folder / "c_broken.npy").write_bytes(b"not a numpy file")
+
+
+@async_test
+async def test_an_image_and_its_depth_are_picked_from_the_file_tree(isolated):
+    from textual.widgets import DirectoryTree
+
+    from fab.tui.app import FabApp
+
+    need_input = pytest.importorskip("fab.depth.files", reason="waiting for fab.depth.files (issue 2)")
+    _write_photo_and_depth(isolated / "photos")
+    app = FabApp(start_dir=isolated / "photos", out_dir=isolated / "out")
+    async with app.run_test(size=(100, 30)) as pilot:
+        await wait_for(pilot, lambda: len(app.query_one(DirectoryTree).root.children) == 3)
+        await pilot.press("down", "enter", "down", "enter")  # the first file is the image, the next its depth
+        assert app.query_one("#in-image").value.endswith("a_photo.png")
+        assert app.query_one("#in-depth").value.endswith("b_depth.npy")
+        await pilot.press("l")
+        await wait_for(pilot, lambda: app.depth is not None)
+        expected = need_input.load_image_and_depth(isolated / "photos" / "a_photo.png", isolated / "photos" / "b_depth.npy")
+        assert np.array_equal(app.depth.depth, expected.depth)
+        assert "80×60 px" in screen_text(app) and "98 % measured" in screen_text(app), screen_text(app)
+        # a broken depth file: one readable line naming it, nothing else changes
+        await pilot.press("down", "d", "l")
+        await wait_for(pilot, lambda: "c_broken.npy" in str(app.step("input").query_one("#status").render()))
+        text = screen_text(app)
+        assert "✖" in text and "Traceback" not in text
+        assert np.array_equal(app.depth.depth, expected.depth)

@@ -123,7 +123,7 @@ class ReliefStep(Step):
             self.show_error(str(err))
             return
         self.app.remember()
-        self._preview()
+        self._preview(changed_s=time.perf_counter())
 
     @guarded
     def on_image_view_picked(self, event: ImageView.Picked) -> None:
@@ -156,8 +156,10 @@ class ReliefStep(Step):
             view.action_move(0, 0)
 
     # -- previews and the full maps -------------------------------------------------------------
+    latencies_s: list = []  # change → new previews on screen, for benchmarks/tui.py
+
     @guarded
-    def _preview(self) -> None:
+    def _preview(self, changed_s: float | None = None) -> None:
         depth = self.app.depth
         if depth is None:
             return
@@ -174,8 +176,11 @@ class ReliefStep(Step):
             maps, seconds, shape = result
             self.app.preview_depth = depth
             self.show_maps(maps)
+            shown_s = (time.perf_counter() - changed_s) if changed_s is not None else seconds
+            if changed_s is not None:
+                self.latencies_s = [*self.latencies_s, shown_s]
             self.query_one("#rf-timing", Label).update(
-                f"preview {shape[1]}×{shape[0]} px in {seconds * 1000:.0f} ms")
+                f"preview {shape[1]}×{shape[0]} px in {shown_s * 1000:.0f} ms")
 
         self.run_job("preview", work, done, group="preview", quiet=True)
 
