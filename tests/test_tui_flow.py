@@ -11,27 +11,8 @@ import pytest
 
 from tests.tui_support import async_test, isolated, screen_text, wait_for  # noqa: F401 (fixture)
 
-# What each step calls, in order; a test of a step waits for the real functions of it and before it.
-NEEDS = [("input", "fab.depth.files", "sample input, issue 2"), ("relief", "fab.relief.pipeline", "relief, issue 2"),
-         ("relief", "fab.relief.io", "relief outputs, issue 2"), ("mesh", "fab.mesh", "mesh, issue 4"),
-         ("slice", "slicer.preview", "slicer, issue 6"), ("print", "printer.stream", "printer link, issue 5"),
-         ("print", "printer.simulator", "simulated printer, issue 5")]
-ORDER = ["input", "relief", "mesh", "slice", "print"]
-
-
-def need_pipeline(up_to: str = "print"):
-    for step, module, what in NEEDS:
-        if ORDER.index(step) <= ORDER.index(up_to):
-            pytest.importorskip(module, reason=f"waiting for {module} ({what})")
-
-
-def status(app, step) -> str:
-    return str(app.step(step).query_one("#status").render())
-
-
 @async_test
 async def test_the_whole_way_on_the_sample(isolated):
-    need_pipeline()
     from fab.relief.pipeline import focal_depth_at, normalize_depth
     from fab.tui.app import FabApp
 
@@ -131,7 +112,6 @@ async def test_the_whole_way_on_the_sample(isolated):
 
 @async_test
 async def test_settings_come_back_on_the_next_run(isolated):
-    need_pipeline("slice")
     from fab.tui import config
     from fab.tui.app import FabApp
 

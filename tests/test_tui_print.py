@@ -6,13 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.test_tui_flow import need_pipeline
 from tests.tui_support import async_test, isolated, screen_text, wait_for  # noqa: F401 (fixture)
 
 
 def ramp_gcode(folder, width_mm: float):
     """A real G-code file for a ramp: fab.solid → slicer → write_gcode, as the slice step does."""
-    need_pipeline("print")
     import profiles
     from fab.solid import make_solid
     from slicer import SliceSettings, slice_solid
@@ -41,12 +39,16 @@ def at_print_step(app, gcode_path):
     return app.step("print")
 
 
-@async_test
-async def test_a_line_by_hand_shows_the_reply_and_cancel_asks_first(isolated, small_gcode):
+def slow_link_app(folder):
+    """A slow link (9600 baud, some 40 lines a second) keeps the job running while the test acts on it."""
     from fab.tui.app import FabApp
 
-    # a slow link (9600 baud, some 40 lines a second) keeps the job running while the test acts on it
-    app = FabApp(start_dir=isolated / "photos", out_dir=isolated / "out", sim_time_scale=2000.0, sim_baud=9600)
+    return FabApp(start_dir=folder / "photos", out_dir=folder / "out", sim_time_scale=2000.0, sim_baud=9600)
+
+
+@async_test
+async def test_a_line_by_hand_shows_the_reply_and_cancel_asks_first(isolated, small_gcode):
+    app = slow_link_app(isolated)
     async with app.run_test(size=(100, 32)) as pilot:
         step = at_print_step(app, small_gcode)
         await pilot.press("c")
@@ -69,10 +71,7 @@ async def test_a_line_by_hand_shows_the_reply_and_cancel_asks_first(isolated, sm
 
 @async_test
 async def test_emergency_stop_needs_its_confirming_key(isolated, small_gcode):
-    from fab.tui.app import FabApp
-
-    # a slow link (9600 baud, some 40 lines a second) keeps the job running while the test acts on it
-    app = FabApp(start_dir=isolated / "photos", out_dir=isolated / "out", sim_time_scale=2000.0, sim_baud=9600)
+    app = slow_link_app(isolated)
     async with app.run_test(size=(100, 32)) as pilot:
         step = at_print_step(app, small_gcode)
         await pilot.press("c")

@@ -13,7 +13,6 @@ import re
 import numpy as np
 import pytest
 
-from tests.test_tui_flow import need_pipeline
 from tests.tui_support import async_test, isolated, wait_for  # noqa: F401 (fixture)
 
 SIZE = (80, 24)
@@ -68,7 +67,6 @@ def test_input_step(app, snap_compare):
 async def test_each_step_on_the_sample(app, snapshot):
     """One walk of the sample with the real pipeline, a picture of each step on arrival (one walk,
     not one per picture, keeps the suite fast)."""
-    need_pipeline("slice")  # the print step is pictured before connecting: no printer link needed
     from pytest_textual_snapshot import SVGImageExtension
 
     svg = snapshot.use_extension(SVGImageExtension)

@@ -17,7 +17,6 @@ from tests.conftest import REPO
 pytestmark = pytest.mark.skipif(shutil.which("tmux") is None,
                                 reason="tmux is not installed (CI installs it: .ci/run); the real-terminal check needs it")
 
-from tests.test_tui_flow import need_pipeline
 
 
 class Tmux:
@@ -88,7 +87,6 @@ def test_fab_tui_opens_and_quits_in_a_real_80x24_terminal(terminal):
 
 def test_the_sample_flow_typed_into_a_real_terminal(terminal, tmp_path):
     """Keys as a person types them; what the terminal shows, as tmux captures it."""
-    need_pipeline("print")
     config = tmp_path / "config" / "fab"
     config.mkdir(parents=True)
     # remembered from "an earlier run": a small relief in thick layers, so the print is short

@@ -257,7 +257,7 @@ async def test_an_image_and_its_depth_are_picked_from_the_file_tree(isolated):
 
     from fab.tui.app import FabApp
 
-    need_input = pytest.importorskip("fab.depth.files", reason="waiting for fab.depth.files (issue 2)")
+    from fab.depth.files import load_image_and_depth
     _write_photo_and_depth(isolated / "photos")
     app = FabApp(start_dir=isolated / "photos", out_dir=isolated / "out")
     async with app.run_test(size=(100, 30)) as pilot:
@@ -267,7 +267,7 @@ async def test_an_image_and_its_depth_are_picked_from_the_file_tree(isolated):
         assert app.query_one("#in-depth").value.endswith("b_depth.npy")
         await pilot.press("l")
         await wait_for(pilot, lambda: app.depth is not None)
-        expected = need_input.load_image_and_depth(isolated / "photos" / "a_photo.png", isolated / "photos" / "b_depth.npy")
+        expected = load_image_and_depth(isolated / "photos" / "a_photo.png", isolated / "photos" / "b_depth.npy")
         assert np.array_equal(app.depth.depth, expected.depth)
         assert "80×60 px" in screen_text(app) and "98 % measured" in screen_text(app), screen_text(app)
         # a broken depth file: one readable line naming it, nothing else changes

@@ -21,7 +21,6 @@ from fab.tui.steps.mesh import MeshStep
 from fab.tui.steps.print import PrintStep
 from fab.tui.steps.relief import ReliefStep
 from fab.tui.steps.slice import SliceStep
-from fab.tui.wiring import available
 
 log = logging.getLogger("fab.tui")
 
@@ -141,9 +140,6 @@ class FabApp(App):
         self.run_worker(self._fresh_params(), exclusive=True, group="params")
 
     async def _fresh_params(self) -> None:
-        if not available("fab.relief.params", "ReliefParams"):
-            self.step("relief").show_error("the relief stage is not in this build of fab yet (fab.relief.params)")
-            return
         from fab.relief.params import ReliefParams
 
         params = ReliefParams()

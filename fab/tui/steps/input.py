@@ -13,7 +13,6 @@ from textual.widgets import DirectoryTree, Input, Label, RichLog, Switch
 
 from fab.tui.image import ImageView
 from fab.tui.steps.base import Step, guarded
-from fab.tui.wiring import need
 
 
 class InputStep(Step):
@@ -91,7 +90,7 @@ class InputStep(Step):
     # -- loading --------------------------------------------------------------------------------
     @guarded
     def action_sample(self) -> None:
-        sample_depth = need("fab.depth.files", "sample_depth", "sample input (issue 2)")
+        from fab.depth.files import sample_depth
         self.query_one("#in-image", Input).value = ""
         self.query_one("#in-depth", Input).value = ""
         self._load("embedded sample", lambda progress: sample_depth())
@@ -105,11 +104,11 @@ class InputStep(Step):
             self.show_error("choose an image (i), a phone depth photo or a photo folder first, or press s for the sample")
             return
         if depth:
-            load = need("fab.depth.files", "load_image_and_depth", "image + depth input (issue 2)")
+            from fab.depth.files import load_image_and_depth as load
             self._load(f"{Path(image).name} + {Path(depth).name}",
                        lambda progress: load(image, depth, depth_is_distance=distance))
         else:
-            load = need("fab.depth", "load_inputs", "photo sequence / phone depth input (issue 3)")
+            from fab.depth import load_inputs as load
             path = Path(image)
             self._load(path.name, lambda progress: load([path], progress=progress))
 

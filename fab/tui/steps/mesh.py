@@ -11,7 +11,6 @@ from textual.widgets import Label, Select
 from fab.tui.image import ImageView
 from fab.tui.params import ParamPanel, ParamSpec
 from fab.tui.steps.base import Step, guarded
-from fab.tui.wiring import need
 
 # The size of the object: the keywords of fab.solid.make_solid, as the person reads them.
 MESH_PARAMS = [
@@ -91,10 +90,10 @@ class MeshStep(Step):
         if maps is None:
             self.show_error("no relief yet: go back to Relief (F2) and move on with Ctrl+N")
             return
-        make_solid = need("fab.solid", "make_solid", "mesh (issue 4)")
-        relief_mesh = need("fab.mesh", "relief_mesh", "mesh (issue 4)")
-        max_error_mm = need("fab.mesh", "default_max_error_mm", "mesh (issue 4)")
-        render = need("fab.mesh_preview", "render_preview", "mesh preview (issue 4)")
+        from fab.solid import make_solid
+        from fab.mesh import relief_mesh
+        from fab.mesh import default_max_error_mm as max_error_mm
+        from fab.mesh_preview import render_preview as render
         printer = self.app.printer
         values = self.mesh_values()
         fit = values.pop("fit")
@@ -132,7 +131,7 @@ class MeshStep(Step):
         if self.app.mesh is None:
             self.show_error("no mesh yet")
             return
-        write_mesh = need("fab.mesh", "write_mesh", "mesh (issue 4)")
+        from fab.mesh import write_mesh
         from fab.outputs import OutputSet
 
         mesh, folder = self.app.mesh, self.app.out_dir / "mesh"

@@ -16,7 +16,6 @@ from textual.widgets import Input, Label, ProgressBar, RichLog, Select, Sparklin
 
 from fab.tui import ports
 from fab.tui.steps.base import Step, guarded
-from fab.tui.wiring import need
 
 log = logging.getLogger("fab.tui")
 TERMINAL = ("idle", "done", "cancelled", "stopped", "halted", "reset", "disconnected", "failed")
@@ -152,14 +151,14 @@ class PrintStep(Step):
     @guarded
     def action_connect(self, from_layer: int | None = None) -> None:
         if self.job is not None and self.state not in TERMINAL:
-            self.show_error("a job is running: pause (space) or cancel (x) it first")
+            self.show_error("a job is running: pause (p) or cancel (x) it first")
             return
         if self.app.gcode_path is None:
             self.show_error("no G-code yet: go back to Slice (F4)")
             return
-        PrintJob = need("printer.stream", "PrintJob", "printer link (issue 5)")
-        read_job = need("printer.gcode", "read_job", "printer link (issue 5)")
-        require_ok = need("printer.preflight", "require_ok", "printer pre-flight check (issue 5)")
+        from printer.stream import PrintJob
+        from printer.gcode import read_job
+        from printer.preflight import require_ok
         port = self.query_one("#pr-port", Select).value
         profile = self.app.printer
         path = self.app.gcode_path
@@ -182,7 +181,7 @@ class PrintStep(Step):
 
     def _start_simulator(self, profile) -> str:
         if self.simulator is None:
-            Simulator = need("printer.simulator", "Simulator", "simulated printer (issue 5)")
+            from printer.simulator import Simulator
             self.simulator = Simulator(profile, **self.app.simulator_options)
             path = self.simulator.start()
             self._write(f"simulated printer on {path}")

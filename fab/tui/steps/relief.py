@@ -20,7 +20,6 @@ from textual.widgets import Label
 from fab.tui.image import ImageView
 from fab.tui.params import ParamPanel, ParamSpec
 from fab.tui.steps.base import Step, guarded
-from fab.tui.wiring import need
 
 MAPS = (("orig", "D_orig"), ("base", "D_base"), ("detail", "D_detail"), ("final", "D_final"))
 PREVIEW_MAX_PX = 192  # longest side of the preview maps: well inside the 200 ms budget on a small board
@@ -130,7 +129,7 @@ class ReliefStep(Step):
         """A point of the D_orig preview: its depth becomes the focal depth."""
         if event.view.id != "rf-orig" or self.app.depth is None:
             return
-        focal_depth_at = need("fab.relief.pipeline", "focal_depth_at", "relief (issue 2)")
+        from fab.relief.pipeline import focal_depth_at
         depth01 = self.full_depth01()
         rows, cols = depth01.shape
         shown_cols, shown_rows = event.view.image_size
@@ -144,7 +143,7 @@ class ReliefStep(Step):
         """D_orig at full resolution (0 = farthest, 1 = nearest), once per input."""
         depth = self.app.depth
         if getattr(self, "_depth01_for", None) is not depth:
-            normalize_depth = need("fab.relief.pipeline", "normalize_depth", "relief (issue 2)")
+            from fab.relief.pipeline import normalize_depth
             self._depth01 = normalize_depth(depth.depth, depth.valid_mask)
             self._depth01_for = depth
         return self._depth01
@@ -163,7 +162,7 @@ class ReliefStep(Step):
         depth = self.app.depth
         if depth is None:
             return
-        compute = need("fab.relief.pipeline", "compute_relief", "relief (issue 2)")
+        from fab.relief.pipeline import compute_relief as compute
         params = self.app.params
         image, d, mask, factor = shrink(depth, PREVIEW_MAX_PX)
 
@@ -193,8 +192,8 @@ class ReliefStep(Step):
         if depth is None:
             self.show_error("no depth yet: go back to Input (F1)")
             return
-        compute = need("fab.relief.pipeline", "compute_relief", "relief (issue 2)")
-        write = need("fab.relief.io", "write_relief_outputs", "relief (issue 2)")
+        from fab.relief.pipeline import compute_relief as compute
+        from fab.relief.io import write_relief_outputs as write
         params = self.app.params
         out_dir = self.app.out_dir / "relief"
 

@@ -11,7 +11,6 @@ from textual.widgets import Label
 from fab.tui.image import ImageView
 from fab.tui.params import ParamPanel, ParamSpec
 from fab.tui.steps.base import Step, guarded
-from fab.tui.wiring import need
 
 
 # The slicer's choices shown here, with the words a person at the printer reads; their defaults and
@@ -26,7 +25,7 @@ SHOWN = {
 
 
 def slice_specs(printer, remembered: dict) -> list[ParamSpec]:
-    settings_cls = need("slicer", "SliceSettings", "slicer (issue 6)")
+    from slicer import SliceSettings as settings_cls
     defaults = settings_cls()
     layers = printer.layers
     specs = []
@@ -110,9 +109,9 @@ class SliceStep(Step):
         if self.app.solid is None:
             self.show_error("no solid yet: go back to Mesh (F3)")
             return
-        slice_solid = need("slicer", "slice_solid", "slicer (issue 6)")
-        settings_cls = need("slicer", "SliceSettings", "slicer (issue 6)")
-        write_gcode = need("slicer.gcode", "write_gcode", "slicer (issue 6)")
+        from slicer import slice_solid
+        from slicer import SliceSettings as settings_cls
+        from slicer.gcode import write_gcode
         values = self.values()
         flavor = values.pop("flavor")
         solid, printer, material = self.app.solid, self.app.printer, self.app.material
@@ -151,7 +150,7 @@ class SliceStep(Step):
 
     @guarded
     def show_layer(self) -> None:
-        layer_image = need("slicer.preview", "layer_image", "slicer previews (issue 6)")
+        from slicer.preview import layer_image
         view = self.query_one("#sl-view", ImageView)
         picture = layer_image(self.app.slice_result, self.layer_index, max_px=max(160, 2 * view.content_size.width))
         view.set_image(picture[..., ::-1])  # BGR → RGB
