@@ -4,8 +4,7 @@ and 4032×3024, on the Motorcycle sample resized to each size, default parameter
 
 Each size runs in its own process (so its peak memory is its own): one warm-up, then the best and
 the median of several runs (wall clock; CPU time beside it, since the machine may be shared). The
-maps are also timed one by one; in compute_relief the photo's maps run beside the depth's, so the
-total can be less than their sum. The
+maps are also timed one by one (the total adds scaling the depth, the blend and the final range). The
 literal reference is timed on a random sample of pixels (its cost is per pixel) and scaled to the
 whole image; it is an estimate and says so. Above 640 px wide the fast DOF puts its blurred layers
 on a coarser grid and above σ = 1.2 px the selective Gaussian runs on a shrunk image, while the
@@ -95,7 +94,7 @@ def _one(argv) -> int:
     focal = auto_focal_depth(d01)
     maps = compute_relief(image, depth, params)  # warms up, and gives the DOF its input
     blended = np.float32(params.alpha) * maps.base + maps.detail
-    stages = {  # each map alone (in compute_relief the photo's maps run beside the depth's)
+    stages = {  # each map alone
         "depth-weighted CLAHE": lambda: smooth(depth_weighted_clahe(d01, px("window_px"), params.bins, params.clip, params.spread_k, focal, params.d_max), px("smooth_sigma_px")),
         "detail map": lambda: detail_inputs(image, params, width),
         "depth of field": lambda: dof(blended, d01, px("dof_mu_px"), focal, px("coc_max_px")),

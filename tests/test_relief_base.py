@@ -2,7 +2,7 @@
 
 Tolerances (values in [0, 1]):
 * every pixel a window centre (window ≤ 13 px), k = 0: equal to 1e-5;
-* every pixel a centre, k > 0 (thresholds tabulated at 5 levels, RankRatio binned): max 0.03;
+* every pixel a centre, k > 0 (thresholds tabulated at 3 levels, RankRatio binned): max 0.03;
 * centres every window/5 pixels (bilinear between them): mean 0.015, 99th percentile 0.06.
 """
 

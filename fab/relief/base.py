@@ -15,12 +15,16 @@ p in bin i maps to (c_i - c_1)/(c_B - c_1)·D'max, the paper's formula. Two deli
 * Within bin i the cumulative count is interpolated linearly (value at the bin's top = the paper's
   c_i), so the relief has no B-level terraces. The literal reference does exactly the same.
 
+Θ is smoothed over window/16 (threshold_map), so it follows regions rather than texture.
+
 The fast version computes exact window histograms at a grid of window centres (one per cell of
-about window/5 pixels, from per-cell histograms and a summed-area table), builds the clipped
-mapping there for a few thresholds spanning [θ(1-k), θ], and interpolates per pixel bilinearly
-between the four nearest centres and linearly between thresholds. RankRatio comes the same way
-from window histograms of |D - f|. At a grid centre with k = 0 the result equals the literal
-per-pixel version; elsewhere the difference is the interpolation's (see tests/test_relief_base.py).
+about window/5 pixels: per-cell histograms summed by box filters), builds the clipped mapping there
+for three thresholds spanning [θ(1-k), θ], and interpolates per pixel bilinearly between the four
+nearest centres, linearly inside the bin and between thresholds (cv2.remap on the table laid out as
+an image). RankRatio comes from the same window histograms: the share at least |D - f| from focus
+is C(f - a) + N - C(f + a) over N, read on every (σ/2)-th pixel and resized. Where every pixel is
+a centre (windows under 15 px) and k = 0 the result equals the literal per-pixel version; elsewhere
+the difference is the interpolation's (tolerances in tests/test_relief_base.py).
 """
 
 from __future__ import annotations

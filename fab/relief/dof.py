@@ -13,8 +13,11 @@ split linearly between the two layers around its own radius, so the blur grows s
 |D - f|. Each layer is a disc filter of (value·w, w) for the pixels in front of and behind focus,
 over the bounding box of the layer's pixels; the no-leak rule is a mask on the
 receiving pixels (radius ≥ half the layer's). Layers of radius ≥ 6 px are filtered on a coarser
-grid (2, 4, ... times) where the disc keeps at least 3 px radius, and upsampled. Value and weight
-go through the same filters, so a constant map stays exactly constant, and μ = 0 is the identity.
+grid (2, 4, ... times) where the disc keeps at least 3 px radius, and upsampled. On images wider
+than GRID_WIDTH_PX all blurred layers work on a grid ⌈width/640⌉ times coarser (cells average their
+pixels' weight, value, layer and side of focus) while the in-focus share stays at full resolution
+and pixels sharper than half the smallest circle take nothing from behind. Value and weight go
+through the same filters, so a constant map stays exactly constant, and μ = 0 is the identity.
 """
 
 from __future__ import annotations

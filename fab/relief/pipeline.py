@@ -6,7 +6,6 @@ live in base.py, detail.py and dof.py as pure array functions.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable, Optional
 
@@ -37,16 +36,20 @@ class ReliefMaps:
 def normalize_depth(depth: np.ndarray, valid_mask: Optional[np.ndarray] = None) -> np.ndarray:
     """Depth scaled so the farthest measured pixel is 0 and the nearest 1 (float32, clipped)."""
     depth = np.asarray(depth, dtype=np.float32)
-    where = np.isfinite(depth)
-    if valid_mask is not None and (valid_mask & where).any():
-        where &= valid_mask
-    if not where.any():
+    measured = np.isfinite(depth)
+    if valid_mask is not None and (valid_mask & measured).any():
+        measured &= valid_mask
+    if measured.all():
+        lo, hi = float(depth.min()), float(depth.max())
+    elif measured.any():
+        sample = depth[measured]
+        lo, hi = float(sample.min()), float(sample.max())
+    else:
         raise FabError("depth", "has no finite values")
-    lo = float(depth.min(where=where, initial=np.inf))
-    hi = float(depth.max(where=where, initial=-np.inf))
     if hi <= lo:
         return np.zeros_like(depth)
-    out = (depth - np.float32(lo)) * np.float32(1.0 / (hi - lo))
+    out = np.subtract(depth, np.float32(lo))
+    out *= np.float32(1.0 / (hi - lo))
     return np.clip(out, 0.0, 1.0, out=out)
 
 
@@ -106,15 +109,12 @@ def compute_relief(
     orig = normalize_depth(depth, valid_mask)
     focal = params.focal_depth if params.focal_depth is not None else auto_focal_depth(orig, valid_mask)
 
-    # the photo's maps do not depend on the depth's: they run beside it (numpy and OpenCV let go
-    # of the interpreter lock inside their loops, so two cores work at once)
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        photo_maps = pool.submit(detail_inputs, image, params, width, impl)
-        progress("depth-weighted CLAHE", 0.0)
-        d_base = smooth(impl.base(orig, px("window_px"), params.bins, params.clip, params.spread_k, focal, params.d_max), px("smooth_sigma_px"))
-        progress("depth-weighted CLAHE", 1.0)
-        progress("detail map", 0.0)
-        contrast, edges = photo_maps.result()
+    progress("depth-weighted CLAHE", 0.0)
+    d_base = smooth(impl.base(orig, px("window_px"), params.bins, params.clip, params.spread_k, focal, params.d_max), px("smooth_sigma_px"))
+    progress("depth-weighted CLAHE", 1.0)
+    progress("detail map", 0.0)
+    # in this thread: the photo's maps in a second one measured slower (OpenCV threads itself)
+    contrast, edges = detail_inputs(image, params, width, impl)
     d_detail = detail.detail_map(contrast, edges, params.beta, params.gamma)
     progress("detail map", 1.0)
 
