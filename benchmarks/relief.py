@@ -88,7 +88,7 @@ def _one(argv) -> int:
     params = ReliefParams()
     base_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
-    runs = 1 if width * height > 4e6 else (3 if quick else 7)
+    runs = 2 if width * height > 4e6 else (3 if quick else 7)
     px = lambda name: params.px(name, width)  # noqa: E731
     d01 = normalize_depth(depth)
     focal = auto_focal_depth(d01)
