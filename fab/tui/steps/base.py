@@ -71,6 +71,7 @@ class Step(Vertical):
 
     BINDINGS = [Binding("escape", "cancel_job", "Cancel", show=False)]
 
+
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._latest: dict[str, Worker] = {}
@@ -157,9 +158,8 @@ class Step(Vertical):
         from textual.widgets import Input
 
         if isinstance(self.app.focused, Input):
-            self.focus_home()
-            if not isinstance(self.app.focused, Input):
-                return
+            self.focus_home()  # takes effect after this handler: do not also cancel
+            return
         running = list(self._latest.values())
         for worker in running:
             worker.cancel()
@@ -198,6 +198,13 @@ class Step(Vertical):
             target = focusable[0] if focusable else None
         if target is not None:
             target.focus()
+
+    def action_edit(self) -> None:
+        from textual.widgets import Input
+
+        fields = [w for w in self.query(Input) if w.focusable]
+        if fields:
+            fields[0].focus()
 
     # -- the way on -----------------------------------------------------------------------------
     def entered(self) -> None:
