@@ -95,6 +95,7 @@ class Firmware:
         self.marlin_resend_ok = marlin_resend_ok
         self.rng = rng or random.Random(faults.seed)
         self.max_hotend_c = profile.limits.max_hotend_c
+        self.planner_blocks = getattr(profile.link, "planner_blocks", PLANNER_BLOCKS)  # newer profiles say
         self.executed: list = []
         self.dropped_bytes = 0
         self.log: list = []  # (t_s, "rx"|"tx", text) of whole lines, for debugging
@@ -327,7 +328,7 @@ class Firmware:
         if c in ("G0", "G1", "G2", "G3"):
             if self.stopped:
                 return self._done(n, command, now_s, acked, log=False)
-            if len(self.planner) >= PLANNER_BLOCKS:
+            if len(self.planner) >= self.planner_blocks:
                 self.blocked = ("move", (n, command, acked))
                 return
             return self._move(n, command, acked, now_s)
@@ -424,7 +425,7 @@ class Firmware:
     def _unblock(self, now_s: float) -> bool:
         kind = self.blocked[0]
         if kind == "move":
-            if len(self.planner) >= PLANNER_BLOCKS:
+            if len(self.planner) >= self.planner_blocks:
                 return False
             n, command, acked = self.blocked[1]
             self.blocked = None
@@ -654,8 +655,10 @@ class Simulator:
                 j = wire_in.find(b"\n")
                 j = len(wire_in) - 1 if j < 0 else j
                 wake_s = min(wake_s, in_clock + (j + 1) / self.bytes_per_s if self.bytes_per_s else now)
-            if wire_out:
-                wake_s = min(wake_s, out_clock + 1.0 / self.bytes_per_s if self.bytes_per_s else now)
+            if wire_out:  # wake when the next reply line has gone out in full
+                j = wire_out.find(b"\n")
+                j = len(wire_out) - 1 if j < 0 else j
+                wake_s = min(wake_s, out_clock + (j + 1) / self.bytes_per_s if self.bytes_per_s else now)
             timeout_s = min(max(wake_s - now, 0.0), 0.05)
             # select() sleeps with microsecond resolution (poll() only whole milliseconds)
             last_look_s = now
@@ -710,11 +713,14 @@ class Simulator:
             if out:
                 out, corrupting_out = _corrupt(out, self.faults.corrupt_reply_rate, self.rng, corrupting_out)
                 if not wire_out:
-                    out_clock = max(out_clock, now - 1.0 / self.bytes_per_s) if self.bytes_per_s else now
+                    out_clock = max(out_clock, now)
                 wire_out += out
             if wire_out:
-                # a byte goes out once the one before it has: the first of a reply at once
-                k = len(wire_out) if self.bytes_per_s is None else min(len(wire_out), int((now - out_clock) * self.bytes_per_s) + 1)
+                # whole lines, once their last byte is through: one write (one wake-up of the host) a line
+                k = len(wire_out)
+                if self.bytes_per_s is not None:
+                    k = min(k, int((now - out_clock) * self.bytes_per_s))
+                    k = wire_out.rfind(b"\n", 0, k) + 1 if k < len(wire_out) else k
                 if k > 0:
                     try:
                         written = os.write(self._master, bytes(wire_out[:k]))
