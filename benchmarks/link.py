@@ -4,7 +4,10 @@ Streams a 20,000-line relief-like G-code (short raster moves, as the heightfield
 the simulated Ultimaker 2 (its own process, a real pty, 250000 baud emulated = 25,000 bytes/s,
 moves time-scaled so the link, not the planner, is the limit) and reports lines/s against the
 capacity 25,000 bytes/s ÷ the mean framed line length (``N<n> <command>*<cs>\\n``). Target: ≥ 95 %.
-In the same run, one line in flight (what Printrun's printcore does) for comparison.
+In the same run, one line in flight (what Printrun's printcore does) for comparison, and the
+windowed stream again with the simulator as a thread of this process (no second process to
+schedule: on a loaded machine it shows how much of the gap is scheduling latency, since three lines
+of ~40 bytes in a 127-byte buffer leave the host about 3 ms to answer each ok).
 
 The machine is shared: figures vary from run to run; the ratio within one run is what counts.
 """
@@ -58,10 +61,16 @@ def _simulator_process(time_scale: float):
     return proc, path
 
 
-def _stream(lines, profile, max_in_flight):
+def _stream(lines, profile, max_in_flight, in_process=False):
+    from printer.simulator import Simulator
     from printer.stream import PrintJob
 
-    proc, path = _simulator_process(time_scale=1e4)
+    if in_process:
+        sim = Simulator(profile, time_scale=1e4)
+        proc, path = None, sim.start()
+    else:
+        sim = None
+        proc, path = _simulator_process(time_scale=1e4)
     try:
         job = PrintJob(path, profile, lines, max_in_flight=max_in_flight, timeout_s=2.0, poll_s=1e9)
         job.start()
@@ -70,8 +79,11 @@ def _stream(lines, profile, max_in_flight):
             raise RuntimeError(f"the print did not finish: {state}: {job.reason}")
         return job, job.finished_s - job.started_s
     finally:
-        proc.terminate()
-        proc.wait(5)
+        if proc is not None:
+            proc.terminate()
+            proc.wait(5)
+        if sim is not None:
+            sim.stop()
 
 
 def main(argv) -> int:
@@ -91,13 +103,14 @@ def main(argv) -> int:
     print(f"link: {len(job.lines)} commands, mean framed line {mean_len:.1f} bytes, "
           f"{profile.link.baud} baud = {bytes_per_s:.0f} bytes/s -> capacity {capacity:.0f} lines/s")
     results = {}
-    for name, max_in_flight in (("windowed (fab)", None), ("one line in flight", 1)):
+    runs = (("windowed (fab)", None, False), ("one line in flight", 1, False), ("windowed, sim in-process", None, True))
+    for name, max_in_flight, in_process in runs:
         t0 = time.perf_counter()
-        pj, elapsed = _stream(lines, profile, max_in_flight)
+        pj, elapsed = _stream(lines, profile, max_in_flight, in_process)
         rate = len(job.lines) / elapsed
         results[name] = rate
         s = pj.protocol.stats
-        print(f"link: {name:<20} {rate:7.0f} lines/s = {100 * rate / capacity:5.1f} % of capacity "
+        print(f"link: {name:<25} {rate:7.0f} lines/s = {100 * rate / capacity:5.1f} % of capacity "
               f"({elapsed:.2f} s; resends {s.resends}, timeouts {s.timeouts}; wall {time.perf_counter() - t0:.1f} s)")
     ratio = results["windowed (fab)"] / results["one line in flight"]
     ok = results["windowed (fab)"] >= 0.95 * capacity

@@ -10,6 +10,7 @@ track the machine state a resume or a park must restore.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import re
 from dataclasses import dataclass
 from typing import Iterable, Optional
@@ -69,7 +70,7 @@ class Job:
                 return i
         raise ValueError(f"the file has no layer {layer}")
 
-    @property
+    @functools.cached_property
     def layer_count(self) -> int:
         return max((line.layer for line in self.lines), default=-1) + 1
 

@@ -200,6 +200,7 @@ class Protocol:
         self._next_n = 1  # number of the next new line
         self._resend_from: Optional[int] = None  # next history line to retransmit
         self._in_flight: deque = deque()
+        self._m105_out: deque = deque()  # line numbers of M105s sent and not answered yet
         self._in_flight_bytes = 0
         self._urgent = bytearray()
         self._rx = bytearray()
@@ -223,6 +224,7 @@ class Protocol:
         self.state = "ready"
         self._history.clear()
         self._in_flight.clear()
+        self._m105_out.clear()
         self._in_flight_bytes = 0
         self._resend_from = None
         self._resend_n = None
@@ -354,6 +356,7 @@ class Protocol:
         # processed or lost, so it is written off (the window opens again), and a probe goes out
         self.stats.written_off_oks += len(self._in_flight)
         self._in_flight.clear()
+        self._m105_out.clear()
         self._in_flight_bytes = 0
         self._resend_n = None
         self._ignore_left = 0
@@ -455,14 +458,14 @@ class Protocol:
             while self._in_flight and self._in_flight[0].line_number <= n:
                 self._ack(self._in_flight[0], events)
             return
-        if "T:" in rest:
-            # an M105's reply: every line sent before that M105 was acknowledged already
-            for i, entry in enumerate(self._in_flight):
-                if entry.is_m105:
-                    for _ in range(i):
-                        self.stats.written_off_oks += 1
-                        self._ack(self._in_flight[0], events)
-                    break
+        if "T:" in rest and self._m105_out:
+            # The reply of the oldest M105 not answered yet (the in-flight list cannot say which:
+            # the UM2 acknowledges later moves before it). Every line sent before it has been
+            # acknowledged, so oks still missing for them were lost: written off here.
+            m = self._m105_out.popleft()
+            while self._in_flight and 0 < self._in_flight[0].line_number < m:
+                self.stats.written_off_oks += 1
+                self._ack(self._in_flight[0], events)
         if self._in_flight:
             self._ack(self._in_flight[0], events)
 
@@ -507,9 +510,12 @@ class Protocol:
                 self._reset(events)
             return
         after_error, self._after_error = self._after_error, False
-        if n == self._resend_n and not after_error and self._resend_from is not None:
-            self.stats.ignored_resends += 1  # the same request again, no new error: a duplicate
-            events.append(ResendRequested(n, True, "duplicate request"))
+        if not after_error:
+            # Marlin rejects a line with an Error: line first; a bare request is a duplicate or a
+            # glitch. Obeying each would feed a storm; if a line really is missing, the next one
+            # is rejected with an error (or the reply timeout probes), and that is handled.
+            self.stats.ignored_resends += 1
+            events.append(ResendRequested(n, True, "no error before it: a duplicate"))
             return
         if n == self._resend_n and self._ignore_left > 0:
             self._ignore_left -= 1
@@ -561,6 +567,7 @@ class Protocol:
     def _reset(self, events: list) -> None:
         self.state = "reset"
         self._in_flight.clear()
+        self._m105_out.clear()
         self._in_flight_bytes = 0
         self._resend_from = None
         self._resend_n = None
@@ -594,6 +601,7 @@ class Protocol:
     # -- internals -----------------------------------------------------------------------------
 
     def _drop_in_flight_from(self, n: int) -> None:
+        self._m105_out = deque(m for m in self._m105_out if m < n)
         kept = deque(f for f in self._in_flight if f.line_number < n)
         self._in_flight = kept
         self._in_flight_bytes = sum(f.nbytes for f in kept)
@@ -620,6 +628,8 @@ class Protocol:
         return data
 
     def _push_in_flight(self, entry: _InFlight) -> None:
+        if entry.is_m105:
+            self._m105_out.append(entry.line_number)
         if not self._in_flight:
             self._last_heard_s = self._now_s  # the reply clock starts with the first line in flight
         self._in_flight.append(entry)

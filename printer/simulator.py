@@ -593,6 +593,7 @@ class Simulator:
         self.boot_s = boot_s if boot_s is not None else max(1.5 / time_scale, 0.05)
         self.path: Optional[str] = None
         self.disconnects = 0
+        self.wire_idle_s = 0.0  # time the line to the printer stood idle (between bursts of the host)
         self._master: Optional[int] = None
         self._thread: Optional[threading.Thread] = None
         self._running = False
@@ -642,6 +643,9 @@ class Simulator:
         fw = self.firmware
         wire_in = bytearray()
         in_clock = 0.0
+        line_end_s = 0.0
+        reply_credit_s = 0.0
+        answering = False
         wire_out = bytearray()
         out_clock = 0.0
         connected = False
@@ -655,10 +659,8 @@ class Simulator:
                 j = wire_in.find(b"\n")
                 j = len(wire_in) - 1 if j < 0 else j
                 wake_s = min(wake_s, in_clock + (j + 1) / self.bytes_per_s if self.bytes_per_s else now)
-            if wire_out:  # wake when the next reply line has gone out in full
-                j = wire_out.find(b"\n")
-                j = len(wire_out) - 1 if j < 0 else j
-                wake_s = min(wake_s, out_clock + (j + 1) / self.bytes_per_s if self.bytes_per_s else now)
+            if wire_out:  # wake when the wire is free for the next reply line
+                wake_s = min(wake_s, out_clock if self.bytes_per_s else now)
             timeout_s = min(max(wake_s - now, 0.0), 0.05)
             # select() sleeps with microsecond resolution (poll() only whole milliseconds)
             last_look_s = now
@@ -685,8 +687,13 @@ class Simulator:
                     data = b""
                 if data:
                     data, corrupting_in = _corrupt(data, self.faults.corrupt_byte_rate, self.rng, corrupting_in)
-                    if not wire_in:  # written at the earliest since we last looked: our lateness is not the host's
-                        in_clock = max(in_clock, last_look_s)
+                    if not wire_in:
+                        # Written at the earliest since we last looked, and the host answered a reply
+                        # we wrote late by reply_credit_s: our lateness is not the host's (a real
+                        # printer answers within microseconds of a line's last byte).
+                        start = max(in_clock, last_look_s - reply_credit_s)
+                        self.wire_idle_s += start - in_clock if in_clock else 0.0
+                        in_clock = start
                     wire_in += data
             with self._lock:
                 if wire_in:
@@ -695,6 +702,9 @@ class Simulator:
                         chunk = bytes(wire_in[:k])
                         del wire_in[:k]
                         in_clock += k / self.bytes_per_s if self.bytes_per_s else 0.0
+                        if b"\n" in chunk:
+                            line_end_s = in_clock  # when its last byte arrived, on the wire's clock
+                            answering = True
                         fw.feed(chunk, now)
                 fw.step(now)
                 reopened = self._faults(now)
@@ -712,22 +722,26 @@ class Simulator:
                 continue
             if out:
                 out, corrupting_out = _corrupt(out, self.faults.corrupt_reply_rate, self.rng, corrupting_out)
-                if not wire_out:
-                    out_clock = max(out_clock, now)
                 wire_out += out
-            if wire_out:
-                # whole lines, once their last byte is through: one write (one wake-up of the host) a line
-                k = len(wire_out)
-                if self.bytes_per_s is not None:
-                    k = min(k, int((now - out_clock) * self.bytes_per_s))
-                    k = wire_out.rfind(b"\n", 0, k) + 1 if k < len(wire_out) else k
-                if k > 0:
-                    try:
-                        written = os.write(self._master, bytes(wire_out[:k]))
-                    except (BlockingIOError, OSError):
-                        written = 0
-                    del wire_out[:written]
-                    out_clock += written / self.bytes_per_s if self.bytes_per_s else 0.0
+            # Replies go out a whole line at a time when the wire is free, which it then is again
+            # after the line's length at the baud rate (one write, one wake-up of the host a line).
+            while wire_out and (self.bytes_per_s is None or now >= out_clock):
+                j = wire_out.find(b"\n")
+                k = len(wire_out) if (j < 0 or self.bytes_per_s is None) else j + 1
+                try:
+                    written = os.write(self._master, bytes(wire_out[:k]))
+                except (BlockingIOError, OSError):
+                    break
+                del wire_out[:written]
+                if self.bytes_per_s:
+                    out_clock = max(out_clock, now) + written / self.bytes_per_s
+                    # the host could have had this reply in full at line_end + its length, not before
+                    # a reply to a line that just arrived: the host could have had it in full at the
+                    # line's end + the reply's length, not before (and no sooner than we wrote it
+                    # minus our own lateness, which a real printer does not have)
+                    late_s = now - (line_end_s + written / self.bytes_per_s) if answering else 0.0
+                    reply_credit_s = min(late_s, 0.05)
+                    answering = False
 
     def _faults(self, now: float) -> bool:
         """Fire a once-only fault the firmware flagged; True if the pty was replaced."""

@@ -136,6 +136,7 @@ class PrintJob:
         if self._thread is not None and self._thread.is_alive():
             raise RuntimeError("the job is running already")
         self._next = from_line
+        self._final_sync = False
         self.acked_index = from_line - 1
         self._finished.clear()
         self._thread = threading.Thread(target=self._run, name="print-job", daemon=True)
@@ -287,6 +288,11 @@ class PrintJob:
                     jl = self.job.lines[self._next]
                     proto.queue(jl.command, self._next)
                     self._next += 1
+                if self._next >= self.total and not self._final_sync:
+                    # the UM2 acknowledges moves when it stores them: "done" waits for M400's ok,
+                    # which comes when the last move has been made
+                    proto.queue("M400", None)
+                    self._final_sync = True
             if now >= next_poll and self.state not in ("connecting",):
                 next_poll = now + self.poll_s
                 if not any(c == "M105" for c, _ in proto._pending):

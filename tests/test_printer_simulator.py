@@ -126,11 +126,12 @@ def test_over_a_real_pty_with_pyserial_and_reset_on_open():
             while ser.readline().strip() != b"echo:Stored settings retrieved" and time.monotonic() < deadline:
                 pass
             t0 = time.monotonic()
-            ser.write(frame(1, "M105"))
-            assert ser.readline() == b"ok T:21.0 /0.0 B:21.0 /0.0 @:0 B@:0\n"
-            # 13 + 36 bytes each way at 25,000 bytes/s: the baud rate is emulated
-            assert time.monotonic() - t0 > 0.0015
-        assert [e.command for e in sim.executed] == ["M105"]
+            ser.write(b"".join(frame(n, "M105") for n in range(1, 9)))  # 104 bytes: fits the buffer
+            for _ in range(8):
+                assert ser.readline() == b"ok T:21.0 /0.0 B:21.0 /0.0 @:0 B@:0\n"
+            # 8 replies of 36 bytes at 25,000 bytes/s take >= 10 ms after the first: the baud rate is emulated
+            assert time.monotonic() - t0 > 7 * 36 / 25000
+        assert [e.command for e in sim.executed] == ["M105"] * 8
 
 
 def test_faults_corrupt_at_most_one_byte_per_line_and_never_framing():

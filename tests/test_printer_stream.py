@@ -37,8 +37,14 @@ def file_commands(lines):
 
 
 def job_log(sim):
-    """What the printer executed, without the protocol's own M110/M105."""
-    return [e.command for e in sim.executed if not e.command.startswith(("M110", "M105"))]
+    """What the printer executed, without the protocol's own M110/M105 and the job's final M400."""
+    log = [e.command for e in sim.executed if not e.command.startswith(("M110", "M105"))]
+    return log[:-1] if log and log[-1] == "M400" else log
+
+
+def job_log_since(sim, n):
+    log = [e.command for e in sim.executed[n:] if not e.command.startswith(("M110", "M105"))]
+    return log[:-1] if log and log[-1] == "M400" else log
 
 
 def run(profile, lines, faults=None, time_scale=400.0, **kw):
@@ -134,7 +140,7 @@ def test_reset_mid_print_offers_resume_and_resume_from_layer_completes():
         start = job.job.layer_start(layer)
         job.resume_from(layer=layer)
         assert job.wait(WAIT_S) == "done", job.reason
-        after = [e.command for e in sim.executed[n_before:] if not e.command.startswith(("M110", "M105"))]
+        after = job_log_since(sim, n_before)
         # the resume sequence: heat, Z as it was, lift, home XY, wait for heat, back, then the file on
         assert "G28 X0 Y0" in after and "M109 S210" in after and "M190 S60" in after
         assert after[-(len(want) - start):] == want[start:]
@@ -158,7 +164,7 @@ def test_disconnect_then_resume_on_the_new_port():
         assert 0 < line <= 100
         job.resume_from(line=line, port=sim.path)
         assert job.wait(WAIT_S) == "done", job.reason
-        tail = [e.command for e in sim.executed[n_before:]]
+        tail = job_log_since(sim, n_before)
         assert tail[-(len(want) - line):] == want[line:]
     finally:
         sim.stop()
@@ -206,16 +212,22 @@ def test_pause_parks_and_resume_restores_position():
         sim.stop()
 
 
-def test_cancel_turns_heaters_off():
-    lines = relief_job(moves=300, heat=False)
-    sim = Simulator(UM2, time_scale=200.0)
+def started_until(profile, lines, line):
+    """A job on a simulator (moves ~10 ms each), returned once the printer acknowledged ``line``."""
+    sim = Simulator(profile, time_scale=200.0)
     path = sim.start()
     reached = threading.Event()
-    job = PrintJob(path, UM2, lines, timeout_s=1.0,
-                   on_event=lambda e: isinstance(e, Progress) and e.line >= 30 and reached.set())
+    job = PrintJob(path, profile, lines, timeout_s=1.0,
+                   on_event=lambda e: isinstance(e, Progress) and e.line >= line and reached.set())
+    job.start()
+    assert reached.wait(WAIT_S), job.reason
+    return sim, job
+
+
+def test_cancel_turns_heaters_off():
+    lines = relief_job(moves=300, heat=False)
+    sim, job = started_until(UM2, lines, 30)
     try:
-        job.start()
-        assert reached.wait(WAIT_S)
         assert sim.firmware.hotend_target_c == 210.0
         job.cancel()
         assert job.wait(WAIT_S) == "cancelled"
@@ -231,15 +243,8 @@ def test_cancel_turns_heaters_off():
 
 @pytest.mark.parametrize("profile, killed", [(M2, True), (UM2, False)])
 def test_emergency_stop_sends_m112_at_once(profile, killed):
-    lines = relief_job(moves=300, heat=False)
-    sim = Simulator(profile, time_scale=200.0)
-    path = sim.start()
-    reached = threading.Event()
-    job = PrintJob(path, profile, lines, timeout_s=1.0,
-                   on_event=lambda e: isinstance(e, Progress) and e.line >= 20 and reached.set())
+    sim, job = started_until(profile, relief_job(moves=300, heat=False), 20)
     try:
-        job.start()
-        assert reached.wait(WAIT_S)
         job.emergency_stop()
         assert job.wait(WAIT_S) == "stopped"
         assert ("->", "M112") in [(d, t) for _, d, t in job.traffic]
