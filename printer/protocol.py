@@ -17,12 +17,15 @@ What it does (facts in shared/reference/marlin-protocol.md):
   (``rx_buffer_bytes - 1`` usable, as on the AVR) nor its command slots; ``max_in_flight=1`` is the
   one-line-at-a-time fallback, which it also falls back to by itself when resends pile up.
 - ``ok`` frees the oldest line in flight; ``ok N<n> P<p> B<b>`` (ADVANCED_OK) frees every line up to
-  N. An ``ok T:...`` is the reply to an M105 and proves that every line sent before that M105 has
-  been acknowledged, so lost ``ok``s are written off there (that is how it resynchronises).
-- ``Resend: <n>`` (with or without a following ``ok``): rewinds once. The lines that were in flight
-  behind the bad one each cause another ``Resend: <n>`` (or are flushed silently); those repeats are
-  ignored, and nothing is resent until they have drained (or a short quiet time has passed), so the
-  printer's buffer flush cannot eat the retransmission.
+  N. An ``ok T:...`` answers the oldest M105 not answered yet and proves that every line sent before
+  that M105 has been acknowledged, so lost ``ok``s are written off there (that is how it
+  resynchronises; the host polls M105 anyway for the temperatures).
+- ``Resend: <n>`` after an ``Error:`` line (with or without a following ``ok``): rewinds once. The
+  lines that were in flight behind the bad one each cause another error and ``Resend: <n>`` (or are
+  flushed silently); those repeats are ignored, and nothing is resent until they have drained (or a
+  short quiet time has passed), so the printer's buffer flush cannot eat the retransmission. A
+  ``Resend:`` with no ``Error:`` before it (a duplicate, a glitch) is ignored; a request for a line
+  not sent yet means nothing is missing; one far behind the window means the printer lost track.
 - ``echo:busy:``, temperature reports (M105 replies, M155 auto-reports, the lines printed during
   M109/M190 in both dialects), M114 positions, ``wait``, ``//action:`` host actions.
 - ``start`` (the printer was reset): everything in flight is void, nothing more is sent until

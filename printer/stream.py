@@ -20,9 +20,13 @@
 - ``TemperatureUpdate(hotend_c, hotend_target_c, bed_c, bed_target_c)`` (polled with M105);
 - ``PrinterMessage(text)`` — what the printer said that is not protocol (echo:, errors, ...);
 - ``StateChanged(state, reason, resume_line, resume_layer)`` — states: connecting, printing,
-  pausing, paused, cancelling, cancelled, done, stopped (emergency stop), halted (the printer
-  stopped itself: kill, heater fault), reset (the printer rebooted: ``reason`` says "printer reset
-  — offer resume from layer N"), disconnected, failed (no reply: gave up).
+  pausing, paused (the head has stopped, parked if asked), cancelling, cancelled, done (the last
+  move has been made: the job ends with M400), stopping/stopped (emergency stop: M112 repeated for
+  up to 2 s until the printer says it halted), halted (the printer stopped itself: kill, heater
+  fault), reset (the printer rebooted: ``reason`` says "printer reset — offer resume from layer
+  N"), disconnected, failed (no reply: gave up). ``resume_line``/``resume_layer`` are set for
+  reset, disconnected, halted and failed: the start of the layer holding the oldest line the
+  printer may have acknowledged without executing (UM2: 8 slots + 16 planner blocks).
 
 ``job.traffic`` is the session's log (``(t_s, "->"|"<-", text)``), ``job.protocol.stats`` counts
 resends and timeouts. Nothing here checks the file: run ``printer.preflight.check`` first.
