@@ -15,12 +15,16 @@ p in bin i maps to (c_i - c_1)/(c_B - c_1)·D'max, the paper's formula. Two deli
 * Within bin i the cumulative count is interpolated linearly (value at the bin's top = the paper's
   c_i), so the relief has no B-level terraces. The literal reference does exactly the same.
 
+Θ is smoothed over window/16 (threshold_map), so it follows regions rather than texture.
+
 The fast version computes exact window histograms at a grid of window centres (one per cell of
-about window/5 pixels, from per-cell histograms and a summed-area table), builds the clipped
-mapping there for a few thresholds spanning [θ(1-k), θ], and interpolates per pixel bilinearly
-between the four nearest centres and linearly between thresholds. RankRatio comes the same way
-from window histograms of |D - f|. At a grid centre with k = 0 the result equals the literal
-per-pixel version; elsewhere the difference is the interpolation's (see tests/test_relief_base.py).
+about window/5 pixels: per-cell histograms summed by box filters), builds the clipped mapping there
+for three thresholds spanning [θ(1-k), θ], and interpolates per pixel bilinearly between the four
+nearest centres, linearly inside the bin and between thresholds (cv2.remap on the table laid out as
+an image). RankRatio comes from the same window histograms: the share at least |D - f| from focus
+is C(f - a) + N - C(f + a) over N, read on every (σ/2)-th pixel and resized. Where every pixel is
+a centre (windows under 15 px) and k = 0 the result equals the literal per-pixel version; elsewhere
+the difference is the interpolation's (tolerances in tests/test_relief_base.py).
 """
 
 from __future__ import annotations
@@ -90,10 +94,9 @@ def depth_weighted_clahe(
     counts = _window_histograms(bin_index(depth, bins), bins, cell, cells)  # (gy, gx, bins)
     total = counts.sum(axis=-1)  # pixels in each centre's window
 
-    spread = spread_k > 0 and clip < 1.0
-    if spread:
-        thresholds = np.linspace(clip * (1.0 - spread_k), clip, THRESHOLD_LEVELS, dtype=np.float32)
-    else:
+    thresholds = np.linspace(clip * (1.0 - spread_k), clip, THRESHOLD_LEVELS, dtype=np.float32)
+    spread = clip < 1.0 and thresholds[-1] > thresholds[0]  # k > 0 that makes a difference
+    if not spread:
         thresholds = np.array([clip], dtype=np.float32)
     table = _clipped_mappings(counts, total, thresholds)  # (gy, gx, levels, bins + 1)
     position = np.clip(depth, 0.0, 1.0) * np.float32(bins)  # bin coordinate: edge e at e
@@ -119,8 +122,8 @@ def _threshold_map_fast(depth, focal_depth, bins, cell, cells, counts, total, cl
     below /= np.maximum(total, 1.0)[..., None, None]  # C(e) / N
     sigma = cell * cells / THRESHOLD_SMOOTHING
     step = max(1, int(sigma // 2))
-    ys = np.arange(step // 2, rows, step)
-    xs = np.arange(step // 2, cols, step)
+    ys = np.arange(min(step // 2, rows - 1), rows, step)
+    xs = np.arange(min(step // 2, cols - 1), cols, step)
     d = depth[np.ix_(ys, xs)]
     away = np.abs(d - np.float32(focal_depth))
     near_side = np.clip(np.float32(focal_depth) - away, 0.0, 1.0) * np.float32(bins)

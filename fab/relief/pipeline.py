@@ -36,16 +36,20 @@ class ReliefMaps:
 def normalize_depth(depth: np.ndarray, valid_mask: Optional[np.ndarray] = None) -> np.ndarray:
     """Depth scaled so the farthest measured pixel is 0 and the nearest 1 (float32, clipped)."""
     depth = np.asarray(depth, dtype=np.float32)
-    where = np.isfinite(depth)
-    if valid_mask is not None and (valid_mask & where).any():
-        where &= valid_mask
-    if not where.any():
+    measured = np.isfinite(depth)
+    if valid_mask is not None and (valid_mask & measured).any():
+        measured &= valid_mask
+    if measured.all():
+        lo, hi = float(depth.min()), float(depth.max())
+    elif measured.any():
+        sample = depth[measured]
+        lo, hi = float(sample.min()), float(sample.max())
+    else:
         raise FabError("depth", "has no finite values")
-    lo = float(depth.min(where=where, initial=np.inf))
-    hi = float(depth.max(where=where, initial=-np.inf))
     if hi <= lo:
         return np.zeros_like(depth)
-    out = (depth - np.float32(lo)) * np.float32(1.0 / (hi - lo))
+    out = np.subtract(depth, np.float32(lo))
+    out *= np.float32(1.0 / (hi - lo))
     return np.clip(out, 0.0, 1.0, out=out)
 
 
@@ -106,15 +110,11 @@ def compute_relief(
     focal = params.focal_depth if params.focal_depth is not None else auto_focal_depth(orig, valid_mask)
 
     progress("depth-weighted CLAHE", 0.0)
-    d_base = impl.base(orig, px("window_px"), params.bins, params.clip, params.spread_k, focal, params.d_max)
-    d_base = smooth(d_base, px("smooth_sigma_px"))
+    d_base = smooth(impl.base(orig, px("window_px"), params.bins, params.clip, params.spread_k, focal, params.d_max), px("smooth_sigma_px"))
     progress("depth-weighted CLAHE", 1.0)
-
     progress("detail map", 0.0)
-    contrast = impl.base(image, px("photo_window_px"), params.bins, params.photo_clip, 0.0, 0.5, 1.0)
-    contrast = smooth(contrast, px("smooth_sigma_px"))
-    progress("detail map", 0.5)
-    edges = impl.selective(detail.gradient_magnitude(image), px("edge_sigma_px"), params.edge_tau)
+    # in this thread: the photo's maps in a second one measured slower (OpenCV threads itself)
+    contrast, edges = detail_inputs(image, params, width, impl)
     d_detail = detail.detail_map(contrast, edges, params.beta, params.gamma)
     progress("detail map", 1.0)
 
@@ -124,6 +124,16 @@ def compute_relief(
     final = normalize01(blurred)
     progress("depth of field", 1.0)
     return ReliefMaps(orig=orig, base=d_base, detail=d_detail, final=final, focal_depth=float(focal), contrast=contrast, edges=edges)
+
+
+def detail_inputs(image: np.ndarray, params: ReliefParams, width: int, impl=None):
+    """I_contrast (equalised, lightly smoothed) and E (selective-Gaussian Sobel) of the photo."""
+    impl = impl or FAST
+    px = lambda name: params.px(name, width)  # noqa: E731
+    contrast = impl.base(image, px("photo_window_px"), params.bins, params.photo_clip, 0.0, 0.5, 1.0)
+    contrast = smooth(contrast, px("smooth_sigma_px"))
+    edges = impl.selective(detail.gradient_magnitude(image), px("edge_sigma_px"), params.edge_tau)
+    return contrast, edges
 
 
 @dataclass(frozen=True)
