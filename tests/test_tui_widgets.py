@@ -276,3 +276,34 @@ async def test_an_image_and_its_depth_are_picked_from_the_file_tree(isolated):
         text = screen_text(app)
         assert "✖" in text and "Traceback" not in text
         assert np.array_equal(app.depth.depth, expected.depth)
+
+
+def _photo_sequence(folder):
+    import cv2
+
+    from fab.sample import motorcycle
+
+    sample = motorcycle()
+    (folder / "sequence").mkdir()
+    cv2.imwrite(str(folder / "sequence" / "a_left.png"), sample.left_bgr)
+    cv2.imwrite(str(folder / "sequence" / "b_right.png"), sample.right_bgr)
+
+
+@async_test
+async def test_a_photo_folder_is_reconstructed_with_its_steps_listed(isolated):
+    from textual.widgets import DirectoryTree, RichLog
+
+    from fab.tui.app import FabApp
+
+    _photo_sequence(isolated / "photos")
+    app = FabApp(start_dir=isolated / "photos", out_dir=isolated / "out")
+    async with app.run_test(size=(100, 30)) as pilot:
+        await wait_for(pilot, lambda: len(app.query_one(DirectoryTree).root.children) == 1)
+        await pilot.press("down", "i")  # the folder under the cursor is the photo sequence
+        assert app.query_one("#in-image").value.endswith("sequence")
+        await pilot.press("l")
+        await wait_for(pilot, lambda: app.depth is not None, timeout_s=60)
+        steps = "\n".join(str(line.text) for line in app.query_one("#in-steps", RichLog).lines)
+        for stage in ("finding features", "placing the cameras", "dense matching"):
+            assert f"· {stage}" in steps, steps
+        assert app.depth.depth.shape == (500, 741) and "2 photos" in app.depth.source
