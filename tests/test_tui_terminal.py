@@ -12,10 +12,15 @@ import uuid
 
 import pytest
 
-from tests.conftest import REPO
+from tests.conftest import REPO, assert_one_line_error, run_fab
 
-pytestmark = pytest.mark.skipif(shutil.which("tmux") is None,
+needs_tmux = pytest.mark.skipif(shutil.which("tmux") is None,
                                 reason="tmux is not installed (CI installs it: .ci/run); the real-terminal check needs it")
+
+
+def test_without_a_terminal_fab_says_so_in_one_line():
+    """`fab` alone opens the UI; piped (CI, cron) it must not hang or draw garbage."""
+    assert_one_line_error(run_fab(input=""), "fab tui", "needs a terminal")
 
 
 
@@ -77,6 +82,7 @@ def terminal(tmp_path):
         session.close()
 
 
+@needs_tmux
 def test_fab_tui_opens_and_quits_in_a_real_80x24_terminal(terminal):
     term = terminal(80, 24)
     screen = term.wait_for("s Sample", timeout_s=30)  # the footer shows the step's keys
@@ -85,6 +91,7 @@ def test_fab_tui_opens_and_quits_in_a_real_80x24_terminal(terminal):
     assert "FAB-EXITED 0" in term.wait_for("FAB-EXITED", timeout_s=20)
 
 
+@needs_tmux
 def test_the_sample_flow_typed_into_a_real_terminal(terminal, tmp_path):
     """Keys as a person types them; what the terminal shows, as tmux captures it."""
     config = tmp_path / "config" / "fab"

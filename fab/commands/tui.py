@@ -15,6 +15,12 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    import sys
+
+    from fab.errors import FabError
+
+    if not (sys.stdin.isatty() and sys.stdout.isatty()):
+        raise FabError("fab tui", "needs a terminal to draw in: run it in one, or use the subcommands (fab --help)")
     from fab.tui.app import FabApp
 
     app = FabApp(start_dir=args.dir, out_dir=args.out, sim_time_scale=args.sim_time_scale)
