@@ -32,6 +32,26 @@ class Raster:
     res_mm: float
     width_mm: float
     depth_mm: float
+    surface_mm: np.ndarray | None = None  # the bilinear surface alone (no frame, no holes), edges replicated
+    frame: object = None
+    holes: tuple = ()
+
+    def level_field_mm(self, z_mm: float, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """A continuous field whose zero level is the edge of the cross-section at ``z_mm`` (positive
+        inside), at pixel coordinates: the surface minus z, raised by the frame, cut by the footprint's
+        edges and holes, each exact (the footprint and frame analytically), so edges can be placed
+        to a fraction of a pixel wherever they come from."""
+        x = (px - 0.5) * self.res_mm
+        y = self.depth_mm - (py - 0.5) * self.res_mm
+        g = cv2.remap(self.surface_mm, px.astype(np.float32), py.astype(np.float32), cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_REPLICATE) - np.float32(z_mm)
+        edge = np.minimum(np.minimum(x, self.width_mm - x), np.minimum(y, self.depth_mm - y))
+        if self.frame is not None and self.frame.width_mm > 0:
+            g = np.maximum(g, np.minimum(self.frame.width_mm - edge, self.frame.top_mm - z_mm))
+        fp = edge
+        for hole in self.holes:
+            fp = np.minimum(fp, np.hypot(x - hole.center_x_mm, y - hole.center_y_mm) - hole.radius_mm)
+        return np.minimum(g, fp)
 
     def px_to_mm(self, pts_px: np.ndarray) -> np.ndarray:
         """(N, 2) pixel coordinates (x=col, y=row) → (N, 2) object millimetres."""
@@ -110,7 +130,8 @@ def rasterize(solid: Solid, res_mm: float | None = None) -> Raster:
         h = np.where((xx - hole.center_x_mm) ** 2 + (yy - hole.center_y_mm) ** 2 < hole.radius_mm ** 2, OUTSIDE, h)
     padded = np.full((n_rows + 2, n_cols + 2), OUTSIDE, np.float32)
     padded[1:-1, 1:-1] = h
-    return Raster(padded, float(res), solid.width_mm, solid.depth_mm)
+    surface = np.pad((rows_i[:, c0] * (1 - tc) + rows_i[:, c0 + 1] * tc).astype(np.float32), 1, mode="edge")
+    return Raster(padded, float(res), solid.width_mm, solid.depth_mm, surface, solid.frame, tuple(solid.holes))
 
 
 @dataclass(frozen=True)
@@ -170,10 +191,10 @@ def iso_contours_px(field: np.ndarray, level: float, *, max_dev_px: float, min_s
     the continuous (bilinear) field by one Newton step along the field's gradient, so contours are
     sub-pixel rather than pixel staircases; then simplified (see ``simplify_loops``).
 
-    ``surface`` = (height image, z): ``field`` is a distance from that surface's z-level edge, and each
-    point is moved so that it lies exactly ``level`` from where the (linearly interpolated) surface
-    crosses z along the field's gradient: the pixel-centre distance transform knows the edge only to
-    half a pixel, the height field knows it to a fraction of one.
+    ``surface`` = (raster, z): ``field`` is a distance from the edge of the cross-section at z, and
+    each point is moved so that it lies exactly ``level`` from where ``raster.level_field_mm`` crosses
+    zero along the field's gradient: the pixel-centre distance transform knows the edge only to half
+    a pixel, the height field and the footprint know it to a fraction of one.
     """
     binary = (field >= level).view(np.uint8)
     contours, _ = cv2.findContours(binary, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
@@ -260,14 +281,13 @@ def _newton_onto_level(field: np.ndarray, pts: np.ndarray, level: float) -> np.n
     return np.stack([x + dx, y + dy], axis=1).astype(np.float32), normal
 
 
-def _onto_surface_edge(pts: np.ndarray, normal: np.ndarray, level: float, height: np.ndarray, z: float,
+def _onto_surface_edge(pts: np.ndarray, normal: np.ndarray, level: float, raster: "Raster", z: float,
                        reach_px: float = 1.5, steps: int = 7) -> np.ndarray:
-    """Move each point along its normal so it is ``level`` px from the surface's z crossing."""
+    """Move each point along its normal so it is ``level`` px from the cross-section's edge."""
     t = level + np.linspace(-reach_px, reach_px, steps)  # distances outward from the point
     px = (pts[:, 0:1] - normal[:, 0:1] * t[None, :]).astype(np.float32)
     py = (pts[:, 1:2] - normal[:, 1:2] * t[None, :]).astype(np.float32)
-    f = cv2.remap(height, px, py, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) - np.float32(z)
-    f = np.maximum(f, np.float32(-10.0))  # OUTSIDE pixels: a steep but finite drop
+    f = raster.level_field_mm(z, px, py)
     inside = f >= 0
     # The first inside→outside change going outward.
     change = inside[:, :-1] & ~inside[:, 1:]

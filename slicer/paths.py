@@ -49,7 +49,7 @@ class SliceSettings:
     brim_width_mm: float = 8.0
     max_deviation_mm: float | None = None
     min_segment_mm: float = 0.5
-    raster_mm: float = 0.1  # target raster resolution (the node pitch is divided evenly down to it)
+    raster_mm: float = 0.125  # coarsest raster pixel (the node pitch is divided evenly down to it)
     retract_min_travel_mm: float | None = None
     comb_max_mm: float = 20.0  # a travel inside the part this long retracts anyway
     z_hop_mm: float | None = None
@@ -187,7 +187,7 @@ def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float
     for k in range(n_walls):
         level = (k + 0.5) * w_px
         loops = L.iso_contours_px(dist, level, max_dev_px=max_dev_px, min_seg_px=min_seg_px,
-                                  surface=(raster.height_mm, z_mid_mm))
+                                  surface=(raster, z_mid_mm))
         walls.append([(lp, _label_of_loop(labels, dist, lp, level)) for lp in loops])
     ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
     bbox = (float(xs[0]) - 1, float(ys[0]) - 1, float(xs[-1]) + 1, float(ys[-1]) + 1) if len(xs) else None
