@@ -73,20 +73,20 @@ def reliefs(quick: bool) -> dict[str, np.ndarray]:
         return (h / h.max()).astype(np.float32)
 
     def sample(cols):
-        from fab.sample import motorcycle
+        # The demo's relief: the sample's photo and depth through the paper's pipeline (D_final).
+        from fab.depth.files import sample_depth
+        from fab.relief.params import ReliefParams
+        from fab.relief.pipeline import compute_relief
 
-        d = motorcycle().disparity_px
-        ok = np.isfinite(d)
-        lo, hi = np.percentile(d[ok], [1, 99])
-        rel = np.clip((d - lo) / (hi - lo), 0, 1)
-        rel[~ok] = np.nan
-        rows = round(rel.shape[0] * cols / rel.shape[1])
-        filled = np.where(ok, rel, 0).astype(np.float32)
-        return np.clip(cv2.resize(filled, (cols, rows), interpolation=cv2.INTER_AREA), 0, 1)
+        depth = sample_depth()
+        final = compute_relief(depth.image_gray, depth.depth, ReliefParams(), depth.valid_mask).final
+        final = np.where(np.isfinite(final), final, 0).astype(np.float32)
+        rows = round(final.shape[0] * cols / final.shape[1])
+        return np.clip(cv2.resize(final, (cols, rows), interpolation=cv2.INTER_AREA), 0, 1)
 
     cols = 200 if quick else 400
     return {
-        f"sample (Motorcycle depth) {cols} px": sample(cols),
+        f"sample relief (demo D_final) {cols} px": sample(cols),
         f"smooth Gaussians {cols} px": smooth(cols),
         f"camera photo {cols} px": photo(data.camera(), cols),
         f"astronaut photo {cols} px": photo(data.astronaut(), cols),
@@ -376,7 +376,9 @@ def main(argv) -> int:
     ap.add_argument("--only", action="append", choices=["fab", "cura", "prusa"])
     ap.add_argument("--relief", action="append", help="only reliefs whose name contains this")
     ap.add_argument("--cura-resources", default=os.environ.get("FAB_CURA_RESOURCES", "/usr/share/cura/resources"))
-    ap.add_argument("--keep", help="keep the G-code and STL files in this folder")
+    ap.add_argument("--keep", help="keep the G-code and STL files (and the peers' timings) in this folder")
+    ap.add_argument("--reuse-peers", action="store_true",
+                    help="with --keep: take the peers' G-code and timings from an earlier run there (marked)")
     args = ap.parse_args(argv)
     import profiles
     from fab.mesh import grid_mesh
@@ -416,8 +418,12 @@ def main(argv) -> int:
         rows = {}
         for slicer_name in which:
             out = work / f"{tag}.{slicer_name}.gcode"
+            record = work / f"{tag}.{slicer_name}.json"
+            reused = slicer_name != "fab" and args.reuse_peers and record.exists() and out.exists()
             try:
-                if slicer_name == "fab":
+                if reused:
+                    wall, mem, est = json.loads(record.read_text())
+                elif slicer_name == "fab":
                     wall, mem, est = slice_fab(png, out)
                 elif slicer_name == "cura":
                     wall, mem, est = slice_cura(stl, out, resources)
@@ -426,11 +432,14 @@ def main(argv) -> int:
             except RuntimeError as err:
                 print(f"{name:34} {slicer_name:8} failed: {err}")
                 continue
+            if args.keep:
+                record.write_text(json.dumps([wall, mem, est]))
             j = judge(out, solid, heights)
             rows[slicer_name] = dict(wall=wall, mem=mem, est=est, **j)
             print(f"{name:34} {slicer_name:8} {wall:8.2f} {mem:6.0f} {j['lines']:8d} "
                   f"{j['short']:7d} ({100 * j['short'] / max(j['moves'], 1):4.1f} %) {_hms(est):>8} {j['volume_mm3']:9.0f} "
-                  f"{j['mae_mm']:8.4f} {j['floor_mm']:7.4f} {100 * j['unfilled']:7.2f}%", flush=True)
+                  f"{j['mae_mm']:8.4f} {j['floor_mm']:7.4f} {100 * j['unfilled']:7.2f}%"
+                  + ("  (reused from an earlier run)" if reused else ""), flush=True)
         summary[name] = rows
         _ratios(name, rows)
     if not args.keep:

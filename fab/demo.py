@@ -49,11 +49,37 @@ def mesh_stage(maps, out_dir: Path, progress: Progress = no_progress):
     return solid, out.finals
 
 
+def slice_stage(solid, out_dir: Path, progress: Progress = no_progress):
+    """The solid -> G-code for USB (Marlin, what the simulated print streams) and for the UM2's SD card
+    (UltiGCode), with toolpath previews of chosen layers and the as-printed render; returns
+    (slice result, usb G-code path, written paths)."""
+    import profiles
+    import slicer
+    from fab.outputs import OutputSet
+    from slicer import gcode, preview
+
+    printer = profiles.load_printer("ultimaker2")
+    material = profiles.load_material("pla")
+    result = slicer.slice_solid(solid, printer, material, slicer.SliceSettings(), progress=progress)
+    progress("writing G-code", None)
+    usb_text, _ = gcode.render(result, "usb")
+    sd_text, _ = gcode.render(result, "sd")
+    images = preview.previews(result)
+    with OutputSet(out_dir) as out:
+        out.path("relief.gcode").write_text(usb_text)
+        out.path("relief.ultigcode.gcode").write_text(sd_text)
+        for name, image in images.items():
+            preview.write_png(out.path(f"slice_{name}"), image)
+    return result, out_dir / "relief.gcode", out.finals
+
+
 def run_demo(out_dir: Path, progress: Progress = no_progress) -> list[Path]:
     out_dir = Path(out_dir)
     written: list[Path] = []
     maps, paths = relief_stage(out_dir, progress)
     written += paths
     solid, paths = mesh_stage(maps, out_dir, progress)
+    written += paths
+    _, gcode_path, paths = slice_stage(solid, out_dir, progress)
     written += paths
     return written

@@ -99,10 +99,10 @@ def as_printed(result, max_px: int = 1600) -> np.ndarray:
     scale = min(1.0, max_px / max(img.shape[:2]))
     if scale < 1.0:
         img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-    cv2.putText(img, f"as printed: {len(result.layers)} layers", (10, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
-                (255, 255, 255), 2, cv2.LINE_AA)
-    cv2.putText(img, f"as printed: {len(result.layers)} layers", (10, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
-                (0, 0, 0), 1, cv2.LINE_AA)
+    title = f"as printed: {len(result.layers)} layers"
+    (tw, th), _ = cv2.getTextSize(title, cv2.FONT_HERSHEY_SIMPLEX, 0.6, 1)
+    cv2.rectangle(img, (4, 4), (16 + tw, 30), (255, 255, 255), -1)
+    cv2.putText(img, title, (10, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
     return img
 
 

@@ -1,8 +1,8 @@
 """`fab slice RELIEF -o relief.gcode --flavor usb|sd`: fab's own heightfield slicer.
 
-RELIEF is a relief map image (grey, 8 or 16 bit: black = base level, white = ``--relief-mm`` above
-it), sized into a solid for the printer exactly as `fab mesh` does, so the STL and the G-code
-describe the same object.
+RELIEF is a relief map (D_final.png from `fab relief`, any 8/16-bit grey PNG, float TIFF or .npy:
+0 = base level, 1 = ``--relief-mm`` above it), read and sized into a solid for the printer exactly as
+`fab mesh` does, so the STL and the G-code describe the same object.
 """
 
 from __future__ import annotations
@@ -25,7 +25,9 @@ def register(sub) -> None:
     profile_opts.add_arguments(p)
     g = p.add_argument_group("size (as fab mesh)")
     g.add_argument("--width-mm", type=float, help="width of the solid (default 100 mm)")
-    g.add_argument("--fit", action="store_true", help="as large as the bed allows")
+    g.add_argument("--fit", action="store_true", help="as large as the bed allows, less --margin-mm on every side")
+    g.add_argument("--margin-mm", type=float, default=10.0, help="free border on the bed with --fit (default: %(default)s)")
+    g.add_argument("--pitch-mm", type=float, help="finest grid spacing (default: half the nozzle width)")
     g.add_argument("--relief-mm", type=float, default=3.0, help="height of white above the base (default: %(default)s)")
     g.add_argument("--base-mm", type=float, default=2.0, help="base thickness (default: %(default)s)")
     g.add_argument("--frame-mm", metavar="W,H", help="a raised frame W mm wide, its top H mm above the base")
@@ -46,55 +48,23 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def read_relief(path) -> "np.ndarray":
-    """A relief map image as floats in [0, 1] (grey; colour is converted; 8/16-bit or float)."""
-    import cv2
-    import numpy as np
-
-    path = Path(path)
-    if not path.exists():
-        raise FabError(path, "no such file")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
-    if img is None:
-        raise FabError(path, "not an image OpenCV can read (use PNG or TIFF)")
-    if img.ndim == 3:
-        img = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2GRAY)
-    if img.dtype == np.uint8:
-        return img.astype(np.float32) / 255.0
-    if img.dtype == np.uint16:
-        return img.astype(np.float32) / 65535.0
-    img = img.astype(np.float32)
-    finite = np.isfinite(img)
-    if finite.any() and (img[finite].min() < 0 or img[finite].max() > 1):
-        raise FabError(path, "a floating-point relief map must hold values in [0, 1]")
-    return img
-
-
-def _frame(text):
-    if not text:
-        return 0.0, 0.0
-    try:
-        w, h = (float(v) for v in text.split(","))
-    except ValueError:
-        raise FabError("--frame-mm", f"'{text}': give width and height as W,H, e.g. 4,3.5") from None
-    return w, h
-
-
 def run(args) -> int:
     import slicer
     from fab.commands import profiles as profile_opts
+    from fab.commands.mesh import _frame
     from fab.outputs import OutputSet
     import sys
 
     from fab.progress import TextProgress, no_progress
-    from fab.solid import make_solid
+    from fab.relief.io import read_relief_map
+    from fab.solid import make_solid, solid_warnings
     from slicer import gcode, preview
 
     out = Path(args.out)
     if out.suffix.lower() not in (".gcode", ".g", ".gco"):
         raise FabError(out, "the output must end in .gcode")
     printer, material = profile_opts.from_args(args)
-    relief = read_relief(args.relief)
+    relief = read_relief_map(args.relief)
     fw, fh = _frame(args.frame_mm)
     try:
         settings = slicer.SliceSettings(
@@ -106,9 +76,10 @@ def run(args) -> int:
         raise FabError("fab slice", str(err)) from None
     progress = TextProgress() if sys.stderr.isatty() else no_progress
     try:
-        solid = make_solid(relief, printer, width_mm=args.width_mm, fit=args.fit, relief_mm=args.relief_mm,
-                           base_mm=args.base_mm, frame_width_mm=fw, frame_height_mm=fh,
-                           hole_diameter_mm=args.hole_mm, layer_mm=args.layer_mm, progress=progress)
+        solid = make_solid(relief, printer, width_mm=args.width_mm, fit=args.fit, margin_mm=args.margin_mm,
+                           relief_mm=args.relief_mm, base_mm=args.base_mm, frame_width_mm=fw, frame_height_mm=fh,
+                           hole_diameter_mm=args.hole_mm, pitch_mm=args.pitch_mm, layer_mm=args.layer_mm,
+                           progress=progress)
         result = slicer.slice_solid(solid, printer, material, settings, progress=progress)
         progress("writing G-code", None)
         text, stats = gcode.render(result, flavor=args.flavor)
@@ -122,6 +93,8 @@ def run(args) -> int:
     finally:
         if isinstance(progress, TextProgress):
             progress.close()
+    for warning in solid_warnings(solid, printer, args.layer_mm):
+        print(f"fab: warning: {warning}", file=sys.stderr)
     print(f"{out}: {args.flavor} G-code, {stats.layer_count} layers, {stats.lines} lines, "
           f"about {gcode.estimate.format_duration(stats.time_s)}, "
           f"{stats.filament_mm / 1000:.2f} m of {printer.machine.filament_mm:g} mm filament ({stats.mass_g:.1f} g)")
