@@ -9,7 +9,7 @@ Marlin flavour. Every G-code file is then read back and judged the same way:
 - wall time and peak memory (RSS of the slicer's process; fab's includes reading the PNG and
   building the solid), G-code lines, extruding moves shorter than 0.5 mm, the slicer's own
   print-time estimate, extruded volume;
-- top-surface MAE: every layer's extrusion drawn as roads of its line width on a 0.05 mm grid, the
+- top-surface MAE: every layer's extrusion drawn as roads of its line width on a 0.025 mm grid, the
   printed top of a point is the highest layer whose roads cover it; mean |printed top - relief| over
   the footprint, next to the floor a perfect print with these layers would reach (each point at the
   layer boundary nearest its height);
@@ -51,7 +51,7 @@ if str(REPO) not in sys.path:
 
 WIDTH_MM, RELIEF_MM, BASE_MM = 100.0, 3.0, 2.0
 LAYER_MM, FIRST_MM, LINE_MM = 0.1, 0.2, 0.4
-GRID_MM = 0.05
+GRID_MM = 0.025
 
 
 # ---------------------------------------------------------------- reliefs
@@ -309,7 +309,7 @@ def _duration_s(text: str) -> float:
 SKIRT_TYPES = {"SKIRT", "Skirt/Brim", "Skirt"}
 
 
-def judge(gcode_path: Path, solid, heights: np.ndarray) -> dict:
+def judge(gcode_path: Path, solid, heights: np.ndarray, maps: dict | None = None) -> dict:
     """Figures of one G-code file against the solid (``heights``: the solid's top on the judging grid)."""
     from slicer import readback
 
@@ -339,7 +339,7 @@ def judge(gcode_path: Path, solid, heights: np.ndarray) -> dict:
     printed = np.zeros(heights.shape)
     top_filled = np.zeros(heights.shape, bool)
     zs = np.round(mv.z, 4)
-    width = LINE_MM + GRID_MM  # one grid pixel of overlap: adjacent roads touch, the grid must not split them
+    width = LINE_MM + GRID_MM  # one grid pixel (25 µm) of overlap, so adjacent roads are not split by rounding
     for z in np.unique(zs[part]):
         sel = part & (zs == z)
         cover = readback.rasterize_roads(shifted, sel, width, GRID_MM, heights.shape, (GRID_MM / 2, GRID_MM / 2))
@@ -348,6 +348,8 @@ def judge(gcode_path: Path, solid, heights: np.ndarray) -> dict:
         if abs(bounds[k] - z) < 1e-3:
             top_filled |= cover & (k_ideal == k)
     on = np.isfinite(heights)
+    if maps is not None:
+        maps.update(printed=printed, ideal=ideal, top_filled=top_filled)
     mae = float(np.abs(printed - heights)[on].mean())
     floor = float(np.abs(ideal - heights)[on].mean())
     unfilled = 1.0 - np.count_nonzero(top_filled & on) / np.count_nonzero(on)

@@ -122,10 +122,10 @@ def slice_solid(solid: Solid, printer, material, settings: SliceSettings = Slice
         flat = zm < h_min  # the region is the whole footprint: geometry shared with the other flat layers
         if flat:
             if base_geom is None:
-                base_geom = P.region_geometry(raster, zm, settings.walls, w_px, max_dev_px, min_seg_px)
+                base_geom = P.region_geometry(raster, zm, settings.walls, w_px, max_dev_px, min_seg_px, settings.gap_fill)
             geom = base_geom
         else:
-            geom = P.region_geometry(raster, zm, settings.walls, w_px, max_dev_px, min_seg_px)
+            geom = P.region_geometry(raster, zm, settings.walls, w_px, max_dev_px, min_seg_px, settings.gap_fill)
         all_skin = plan.z_lo_mm[i] < z_bottom_solid - 1e-6 or i + n_top >= n_layers
         z_above = None if i + n_top >= n_layers else float(z_mid[i + n_top])
         angle = math.radians(settings.infill_angle_deg + (90.0 if i % 2 else 0.0))

@@ -43,8 +43,7 @@ class Raster:
         to a fraction of a pixel wherever they come from."""
         x = (px - 0.5) * self.res_mm
         y = self.depth_mm - (py - 0.5) * self.res_mm
-        g = cv2.remap(self.surface_mm, px.astype(np.float32), py.astype(np.float32), cv2.INTER_LINEAR,
-                      borderMode=cv2.BORDER_REPLICATE) - np.float32(z_mm)
+        g = sample(self.surface_mm, px, py) - np.float32(z_mm)
         edge = np.minimum(np.minimum(x, self.width_mm - x), np.minimum(y, self.depth_mm - y))
         if self.frame is not None and self.frame.width_mm > 0:
             g = np.maximum(g, np.minimum(self.frame.width_mm - edge, self.frame.top_mm - z_mm))
@@ -65,6 +64,26 @@ class Raster:
         out[..., 0] = pts_mm[..., 0] / self.res_mm + 0.5
         out[..., 1] = (self.depth_mm - pts_mm[..., 1]) / self.res_mm + 0.5
         return out
+
+
+def sample(image: np.ndarray, px: np.ndarray, py: np.ndarray, border=cv2.BORDER_REPLICATE, value=0.0) -> np.ndarray:
+    """Bilinear samples of ``image`` at pixel coordinates of any shape (OpenCV's remap takes maps
+    under 32767 rows and columns, so they are folded into rows of 4096)."""
+    shape = np.shape(px)
+    n = int(np.prod(shape))
+    width = 4096
+    rows = -(-n // width) if n else 0
+    fx = np.zeros(rows * width, np.float32)
+    fy = np.zeros(rows * width, np.float32)
+    fx[:n] = np.ravel(px)
+    fy[:n] = np.ravel(py)
+    out = np.empty(rows * width, np.float32)
+    step = 8000  # rows per call
+    fx2, fy2, out2 = fx.reshape(rows, width), fy.reshape(rows, width), out.reshape(rows, width)
+    for r0 in range(0, rows, step):
+        out2[r0:r0 + step] = cv2.remap(image, fx2[r0:r0 + step], fy2[r0:r0 + step], cv2.INTER_LINEAR,
+                                       borderMode=border, borderValue=value)
+    return out[:n].reshape(shape)
 
 
 def raster_resolution_mm(solid: Solid, target_mm: float = 0.1) -> float:

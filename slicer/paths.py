@@ -49,6 +49,7 @@ class SliceSettings:
     brim_width_mm: float = 8.0
     max_deviation_mm: float | None = None
     min_segment_mm: float = 0.5
+    gap_fill: bool = True  # fill features thinner than the walls need (else they are left out)
     raster_mm: float = 0.125  # coarsest raster pixel (the node pitch is divided evenly down to it)
     retract_min_travel_mm: float | None = None
     comb_max_mm: float = 20.0  # a travel inside the part this long retracts anyway
@@ -127,8 +128,7 @@ def _scan_runs(fields, levels_ok, d, n, spacing_px, step_px, bbox, phase_px=0.0)
         return e, e, np.zeros(0, np.intp), e
     px = (us[None, :] * d[0] + vs[:, None] * n[0]).astype(np.float32)
     py = (us[None, :] * d[1] + vs[:, None] * n[1]).astype(np.float32)
-    samples = [cv2.remap(f, px, py, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=-1e9)
-               for f in fields]
+    samples = [L.sample(f, px, py, cv2.BORDER_CONSTANT, -1e9) for f in fields]
     ok = levels_ok(samples)
     ok[:, 0] = False
     ok[:, -1] = False
@@ -179,7 +179,7 @@ class _Geometry:
 
 
 def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float, max_dev_px: float,
-                    min_seg_px: float) -> _Geometry:
+                    min_seg_px: float, gap_fill: bool = True) -> _Geometry:
     mask = raster.height_mm >= z_mid_mm
     dist = L.inside_distance_px(mask)
     n_labels, labels = cv2.connectedComponents(mask.view(np.uint8), connectivity=8)
@@ -192,7 +192,7 @@ def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float
     ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
     bbox = (float(xs[0]) - 1, float(ys[0]) - 1, float(xs[-1]) + 1, float(ys[-1]) + 1) if len(xs) else None
     area = float(np.count_nonzero(mask)) * raster.res_mm ** 2
-    return _Geometry(mask, dist, labels, walls, bbox, area, _gaps(mask, dist, n_walls, w_px))
+    return _Geometry(mask, dist, labels, walls, bbox, area, _gaps(mask, dist, n_walls, w_px) if gap_fill else None)
 
 
 def _gaps(mask, dist, n_walls, w_px):
