@@ -105,7 +105,7 @@ def slice_solid(solid: Solid, printer, material, settings: SliceSettings = Slice
     min_seg_px = settings.min_segment_mm / res
     density = settings.infill_percent / 100.0
     infill_spacing_px = w_px / density
-    step_px = 1.0
+    step_px = 1.5  # scan-line samples; run ends are interpolated between them
 
     def to_bed(pts_px):
         mm = raster.px_to_mm(pts_px)

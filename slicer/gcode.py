@@ -157,8 +157,9 @@ def _filament_area_mm2(printer) -> float:
     return math.pi * (printer.machine.filament_mm / 2) ** 2
 
 
-def job_times(job: _Job, printer) -> np.ndarray:
-    """Seconds per move by the planner model of ``slicer.estimate``."""
+def job_times(job: _Job, printer, subset: np.ndarray | None = None) -> np.ndarray:
+    """Seconds per move by the planner model of ``slicer.estimate`` (of the ``subset`` of moves
+    only, planned as one job: each layer starts from a standstill, so whole layers plan alike)."""
     area = _filament_area_mm2(printer)
     start = np.vstack([[0.0, 0.0, job.xyz[0, 2]], job.xyz[:-1]])
     d = np.zeros((len(job.op), 4))
@@ -169,7 +170,10 @@ def job_times(job: _Job, printer) -> np.ndarray:
     d[job.op == RETRACT, 3] = -r
     d[job.op == UNRETRACT, :3] = 0
     d[job.op == UNRETRACT, 3] = r
-    return estimate.move_times_s(d, job.speed, **estimate.printer_limits(printer))
+    speed = job.speed
+    if subset is not None:
+        d, speed = d[subset], speed[subset]
+    return estimate.move_times_s(d, speed, **estimate.printer_limits(printer))
 
 
 def apply_min_layer_time(job: _Job, printer, material, min_speed_mm_s: float) -> np.ndarray:
@@ -182,7 +186,7 @@ def apply_min_layer_time(job: _Job, printer, material, min_speed_mm_s: float) ->
     n_layers = int(job.layer.max()) + 1
     printing = job.op == EXTRUDE
     floor = np.minimum(min_speed_mm_s, job.speed)
-    for _ in range(6):  # acceleration makes time not quite inverse to speed: a few rounds converge
+    for _ in range(8):  # acceleration makes time not quite inverse to speed: a few rounds converge
         per_layer = np.bincount(job.layer, weights=t, minlength=n_layers)
         slowable = printing & (job.speed > floor + 1e-9)
         slow_time = np.bincount(job.layer[slowable], weights=t[slowable], minlength=n_layers)
@@ -194,7 +198,9 @@ def apply_min_layer_time(job: _Job, printer, material, min_speed_mm_s: float) ->
         factor[slow] = slow_time[slow] / (slow_time[slow] + (t_min - per_layer[slow]))
         sel = printing & slow[job.layer]
         job.speed[sel] = np.maximum(job.speed[sel] * factor[job.layer[sel]], floor[sel])
-        t = job_times(job, printer)
+        redo = slow[job.layer]
+        t = t.copy()
+        t[redo] = job_times(job, printer, redo)
     return t
 
 

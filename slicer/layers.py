@@ -197,7 +197,8 @@ def plan_layers(top_mm: float, first_mm: float, layer_mm: float, *, base_top_mm:
 def inside_distance_px(mask: np.ndarray) -> np.ndarray:
     """Signed-ish distance to the region's edge in pixels: positive inside (distance to the nearest
     outside pixel centre minus half a pixel, so the edge itself is at 0), -0.5 outside."""
-    d = cv2.distanceTransform(mask.view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    # The 5×5 chamfer is within about 1 % of Euclidean; wall edges are placed exactly afterwards.
+    d = cv2.distanceTransform(mask.view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_5)
     d -= 0.5
     return d
 

@@ -188,7 +188,7 @@ def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float
         level = (k + 0.5) * w_px
         loops = L.iso_contours_px(dist, level, max_dev_px=max_dev_px, min_seg_px=min_seg_px,
                                   surface=(raster, z_mid_mm))
-        walls.append([(lp, _label_of_loop(labels, dist, lp, level)) for lp in loops])
+        walls.append(list(zip(loops, _labels_of_loops(labels, dist, loops))))
     ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
     bbox = (float(xs[0]) - 1, float(ys[0]) - 1, float(xs[-1]) + 1, float(ys[-1]) + 1) if len(xs) else None
     area = float(np.count_nonzero(mask)) * raster.res_mm ** 2
@@ -214,12 +214,23 @@ def _gaps(mask, dist, n_walls, w_px):
     return np.where(gap, np.float32(1), np.float32(-1))
 
 
-def _label_of_loop(labels, dist, loop, level):
-    # The pixel of the loop's vertex furthest inside the field belongs to the loop's island.
-    xi = np.clip(np.rint(loop[:, 0]).astype(np.intp), 0, labels.shape[1] - 1)
-    yi = np.clip(np.rint(loop[:, 1]).astype(np.intp), 0, labels.shape[0] - 1)
-    best = int(np.argmax(dist[yi, xi]))
-    return int(labels[yi[best], xi[best]])
+def _labels_of_loops(labels, dist, loops) -> list[int]:
+    """Each loop's island: the label under the loop's vertex that lies furthest inside the region."""
+    if not loops:
+        return []
+    sizes = np.fromiter((len(lp) for lp in loops), np.intp, len(loops))
+    pts = np.concatenate(loops)
+    xi = np.clip(np.rint(pts[:, 0]).astype(np.intp), 0, labels.shape[1] - 1)
+    yi = np.clip(np.rint(pts[:, 1]).astype(np.intp), 0, labels.shape[0] - 1)
+    d = dist[yi, xi]
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    loop_of = np.repeat(np.arange(len(loops)), sizes)
+    best_d = np.maximum.reduceat(d, starts)
+    is_best = d == best_d[loop_of]
+    first_best = np.full(len(loops), -1, np.intp)
+    idx = np.flatnonzero(is_best)
+    first_best[loop_of[idx[::-1]]] = idx[::-1]  # the first such vertex of each loop
+    return labels[yi[first_best], xi[first_best]].tolist()
 
 
 def fill_runs(geom: _Geometry, skin_field: np.ndarray | None, *, all_skin: bool, n_walls: int, w_px: float,

@@ -188,3 +188,20 @@ def test_skirt_surrounds_the_first_layer():
     gap = min(cv2.pointPolygonTest(s.astype(np.float32), tuple(map(float, q)), True) for s in skirt for q in part[::50])
     assert gap >= 3.0 - 0.05
     assert all(p.kind != SKIRT for lay in result.layers[1:] for p in lay.paths)
+
+
+def test_bilinear_sampling_takes_any_number_of_points():
+    """OpenCV's remap refuses maps of 32767 rows or more; contours of detailed reliefs are longer."""
+    from slicer.layers import sample
+
+    img = np.arange(50 * 60, dtype=np.float32).reshape(50, 60)
+    rng = np.random.default_rng(1)
+    px = rng.uniform(0, 59, 70001)
+    py = rng.uniform(0, 49, 70001)
+    x0, y0 = np.floor(px).astype(int), np.floor(py).astype(int)
+    fx, fy = px - x0, py - y0
+    ref = (img[y0, x0] * (1 - fx) * (1 - fy) + img[y0, x0 + 1] * fx * (1 - fy)
+           + img[y0 + 1, x0] * (1 - fx) * fy + img[y0 + 1, x0 + 1] * fx * fy)
+    got = sample(img, px, py)
+    assert got.shape == px.shape
+    assert np.abs(got - ref).max() < 60 / 32 + 1e-3  # OpenCV interpolates in 1/32-pixel steps
