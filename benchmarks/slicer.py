@@ -9,7 +9,7 @@ Marlin flavour. Every G-code file is then read back and judged the same way:
 - wall time and peak memory (RSS of the slicer's process; fab's includes reading the PNG and
   building the solid), G-code lines, extruding moves shorter than 0.5 mm, the slicer's own
   print-time estimate, extruded volume;
-- top-surface MAE: every layer's extrusion drawn as roads of its line width on a 0.025 mm grid, the
+- top-surface MAE: every layer's extrusion drawn as roads of its line width on a 0.02 mm grid, the
   printed top of a point is the highest layer whose roads cover it; mean |printed top - relief| over
   the footprint, next to the floor a perfect print with these layers would reach (each point at the
   layer boundary nearest its height);
@@ -51,7 +51,7 @@ if str(REPO) not in sys.path:
 
 WIDTH_MM, RELIEF_MM, BASE_MM = 100.0, 3.0, 2.0
 LAYER_MM, FIRST_MM, LINE_MM = 0.1, 0.2, 0.4
-GRID_MM = 0.025
+GRID_MM = 0.02
 
 
 # ---------------------------------------------------------------- reliefs
@@ -321,10 +321,14 @@ def judge(gcode_path: Path, solid, heights: np.ndarray, maps: dict | None = None
     area = math.pi * (2.85 / 2) ** 2
     volume = float(mv.e.sum()) * area
     part = np.array([k not in SKIRT_TYPES for k in mv.kind], bool)
-    # Place the file's part on the solid: the centre of its non-skirt extrusion is the solid's centre.
+    # Every slicer centres the object on the 223 × 223 bed (fab by itself, CuraEngine with
+    # center_object, PrusaSlicer with --center); check that it did.
+    off = (111.5 - solid.width_mm / 2, 111.5 - solid.depth_mm / 2)
     xs = np.concatenate([mv.x0[part], mv.x1[part]])
     ys = np.concatenate([mv.y0[part], mv.y1[part]])
-    off = ((xs.min() + xs.max()) / 2 - solid.width_mm / 2, (ys.min() + ys.max()) / 2 - solid.depth_mm / 2)
+    centre = ((xs.min() + xs.max()) / 2, (ys.min() + ys.max()) / 2)
+    if max(abs(centre[0] - 111.5), abs(centre[1] - 111.5)) > 0.3:
+        print(f"  warning: {gcode_path.name}: part centred at {centre[0]:.2f}, {centre[1]:.2f}, not 111.5, 111.5")
     shifted = readback.Moves(mv.x0 - off[0], mv.y0 - off[1], mv.x1 - off[0], mv.y1 - off[1], mv.z, mv.e, mv.kind,
                              mv.travel_mm, mv.min_xyz, mv.max_xyz, mv.retractions)
     # Layer boundaries of a perfect print: first layer, then LAYER_MM steps.
@@ -339,7 +343,7 @@ def judge(gcode_path: Path, solid, heights: np.ndarray, maps: dict | None = None
     printed = np.zeros(heights.shape)
     top_filled = np.zeros(heights.shape, bool)
     zs = np.round(mv.z, 4)
-    width = LINE_MM + GRID_MM  # one grid pixel (25 µm) of overlap, so adjacent roads are not split by rounding
+    width = LINE_MM + GRID_MM  # one grid pixel (20 µm) of overlap, so adjacent roads are not split by rounding
     for z in np.unique(zs[part]):
         sel = part & (zs == z)
         cover = readback.rasterize_roads(shifted, sel, width, GRID_MM, heights.shape, (GRID_MM / 2, GRID_MM / 2))

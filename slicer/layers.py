@@ -253,7 +253,7 @@ def _merge_short(p: np.ndarray, sizes: np.ndarray, min_seg: float, max_dev: floa
     """All loops at once (concatenated, ``sizes`` points each). Each pass may remove vertices of one
     parity only, so two neighbours never go together and every removal's deviation is measured
     against neighbours that survive the pass."""
-    for k in range(6):
+    for k in range(8):
         n = len(p)
         loop = np.repeat(np.arange(len(sizes)), sizes)
         first = np.cumsum(sizes) - sizes
@@ -303,20 +303,28 @@ def _newton_onto_level(field: np.ndarray, pts: np.ndarray, level: float) -> np.n
 
 def _onto_surface_edge(pts: np.ndarray, normal: np.ndarray, level: float, raster: "Raster", z: float,
                        reach_px: float = 1.5, steps: int = 7) -> np.ndarray:
-    """Move each point along its normal so it is ``level`` px from the cross-section's edge."""
-    t = level + np.linspace(-reach_px, reach_px, steps)  # distances outward from the point
-    px = (pts[:, 0:1] - normal[:, 0:1] * t[None, :]).astype(np.float32)
-    py = (pts[:, 1:2] - normal[:, 1:2] * t[None, :]).astype(np.float32)
-    f = raster.level_field_mm(z, px, py)
-    inside = f >= 0
-    # The first inside→outside change going outward.
-    change = inside[:, :-1] & ~inside[:, 1:]
-    has = change.any(axis=1)
-    j = np.argmax(change, axis=1)
+    """Move each point along its normal so it is ``level`` px from the cross-section's edge.
+
+    The distance to the edge is the shortest of three rays (along the outward normal and 45° to
+    either side): along the normal alone, a corner of the offset curve would see the edge √2 too far.
+    """
+    best = np.full(len(pts), np.inf)
     rows = np.arange(len(pts))
-    fa = f[rows, j].astype(np.float64)
-    fb = f[rows, j + 1].astype(np.float64)
-    frac = np.where(fa - fb > 1e-12, fa / np.maximum(fa - fb, 1e-12), 0.5)
-    t_edge = t[j] + frac * (t[1] - t[0])
-    shift = np.where(has, t_edge - level, 0.0)
+    for angle in (0.0, math.pi / 4, -math.pi / 4):
+        c, s_ = math.cos(angle), math.sin(angle)
+        ray = np.stack([normal[:, 0] * c - normal[:, 1] * s_, normal[:, 0] * s_ + normal[:, 1] * c], axis=1)
+        t = level / c + np.linspace(-reach_px, reach_px, steps)  # distances outward along the ray
+        px = pts[:, 0:1] - ray[:, 0:1] * t[None, :]
+        py = pts[:, 1:2] - ray[:, 1:2] * t[None, :]
+        f = raster.level_field_mm(z, px, py)
+        inside = f >= 0
+        change = inside[:, :-1] & ~inside[:, 1:]  # the first inside→outside change going outward
+        has = change.any(axis=1)
+        j = np.argmax(change, axis=1)
+        fa = f[rows, j].astype(np.float64)
+        fb = f[rows, j + 1].astype(np.float64)
+        frac = np.where(fa - fb > 1e-12, fa / np.maximum(fa - fb, 1e-12), 0.5)
+        t_edge = t[j] + frac * (t[1] - t[0])
+        best = np.where(has, np.minimum(best, t_edge), best)  # any ray is at least the distance
+    shift = np.where(np.isfinite(best), best - level, 0.0)
     return (pts - normal * shift[:, None]).astype(np.float32)

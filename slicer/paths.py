@@ -273,7 +273,13 @@ def fill_runs(geom: _Geometry, skin_field: np.ndarray | None, *, all_skin: bool,
         fill = runs([inner, skin_field], lambda s: (s[0] > 0) & (s[1] >= 0), infill_spacing_px, fill_min)
     if geom.gaps is not None:
         # Gaps are filled solid in every layer: they are too thin for anything else.
-        gap = runs([geom.gaps], lambda s: s[0] > 0, w_px, 0.2 * w_px)
+        a, b, lab = runs([geom.gaps], lambda s: s[0] > 0, w_px, 0.5 * w_px)
+        # A road's round ends reach half a width past its ends: pull them in so the road stays in
+        # the gap, leaving at least a short dab in the middle of a crossing narrower than a road.
+        length = np.hypot(*(b - a).T)[:, None]
+        u = (b - a) / np.maximum(length, 1e-9)
+        cut = np.minimum(0.5 * w_px, np.maximum(0.5 * length - 0.1 * w_px, 0.0))
+        gap = (a + u * cut, b - u * cut, lab)
         skin = tuple(np.concatenate([x, y]) for x, y in zip(skin, gap))
     return skin, fill
 

@@ -7,6 +7,8 @@ G92, G10/G11 (firmware retraction: no net material).
 
 from __future__ import annotations
 
+import functools
+import math
 import re
 from dataclasses import dataclass
 
@@ -120,6 +122,28 @@ def rasterize_roads(moves: Moves, select: np.ndarray, width_mm: float, res_mm: f
     p0 = np.stack([(moves.x0[select] - ox) * scale, (moves.y0[select] - oy) * scale], axis=1)
     p1 = np.stack([(moves.x1[select] - ox) * scale, (moves.y1[select] - oy) * scale], axis=1)
     segs = np.rint(np.stack([p0, p1], axis=1)).astype(np.int32)
-    thickness = max(1, int(round(width_mm / res_mm)))
-    cv2.polylines(img, list(segs), False, 1, thickness=thickness, lineType=cv2.LINE_8, shift=shift)
+    cv2.polylines(img, list(segs), False, 1, thickness=_thickness_for(width_mm / res_mm), lineType=cv2.LINE_8,
+                  shift=shift)
     return img.astype(bool)
+
+
+@functools.lru_cache(maxsize=64)
+def _thickness_for(width_px: float) -> int:
+    """The OpenCV line thickness whose drawn width, averaged over directions, is closest to
+    ``width_px`` (OpenCV draws thick lines one or two pixels wider than asked)."""
+    import cv2
+
+    best, best_err = 1, np.inf
+    half = int(width_px * 4 + 20)
+    for t in range(1, int(width_px) + 3):
+        widths = []
+        for angle in np.linspace(0, math.pi / 2, 5):
+            img = np.zeros((2 * half + 1, 2 * half + 1), np.uint8)
+            d = np.array([math.cos(angle), math.sin(angle)]) * (half - width_px)
+            p = np.rint((np.array([half, half]) + np.array([-d, d])) * 16).astype(np.int32)
+            cv2.polylines(img, [p], False, 1, thickness=t, lineType=cv2.LINE_8, shift=4)
+            widths.append((img.sum() - math.pi * (t / 2) ** 2) / (2 * np.hypot(*d)))
+        err = abs(float(np.mean(widths)) - width_px)
+        if err < best_err:
+            best, best_err = t, err
+    return best
