@@ -214,3 +214,63 @@ def test_exif_camera_and_focal_prior(tmp_path, pair):
         depth_from_photos([tmp_path / "a.jpg", tmp_path / "b.jpg"])
     with pytest.raises(FabError, match="different zoom"):
         depth_from_photos([tmp_path / "a.jpg", tmp_path / "c.jpg"])
+
+
+def test_long_sequences_match_sequentially(pair, monkeypatch):
+    monkeypatch.setattr(sfm, "EXHAUSTIVE_MAX_PHOTOS", 2)  # as if 3 photos were a long sweep
+    up = synth_view(pair.left_bgr, pair.disparity_px, 0.0, 0.8)
+    images = [cv2.resize(im, (444, 300), interpolation=cv2.INTER_AREA) for im in (pair.left_bgr, pair.right_bgr, up)]
+    poses = sfm.reconstruct(images)
+    assert poses.placed == [0, 1, 2]
+    baseline = np.linalg.norm(poses.centre(1) - poses.centre(0))
+    moved = (poses.centre(2) - poses.centre(0)) / baseline
+    assert moved[1] == pytest.approx(0.8, abs=0.1) and abs(moved[0]) < 0.1  # the third camera moved along y
+
+
+def test_reference_that_does_not_register(pair):
+    rng = np.random.default_rng(6)
+    size = (444, 300)
+    noise = rng.integers(0, 255, (size[1], size[0], 3), dtype=np.uint8)
+    images = [noise] + [cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in (pair.left_bgr, pair.right_bgr)]
+    with pytest.raises(FabError, match="2 of 3 photos could be placed, but not this first one") as info:
+        sfm.reconstruct(images, ["noise.jpg", "l.jpg", "r.jpg"])
+    assert str(info.value).startswith("noise.jpg")
+
+
+def test_rotated_camera_with_the_focal_prior(pair):
+    K = np.array([[995.0, 0, 370.5], [0, 995.0, 250], [0, 0, 1]])  # the dataset's focal length
+    R_true = cv2.Rodrigues(np.radians([1.0, -2.0, 1.5]))[0]
+    turned = cv2.warpPerspective(pair.right_bgr, K @ R_true @ np.linalg.inv(K), (741, 500))  # the right camera, turned
+    poses = sfm.reconstruct([pair.left_bgr, turned], focal_35mm=995.0 / 741 * 36)
+    R, _ = poses.relative(0, 1)
+    assert rotation_deg(R.T @ R_true) < 0.3
+    assert poses.K[0, 0] == pytest.approx(995.0, rel=0.02)
+
+
+def test_nearest_fill_matches_a_slow_reference():
+    rng = np.random.default_rng(7)
+    values = rng.uniform(0, 1, (9, 13)).astype(np.float32)
+    known = rng.random(values.shape) > 0.7
+    fast = stereo.nearest_fill(values, known)
+    ky, kx = np.nonzero(known)
+    for y in range(9):
+        for x in range(13):
+            dist = (ky - y) ** 2 + (kx - x) ** 2
+            nearest = values[ky[dist == dist.min()], kx[dist == dist.min()]]
+            assert fast[y, x] in nearest  # ties may go either way
+
+
+def test_global_mapping_when_incremental_gives_up(pair, monkeypatch):
+    incremental = sfm.mapper_options
+
+    def impossible(pycolmap, seed=0):  # no initial pair can have this many inliers
+        options = incremental(pycolmap, seed)
+        options.mapper.init_min_num_inliers = 10**6
+        return options
+
+    monkeypatch.setattr(sfm, "mapper_options", impossible)
+    images = [cv2.resize(im, (444, 300), interpolation=cv2.INTER_AREA) for im in (pair.left_bgr, pair.right_bgr)]
+    poses = sfm.reconstruct(images)
+    assert poses.mapper == "global" and poses.placed == [0, 1]
+    R, t = poses.relative(0, 1)
+    assert rotation_deg(R) < 0.5 and (-R.T @ t / np.linalg.norm(t))[0] > 0.99

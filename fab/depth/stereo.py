@@ -3,9 +3,11 @@
 For each chosen neighbour the reference and the neighbour are rotated to a common orientation whose
 x axis runs along the baseline (so the neighbour always sits to the right and rows are epipolar
 lines), matched by OpenCV's StereoSGBM both ways, cleaned by a left-right check, and turned into
-inverse depth in the reference camera's own grid. Neighbours are fused by the median; the holes
-(occlusions, untextured areas) are filled by a normalised, image-guided smoothing (cv2.ximgproc's
-fast global smoother), which keeps edges where the photo has edges.
+inverse depth in the reference camera's own grid. Unmatched pixels along a rectified row are
+filled from the farther of their two ends (most are occlusions, which belong to the background).
+Neighbours are fused by the median (pixels where they disagree are not trusted), rows nobody matched
+take the nearest value, and a weighted median guided by the photo's colours (cv2.ximgproc) puts the
+depth edges where the photo has edges.
 
 All inverse depths are in 1 / (SfM units): the scale of a reconstruction is arbitrary.
 """
@@ -126,6 +128,16 @@ def background_fill(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.where(valid, disparity, far).astype(np.float32)
 
 
+def nearest_fill(values: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Each unknown pixel takes the value of the nearest known one (Euclidean)."""
+    if known.all() or not known.any():
+        return values.astype(np.float32)
+    _, labels = cv2.distanceTransformWithLabels((~known).astype(np.uint8), cv2.DIST_L2, 5,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    lut = np.concatenate([[np.nan], values[known]]).astype(np.float32)  # labels: known pixels in raster order
+    return np.where(known, values, lut[labels]).astype(np.float32)
+
+
 def guided_median(values: np.ndarray, guide_bgr: np.ndarray, radius_px: int = 7, sigma: float = 25.5) -> np.ndarray:
     """Edge-aware clean-up of a filled map: a weighted median whose weights follow the photo's colours."""
     finite = np.isfinite(values)
@@ -219,10 +231,13 @@ def reference_depth(images_bgr, poses, ref: int = 0, max_neighbours: int = 4, bl
     progress("fusing and filling holes", None)
     stack = np.stack(measured_layers)
     count = np.isfinite(stack).sum(axis=0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels are expected here
-        fused = np.nanmedian(stack, axis=0)
-        fill = np.nanmedian(np.stack(filled_layers), axis=0)
+    if len(neighbours) == 1:  # nothing to fuse (and nanmedian is slow)
+        fused, fill = measured_layers[0], filled_layers[0]
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels are expected here
+            fused = np.nanmedian(stack, axis=0)
+            fill = np.nanmedian(np.stack(filled_layers), axis=0)
     with np.errstate(invalid="ignore"):
         agree = (np.abs(stack - fused) <= 0.05 * np.abs(fused)).sum(axis=0)
     measured = count > 0
@@ -231,9 +246,13 @@ def reference_depth(images_bgr, poses, ref: int = 0, max_neighbours: int = 4, bl
     if not measured.any():
         return None
     combined = np.where(measured, fused, fill)
+    combined = nearest_fill(combined, np.isfinite(combined))  # rows no neighbour matched at all
     result = guided_median(combined, ref_bgr)
-    # Measured pixels: the share of neighbours that agree (at least 0.5, as the left-right check
-    # passed); filled pixels: fading with the distance to the nearest measured pixel.
+    return result, measured, confidence_map(measured, agree / len(neighbours))
+
+
+def confidence_map(measured: np.ndarray, agreement) -> np.ndarray:
+    """Measured pixels: the share of views that agree (at least 0.5: the consistency check passed);
+    filled pixels: fading from 0.5 with the distance to the nearest measured pixel."""
     dist_px = cv2.distanceTransform((~measured).astype(np.uint8), cv2.DIST_L2, 3)
-    confidence = np.where(measured, np.maximum(agree / len(neighbours), 0.5), 0.5 * np.exp(-dist_px / 8.0))
-    return result, measured, confidence.astype(np.float32)
+    return np.where(measured, np.maximum(agreement, 0.5), 0.5 * np.exp(-dist_px / 8.0)).astype(np.float32)
