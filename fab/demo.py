@@ -1,7 +1,8 @@
 """The demo: each stage of the way, on the embedded sample, in order.
 
-Each stage is a function of the previous stage's result that returns the files it wrote; later
-issues append stages (mesh, slice, simulated print).
+Each stage is a function of the previous stage's result that returns the files it wrote: photo and
+depth, relief maps, mesh, slice (G-code and previews) and a time-scaled print of a small copy on the
+simulated printer.
 """
 
 from __future__ import annotations
@@ -86,6 +87,59 @@ def slice_stage(solid, out_dir: Path, progress: Progress = no_progress):
     return result, out_dir / "relief.gcode", out.finals
 
 
+def print_stage(maps, out_dir: Path, progress: Progress = no_progress, *, width_mm: float = 20.0,
+                time_scale: float = 400.0):
+    """A small copy of the relief (``width_mm`` wide, so the demo stays short) sliced for USB and
+    printed on the simulated Ultimaker 2 (moves and heating ``time_scale`` times faster than real,
+    serial as fast as the pseudo-terminal goes); every executed line is reported in
+    ``simulated_print.log``. Returns the written paths."""
+    import profiles
+    import slicer
+    from fab.errors import FabError
+    from fab.outputs import OutputSet
+    from fab.solid import make_solid
+    from printer import gcode as pgcode
+    from printer import preflight
+    from printer.simulator import Simulator
+    from printer.stream import PrintJob, Progress as JobProgress
+    from slicer import gcode
+
+    printer = profiles.load_printer("ultimaker2")
+    material = profiles.load_material("pla")
+    solid = make_solid(maps.final, printer, width_mm=width_mm, relief_mm=3.0, base_mm=2.0)
+    result = slicer.slice_solid(solid, printer, material, slicer.SliceSettings(), progress=progress)
+    text, stats = gcode.render(result, "usb")
+    job = pgcode.read_job(text.splitlines())
+    preflight.require_ok(job, printer, "print_demo.gcode")
+    sim = Simulator(printer, time_scale=time_scale, baud=None)
+    port = sim.start()
+
+    def on_event(event):
+        if isinstance(event, JobProgress):
+            progress("printing on the simulated printer", event.percent / 100.0)
+
+    try:
+        pj = PrintJob(port, printer, job, on_event=on_event)
+        pj.start()
+        state = pj.wait(600)
+    finally:
+        sim.stop()
+    if state != "done":
+        raise FabError("simulated printer", f"the demo print ended {state}: {pj.reason}")
+    executed = list(sim.executed)
+    with OutputSet(out_dir) as out:
+        out.path("print_demo.gcode").write_text(text)
+        lines = [f"; simulated {printer.printer.display_name}, time scale {time_scale:g}: {len(executed)} commands "
+                 f"executed for {len(job.lines)} job lines; estimate {stats.time_s:.0f} s real, "
+                 f"{stats.time_s / time_scale:.1f} s scaled",
+                 "; t_s line command"]
+        t0 = executed[0].t_s if executed else 0.0
+        lines += [f"{e.t_s - t0:.3f} {e.line_number if e.line_number is not None else '-'} {e.command}"
+                  for e in executed]
+        out.path("simulated_print.log").write_text("\n".join(lines) + "\n")
+    return out.finals
+
+
 def run_demo(out_dir: Path, progress: Progress = no_progress) -> list[Path]:
     out_dir = Path(out_dir)
     written: list[Path] = []
@@ -97,4 +151,5 @@ def run_demo(out_dir: Path, progress: Progress = no_progress) -> list[Path]:
     written += paths
     _, gcode_path, paths = slice_stage(solid, out_dir, progress)
     written += paths
+    written += print_stage(maps, out_dir, progress)
     return written
