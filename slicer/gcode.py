@@ -206,9 +206,10 @@ def apply_min_layer_time(job: _Job, printer, material, min_speed_mm_s: float) ->
 
 def _check_temperatures(printer, material) -> None:
     m, lim = material.material, printer.limits
-    for name, value, high in (("hotend_c", m.hotend_c, lim.max_hotend_c),
-                              ("first_layer_hotend_c", m.first_layer_hotend_c, lim.max_hotend_c),
-                              ("bed_c", m.bed_c, lim.max_bed_c), ("first_layer_bed_c", m.first_layer_bed_c, lim.max_bed_c)):
+    checks = [("hotend_c", m.hotend_c, lim.max_hotend_c), ("first_layer_hotend_c", m.first_layer_hotend_c, lim.max_hotend_c)]
+    if printer.machine.heated_bed:  # an unheated bed is never set
+        checks += [("bed_c", m.bed_c, lim.max_bed_c), ("first_layer_bed_c", m.first_layer_bed_c, lim.max_bed_c)]
+    for name, value, high in checks:
         if value > high:
             raise FabError(material.path, f"material.{name} = {value:g} °C is above the printer's maximum {high:g} °C")
 

@@ -206,3 +206,12 @@ def test_min_layer_time_slows_small_layers(result):
         assert after[layer] >= t_min * 0.99 or job.speed[printing].max() <= result.settings.min_layer_speed_mm_s + 1e-9
         assert after[layer] > before[layer]
     assert np.allclose(after[before >= t_min], before[before >= t_min])
+
+
+def test_unheated_bed_gets_no_bed_temperature():
+    go = profiles.load_printer("ultimaker2_go")
+    assert not go.machine.heated_bed
+    res = slicer.slice_solid(CASES["bumps"](), go, MATERIAL, slicer.SliceSettings())
+    text, _ = gcode.render(res, "usb")
+    head = text.split(";LAYER_COUNT:", 1)[0]
+    assert "M190" not in head and "M140" not in head and "M109 S210" in head
