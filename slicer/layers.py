@@ -221,7 +221,7 @@ def iso_contours_px(field: np.ndarray, level: float, *, max_dev_px: float, min_s
     if not contours:
         return []
     lengths = np.fromiter((len(c) for c in contours), np.intp, len(contours))
-    keep = [c for c, n in zip(contours, lengths) if n >= 3 and n >= min_perimeter_px * 0.7]
+    keep = [c for c, n in zip(contours, lengths) if n >= min_perimeter_px * 0.7]
     if not keep:
         return []
     lengths = np.fromiter((len(c) for c in keep), np.intp, len(keep))
@@ -237,14 +237,16 @@ def simplify_loops(loops: list[np.ndarray], max_dev_px: float, min_seg_px: float
     ``min_seg_px`` where dropping them moves the path by at most twice the deviation (short segments
     make a USB print stutter; a sharp corner is kept). Loops that vanish are left out."""
     approx = [cv2.approxPolyDP(lp.reshape(-1, 1, 2), max_dev_px, True).reshape(-1, 2) for lp in loops]
-    approx = [a for a in approx if len(a) >= 3]
+    # A loop of one or two points is a spot just big enough for a road (the region holds a disc of
+    # the road's width there): it is printed as a short dab rather than dropped.
+    approx = [a if len(a) >= 2 else np.vstack([a, a + np.float32(0.5)]) for a in approx if len(a)]
     if not approx:
         return []
     sizes = np.fromiter((len(a) for a in approx), np.intp, len(approx))
     p = np.concatenate(approx).astype(np.float64)
     if min_seg_px > 0:
         p, sizes = _merge_short(p, sizes, min_seg_px, 2.0 * max_dev_px)
-    keep = sizes >= 3
+    keep = sizes >= 2
     parts = np.split(p.astype(np.float32), np.cumsum(sizes)[:-1])
     return [part for part, k in zip(parts, keep) if k]
 
