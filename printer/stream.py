@@ -20,9 +20,13 @@
 - ``TemperatureUpdate(hotend_c, hotend_target_c, bed_c, bed_target_c)`` (polled with M105);
 - ``PrinterMessage(text)`` — what the printer said that is not protocol (echo:, errors, ...);
 - ``StateChanged(state, reason, resume_line, resume_layer)`` — states: connecting, printing,
-  pausing, paused, cancelling, cancelled, done, stopped (emergency stop), halted (the printer
-  stopped itself: kill, heater fault), reset (the printer rebooted: ``reason`` says "printer reset
-  — offer resume from layer N"), disconnected, failed (no reply: gave up).
+  pausing, paused (the head has stopped, parked if asked), cancelling, cancelled, done (the last
+  move has been made: the job ends with M400), stopping/stopped (emergency stop: M112 repeated for
+  up to 2 s until the printer says it halted), halted (the printer stopped itself: kill, heater
+  fault), reset (the printer rebooted: ``reason`` says "printer reset — offer resume from layer
+  N"), disconnected, failed (no reply: gave up). ``resume_line``/``resume_layer`` are set for
+  reset, disconnected, halted and failed: the start of the layer holding the oldest line the
+  printer may have acknowledged without executing (UM2: 8 slots + 16 planner blocks).
 
 ``job.traffic`` is the session's log (``(t_s, "->"|"<-", text)``), ``job.protocol.stats`` counts
 resends and timeouts. Nothing here checks the file: run ``printer.preflight.check`` first.
@@ -136,6 +140,7 @@ class PrintJob:
         if self._thread is not None and self._thread.is_alive():
             raise RuntimeError("the job is running already")
         self._next = from_line
+        self._final_sync = False
         self.acked_index = from_line - 1
         self._finished.clear()
         self._thread = threading.Thread(target=self._run, name="print-job", daemon=True)
@@ -287,6 +292,11 @@ class PrintJob:
                     jl = self.job.lines[self._next]
                     proto.queue(jl.command, self._next)
                     self._next += 1
+                if self._next >= self.total and not self._final_sync:
+                    # the UM2 acknowledges moves when it stores them: "done" waits for M400's ok,
+                    # which comes when the last move has been made
+                    proto.queue("M400", None)
+                    self._final_sync = True
             if now >= next_poll and self.state not in ("connecting",):
                 next_poll = now + self.poll_s
                 if not any(c == "M105" for c, _ in proto._pending):
