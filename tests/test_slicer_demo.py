@@ -20,9 +20,13 @@ def test_print_stage_executes_every_line_of_the_gcode(tmp_path):
     log = (tmp_path / "simulated_print.log").read_text().splitlines()
     executed = [line.split(" ", 2)[2] for line in log if not line.startswith(";")]
     executed = [c for c in executed if not c.startswith("M110")]  # the host's line-number reset
-    # Every line of the file, in order (the host may add its own M105 temperature polls).
+    # Every line of the file, in order (the host adds its own M105 temperature polls, and may end
+    # with an M400 to know the last move is made).
     polls = [c for c in executed if c == "M105"]
-    assert [c for c in executed if c != "M105"] == [c for c in code if c != "M105"]
+    ran = [c for c in executed if c != "M105"]
+    if ran and ran[-1] == "M400" and code[-1] != "M400":
+        ran = ran[:-1]
+    assert ran == [c for c in code if c != "M105"]
     assert len(polls) >= code.count("M105")
     times = [float(line.split(" ", 1)[0]) for line in log if not line.startswith(";")]
     assert times == sorted(times)
