@@ -186,6 +186,7 @@ class Protocol:
         history_lines: int = 4096,
         fallback_resends: int = 8,
         fallback_window_lines: int = 200,
+        resend_ok: Optional[bool] = None,
     ):
         self.rx_usable_bytes = max(rx_buffer_bytes - 1, 16)  # AVR ring: one byte stays empty
         self.max_lines = max(1, min(command_slots, max_in_flight or command_slots))
@@ -204,6 +205,8 @@ class Protocol:
         self._resend_from: Optional[int] = None  # next history line to retransmit
         self._in_flight: deque = deque()
         self._m105_out: deque = deque()  # line numbers of M105s sent and not answered yet
+        self.resend_ok = resend_ok  # does an ok follow each Resend? None: learn it (Marlin 2.0.x: no)
+        self._consumed_resend_ok = False
         self._in_flight_bytes = 0
         self._urgent = bytearray()
         self._rx = bytearray()
@@ -346,6 +349,8 @@ class Protocol:
             return []
         self._timeouts += 1
         self.stats.timeouts += 1
+        if self._consumed_resend_ok and self.resend_ok is None:
+            self.resend_ok = False  # the "ok after Resend" we set aside was the line's own: 2.0.x
         self._last_heard_s = now_s
         if self._timeouts > self.max_timeouts:
             self.state = "lost"
@@ -409,6 +414,8 @@ class Protocol:
             self._last_was_resend = False
             return
         after_resend, self._last_was_resend = self._last_was_resend, False
+        if after_resend and not (text == "ok" or text.startswith("ok ")) and self.resend_ok is None:
+            self.resend_ok = False  # something else came right after a Resend: Marlin 2.0.x, no ok
         low = text.lower()
         self._last_heard_s = now_s
         self._timeouts = 0
@@ -451,8 +458,10 @@ class Protocol:
 
     def _ok(self, text: str, after_resend: bool, events: list) -> None:
         rest = text[2:].strip()
-        if after_resend and not rest:
+        if after_resend and not rest and self.resend_ok is not False:
+            self._consumed_resend_ok = True
             return  # the ok UM2 and Marlin 2.1 send after every Resend: not a line's ok
+        self._consumed_resend_ok = False
         if rest:
             self._temperatures(rest, events)
         adv = dict(_ADV_OK.findall(rest)) if rest and not ("T:" in rest or "B:" in rest) else {}

@@ -243,6 +243,7 @@ class PrintJob:
             max_in_flight=self.max_in_flight,
             timeout_s=self.timeout_s,
             max_timeouts=self.max_timeouts,
+            resend_ok=True if self.profile.link.dialect == "um2" else None,  # Marlin 2: 2.0.x sends none
         )
         self.protocol = proto
         try:

@@ -47,8 +47,8 @@ def job_log_since(sim, n):
     return log[:-1] if log and log[-1] == "M400" else log
 
 
-def run(profile, lines, faults=None, time_scale=400.0, **kw):
-    sim = Simulator(profile, time_scale=time_scale, faults=faults)
+def run(profile, lines, faults=None, time_scale=400.0, sim_kw=None, **kw):
+    sim = Simulator(profile, time_scale=time_scale, faults=faults, **(sim_kw or {}))
     path = sim.start()
     events = []
     job = PrintJob(path, profile, lines, on_event=events.append, timeout_s=kw.pop("timeout_s", 0.25), **kw)
@@ -80,6 +80,17 @@ def test_fault_matrix_completes_with_exact_log(name, fault):
     try:
         assert state == "done", (dialect, job.state, job.reason)
         assert job_log(sim) == file_commands(lines)  # nothing lost, nothing twice, in order
+    finally:
+        sim.stop()
+
+
+def test_marlin_20x_resend_without_ok_with_corruption():
+    lines = relief_job()
+    sim, job, state, _ = run(M2, lines, Faults(seed=3, corrupt_byte_rate=0.004), sim_kw={"marlin_resend_ok": False})
+    try:
+        assert state == "done", job.reason
+        assert job.protocol.stats.resends > 0
+        assert job_log(sim) == file_commands(lines)
     finally:
         sim.stop()
 
