@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from textual.app import ComposeResult
-from textual.containers import Horizontal, VerticalScroll
+from textual.containers import Horizontal, Vertical, VerticalScroll
 from textual.message import Message
 from textual.widgets import Input, Label, Select, Switch
 
@@ -68,7 +68,7 @@ class ParamRow(Horizontal):
     DEFAULT_CSS = """
     ParamRow { height: 1; width: 1fr; }
     ParamRow .p-label { width: 10; }
-    ParamRow Input { width: 10; height: 1; border: none; padding: 0 1; }
+    ParamRow Input { width: 9; height: 1; border: none; padding: 0 1; }
     ParamRow Input:focus { border: none; background: $accent 30%; }
     ParamRow Input.-invalid { background: $error 40%; }
     ParamRow Select { width: 16; height: 1; }
@@ -96,13 +96,17 @@ class ParamRow(Horizontal):
         yield Label(spec.meaning, classes="p-meaning")
 
 
-class ParamPanel(VerticalScroll):
-    """Rows of parameters; posts ``ParamPanel.Changed`` when a value is valid and different."""
+class ParamPanel(Vertical):
+    """Rows of parameters (scrolling when there are more than fit); below them the last input error
+    and the focused parameter's meaning in full. Posts ``ParamPanel.Changed`` for each valid change."""
 
     DEFAULT_CSS = """
-    ParamPanel { height: auto; max-height: 1fr; }
-    ParamPanel .p-help { height: auto; color: $text-muted; }
-    ParamPanel .p-error { height: auto; color: $error; }
+    ParamPanel { height: auto; }
+    ParamPanel .p-rows { height: auto; }
+    ParamPanel.-fill { height: 1fr; }
+    ParamPanel.-fill .p-rows { height: 1fr; }
+    ParamPanel .p-note { height: auto; width: 1fr; color: $text-muted; }
+    ParamPanel .p-note.-error { color: $error; }
     """
 
     class Changed(Message):
@@ -116,20 +120,24 @@ class ParamPanel(VerticalScroll):
         def control(self) -> "ParamPanel":
             return self.panel
 
-    def __init__(self, specs: list[ParamSpec], **kwargs):
+    def __init__(self, specs: list[ParamSpec], *, fill: bool = False, **kwargs):
+        """``fill``: take the height there is and scroll the rows in it (many parameters)."""
         super().__init__(**kwargs)
         self.specs = {s.name: s for s in specs}
         self.values = {s.name: s.value for s in specs}
         self._error = ""
+        self._help = ""
+        if fill:
+            self.add_class("-fill")
 
     def compose(self) -> ComposeResult:
-        for spec in self.specs.values():
-            yield ParamRow(spec)
-        yield Label("", classes="p-error")
-        yield Label("", classes="p-help")
+        with VerticalScroll(classes="p-rows"):
+            for spec in self.specs.values():
+                yield ParamRow(spec)
+        yield Label("", classes="p-note")  # the last input error, else the focused parameter's meaning
 
     def on_mount(self) -> None:
-        width = min(18, 1 + max((len(s.label or s.name) for s in self.specs.values()), default=8))
+        width = min(19, 1 + max((len(s.label or s.name) for s in self.specs.values()), default=8))
         for label in self.query(".p-label"):
             label.styles.width = width
         unit_width = min(10, 2 + max((len(s.unit) for s in self.specs.values()), default=0))
@@ -142,7 +150,8 @@ class ParamPanel(VerticalScroll):
         if name:
             spec = self.specs[name]
             unit = f" [{spec.unit}]" if spec.unit else ""
-            self.query_one(".p-help", Label).update(f"{spec.label or spec.name}: {spec.meaning}{unit}")
+            self._help = f"{spec.label or spec.name}: {spec.meaning}{unit}"
+            self._show_note()
 
     def set_value(self, name: str, value, *, notify: bool = False) -> None:
         """Show ``value`` for ``name`` (e.g. a focal depth picked on the image)."""
@@ -173,7 +182,12 @@ class ParamPanel(VerticalScroll):
     def _show_error(self, text: str) -> None:
         if text != self._error:
             self._error = text
-            self.query_one(".p-error", Label).update(text)
+            self._show_note()
+
+    def _show_note(self) -> None:
+        note = self.query_one(".p-note", Label)
+        note.set_class(bool(self._error), "-error")
+        note.update(self._error or self._help)
 
     def _name_of(self, widget) -> str | None:
         wid = widget.id or ""

@@ -28,6 +28,7 @@ class InputStep(Step):
     InputStep .in-row Switch, InputStep .in-row Switch:focus { height: 1; border: none; padding: 0; width: 6; }
     InputStep #in-help { color: $text-muted; height: auto; width: 1fr; }
     InputStep #in-previews { height: 1fr; }
+    InputStep #in-previews ImageView { margin: 0 1 0 0; }
     InputStep #in-steps { height: 4; }
     """
 

@@ -83,6 +83,7 @@ class ReliefStep(Step):
     ReliefStep #rf-maps { width: 1fr; grid-size: 2 2; grid-gutter: 0; }
     ReliefStep ImageView { border: round $surface-lighten-2; }
     ReliefStep ImageView:focus { border: round $accent; }
+    ReliefStep #rf-params { height: 1fr; }
     ReliefStep #rf-help { height: auto; color: $text-muted; }
     ReliefStep #rf-timing { height: 1; color: $text-muted; }
     """
@@ -93,7 +94,7 @@ class ReliefStep(Step):
         with Horizontal(classes="step-body"):
             with Vertical(id="rf-left"):
                 yield Vertical(id="rf-params")
-                yield Label("Focal depth: click D_orig, or f then arrows and Enter.", id="rf-help")
+                yield Label("focus: click D_orig, or f, arrows, Enter", id="rf-help")
                 yield Label("", id="rf-timing")
             with Grid(id="rf-maps"):
                 for key, title in MAPS:
@@ -110,7 +111,7 @@ class ReliefStep(Step):
         """Show a fresh panel for ``params`` (new input, or remembered values)."""
         holder = self.query_one("#rf-params")
         await holder.remove_children()
-        await holder.mount(ParamPanel(param_specs(params), id="rf-panel"))
+        await holder.mount(ParamPanel(param_specs(params), fill=True, id="rf-panel"))
 
     @guarded
     def on_param_panel_changed(self, event: ParamPanel.Changed) -> None:
