@@ -215,3 +215,22 @@ def test_unheated_bed_gets_no_bed_temperature():
     text, _ = gcode.render(res, "usb")
     head = text.split(";LAYER_COUNT:", 1)[0]
     assert "M190" not in head and "M140" not in head and "M109 S210" in head
+
+
+def test_z_hop_lifts_retracted_travels():
+    res = slicer.slice_solid(CASES["bumps"](), PRINTER, MATERIAL, slicer.SliceSettings(z_hop_mm=0.6))
+    lines = gcode.render(res, "usb")[0].splitlines()
+    z = None
+    hops = 0
+    for i, line in enumerate(lines):
+        if line.startswith(";Z:"):
+            z = float(line[3:])
+        if line == "G10" and z is not None and i + 1 < len(lines) and lines[i + 1].startswith("G0") and " Z" in lines[i + 1]:
+            lifted = float(lines[i + 1].rsplit("Z", 1)[1])
+            if abs(lifted - (z + 0.6)) < 1e-6:
+                hops += 1
+                # travel at the lifted height, then down to the layer before recovering
+                after = lines[i + 2:i + 6]
+                assert any(a.startswith("G0") and a.endswith(f"Z{z:.3f}") for a in after), after
+                assert "G11" in after
+    assert hops > 10
