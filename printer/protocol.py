@@ -34,7 +34,8 @@ What it does (facts in shared/reference/marlin-protocol.md):
   numbers or checksums: ``PrinterHalted`` and nothing more is sent.
 - Unknown lines become ``Message`` events, undecodable ones ``Garbage``; nothing raises.
 - No reply for ``timeout_s`` while lines are in flight: sends a numbered ``M105`` probe (every Marlin
-  answers it; a printer still waiting for a lost line answers with a Resend instead), and after
+  answers it; a printer still waiting for a lost line answers with a Resend instead); the lines in
+  flight stay counted until the probe's reply settles them (a slow printer still acks them), and after
   ``max_timeouts`` silent probes in a row gives up with ``LinkLost``.
 """
 
@@ -360,12 +361,12 @@ class Protocol:
                     f"({self._timeouts * self.timeout_s:.0f} s): check the cable, the port and that the printer is on"
                 )
             ]
-        # A silent printer is not working through our lines: whatever we think is in flight was
-        # processed or lost, so it is written off (the window opens again), and a probe goes out
-        self.stats.written_off_oks += len(self._in_flight)
-        self._in_flight.clear()
-        self._m105_out.clear()
-        self._in_flight_bytes = 0
+        # Quiet is not proof that the lines in flight are gone: a printer that is merely slow (a
+        # loaded host, a long move) still acknowledges them later, and had they been written off
+        # here those late oks would be credited to newer lines — the window would overrun the
+        # printer's buffer and the job's final M400 could count as done before it ran. So they
+        # stay in flight and the probe settles it: its "ok T:" comes after every line sent before
+        # it (written off there if their oks were lost), or the printer asks for a resend.
         self._resend_n = None
         self._ignore_left = 0
         self._hold_until_s = 0.0
