@@ -29,6 +29,15 @@ async def test_the_whole_way_on_the_sample(isolated):
         await pilot.press("ctrl+n")
         await wait_for(pilot, lambda: app.current == "relief" and app.preview_depth is app.depth)
         assert "D_final" in screen_text(app) and "α alpha" in screen_text(app) and "μ dof_mu_px" in screen_text(app)
+        # more room, more picture and the meanings in full
+        final_view = app.step("relief").query_one("#rf-final")
+        small = final_view.content_size
+        await pilot.resize_terminal(180, 50)
+        await pilot.pause(0.2)
+        assert final_view.content_size.width > 1.5 * small.width and final_view.content_size.height > 1.5 * small.height
+        assert "weight of the base map D_base in the blend" in screen_text(app)
+        await pilot.resize_terminal(100, 32)
+        await pilot.pause(0.2)
         first_final = app.step("relief").query_one("#rf-final")._rgb.copy()
         await pilot.click("#p-alpha")
         await pilot.pause()
