@@ -110,6 +110,8 @@ async def test_the_whole_way_on_the_sample(isolated):
         text = screen_text(app)
         assert "DONE" in text and "100 %" in text
         assert "hot end" in text and "°C" in text
+        traffic = (out / "print-traffic.log").read_text()
+        assert f"-> N{len(app.step('print').gcode_job.lines)}" in traffic  # the session's lines, numbered
 
         await pilot.press("ctrl+q")
 

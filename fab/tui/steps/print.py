@@ -72,7 +72,6 @@ class PrintStep(Step):
         self.state = "idle"
         self.progress_fraction = 0.0
         self.gcode_job = None
-        self._traffic_seen_s = 0.0
 
     def body(self) -> ComposeResult:
         with Horizontal(classes="step-body"):
@@ -130,23 +129,6 @@ class PrintStep(Step):
         event, self._pending_progress = self._pending_progress, None
         if event is not None:
             self.handle_event(event)
-        if self.job is not None and time.monotonic() < getattr(self, "_echo_until_s", 0.0):
-            self._echo_replies()
-
-    def _echo_replies(self) -> None:
-        """For a few seconds after a line sent by hand, what the printer answered (from the job's
-        traffic log; the job's own lines and their plain ``ok`` are left out)."""
-        traffic = self.job.traffic
-        new = []
-        for t_s, direction, text in reversed(traffic):
-            if t_s <= self._traffic_seen_s:
-                break
-            new.append((t_s, direction, text))
-        if new:
-            self._traffic_seen_s = new[0][0]
-        for _, direction, text in reversed(new):
-            if direction == "<-" and text.strip() != "ok":
-                self._write(f"< {text}")
 
     @guarded
     def action_connect(self, from_layer: int | None = None) -> None:
@@ -176,7 +158,6 @@ class PrintStep(Step):
             self.job.resume_from(layer=from_layer, port=port)
             return
         self.job = PrintJob(port, profile, self.gcode_job, on_event=self._post)
-        self._traffic_seen_s = 0.0
         self.job.start()
 
     def _start_simulator(self, profile) -> str:
@@ -243,9 +224,7 @@ class PrintStep(Step):
         if self.job is None:
             self.show_error("not connected: press c to connect")
             return
-        self._write(f"> {line}")
-        self._traffic_seen_s = time.monotonic()
-        self._echo_until_s = self._traffic_seen_s + 3.0
+        self._write(f"> {line}")  # the printer's answer comes back as a message event
         self.job.send_manual(line)
 
     # -- events from the job --------------------------------------------------------------------
@@ -270,6 +249,8 @@ class PrintStep(Step):
             self._draw_progress()  # the last line's progress before the new state
             self.show_state(event.state, event.reason)
             self._write(f"[{event.state}]" + (f" {event.reason}" if event.reason else ""))
+            if event.state in TERMINAL:
+                self._save_traffic()
             if event.state == "done":
                 self.progress_fraction = 1.0
                 self.query_one("#pr-bar", ProgressBar).update(total=100, progress=100)
@@ -280,6 +261,15 @@ class PrintStep(Step):
                 self.show_error(event.reason or f"printer {event.state}")
         else:
             log.info("print event %r", event)
+
+    def _save_traffic(self) -> None:
+        """The session's traffic, for when something went wrong (out/print-traffic.log)."""
+        from fab.outputs import write_atomic
+
+        t0 = self.job.traffic[0][0] if self.job.traffic else 0.0
+        text = "".join(f"{t_s - t0:10.3f} {direction} {line}\n" for t_s, direction, line in list(self.job.traffic))
+        path = write_atomic(self.app.out_dir / "print-traffic.log", text)
+        self.app.wrote([path])
 
     def show_temperatures(self, hotend_c, hotend_target_c, bed_c, bed_target_c) -> None:
         if hotend_c is not None:
