@@ -11,6 +11,7 @@ from contextlib import ExitStack
 from pathlib import Path
 
 from fab.commands import profiles as profile_options
+from fab.commands import solid_options
 from fab.errors import FabError
 
 
@@ -20,16 +21,8 @@ def register(sub) -> None:
     p.add_argument("-o", "--out", action="append", required=True, metavar="FILE",
                    help="mesh file, .stl (binary), .3mf or .obj; repeat for several formats")
     profile_options.add_arguments(p, material=False)
-    size = p.add_mutually_exclusive_group()
-    size.add_argument("--width-mm", type=float, help="width (X); the depth follows the map's aspect ratio (default 100)")
-    size.add_argument("--fit", action="store_true", help="as large as the bed allows, less --margin-mm on every side")
-    p.add_argument("--margin-mm", type=float, default=10.0, help="free border on the bed with --fit (default: %(default)s)")
-    p.add_argument("--relief-mm", type=float, default=3.0, help="height of the relief above the base (default: %(default)s)")
-    p.add_argument("--base-mm", type=float, default=2.0, help="thickness of the flat base (default: %(default)s)")
-    p.add_argument("--frame-mm", metavar="W,H", help="a raised frame W mm wide, its top H mm above the base")
-    p.add_argument("--hole-mm", type=float, default=0.0, metavar="D", help="a hanging hole of diameter D at the top middle")
+    solid_options.add_arguments(p)
     p.add_argument("--layer-mm", type=float, help="layer height the print will use, for the warnings (default: the profile's)")
-    p.add_argument("--pitch-mm", type=float, help="finest grid spacing (default: half the nozzle width)")
     p.add_argument("--max-error-mm", type=float,
                    help="largest vertical deviation of the mesh from the relief (default: half the profile's thinnest layer)")
     p.add_argument("--preview", metavar="FILE.png", help="preview image (default: beside the first output, NAME.preview.png)")
@@ -41,8 +34,7 @@ def run(args) -> int:
     from fab.mesh_preview import render_preview
     from fab.outputs import OutputSet
     from fab.progress import TextProgress
-    from fab.relief.io import read_relief_map
-    from fab.solid import make_solid, solid_warnings
+    from fab.solid import solid_warnings
 
     outs = [Path(o) for o in args.out]
     for o in outs:
@@ -51,14 +43,9 @@ def run(args) -> int:
     preview = Path(args.preview) if args.preview else outs[0].with_name(outs[0].stem + ".preview.png")
     if preview.suffix.lower() != ".png":
         raise FabError(preview, "the preview is a .png")
-    frame_w, frame_h = _frame(args.frame_mm)
     printer, _ = profile_options.from_args(args)
-    relief = read_relief_map(args.relief)
     # sizing first: a request that cannot be met stops here, before any progress output
-    solid = make_solid(relief, printer, width_mm=args.width_mm, fit=args.fit, margin_mm=args.margin_mm,
-                       relief_mm=args.relief_mm, base_mm=args.base_mm, frame_width_mm=frame_w,
-                       frame_height_mm=frame_h, hole_diameter_mm=args.hole_mm, pitch_mm=args.pitch_mm,
-                       layer_mm=args.layer_mm)
+    solid = solid_options.solid_from_args(args, printer)
     max_error = args.max_error_mm if args.max_error_mm is not None else default_max_error_mm(printer)
     if not max_error > 0:
         raise FabError("--max-error-mm", f"{max_error!r}: must be more than zero")
@@ -86,13 +73,3 @@ def run(args) -> int:
     for path in outs + [preview]:
         print(f"  {path}")
     return 0
-
-
-def _frame(text):
-    if not text:
-        return 0.0, 0.0
-    try:
-        w, h = (float(v) for v in text.split(","))
-    except ValueError:
-        raise FabError("--frame-mm", f"{text!r}: give the frame as WIDTH,HEIGHT in mm, e.g. 5,4") from None
-    return w, h

@@ -14,6 +14,7 @@ from fab.errors import FabError
 
 def register(sub) -> None:
     from fab.commands import profiles as profile_opts
+    from fab.commands import solid_options
 
     p = sub.add_parser("slice", help="slice a relief into G-code for the SD card (sd) or USB (usb)",
                        description="Slice a relief map straight from its heightfield into G-code.")
@@ -23,15 +24,7 @@ def register(sub) -> None:
                    help="usb: Marlin, for streaming (temperatures, start/end code, E in mm); "
                         "sd: UltiGCode for the UM2's SD card (E in mm³, the printer heats itself) (default: %(default)s)")
     profile_opts.add_arguments(p)
-    g = p.add_argument_group("size (as fab mesh)")
-    g.add_argument("--width-mm", type=float, help="width of the solid (default 100 mm)")
-    g.add_argument("--fit", action="store_true", help="as large as the bed allows, less --margin-mm on every side")
-    g.add_argument("--margin-mm", type=float, default=10.0, help="free border on the bed with --fit (default: %(default)s)")
-    g.add_argument("--pitch-mm", type=float, help="finest grid spacing (default: half the nozzle width)")
-    g.add_argument("--relief-mm", type=float, default=3.0, help="height of white above the base (default: %(default)s)")
-    g.add_argument("--base-mm", type=float, default=2.0, help="base thickness (default: %(default)s)")
-    g.add_argument("--frame-mm", metavar="W,H", help="a raised frame W mm wide, its top H mm above the base")
-    g.add_argument("--hole-mm", type=float, default=0.0, help="diameter of a hanging hole (default: none)")
+    solid_options.add_arguments(p)
     s = p.add_argument_group("slicing")
     s.add_argument("--layer-mm", type=float, help="layer height (default: the profile's)")
     s.add_argument("--first-layer-mm", type=float, help="first layer height (default: the profile's)")
@@ -51,21 +44,18 @@ def register(sub) -> None:
 def run(args) -> int:
     import slicer
     from fab.commands import profiles as profile_opts
-    from fab.commands.mesh import _frame
+    from fab.commands import solid_options
     from fab.outputs import OutputSet
     import sys
 
     from fab.progress import TextProgress, no_progress
-    from fab.relief.io import read_relief_map
-    from fab.solid import make_solid, solid_warnings
+    from fab.solid import solid_warnings
     from slicer import gcode, preview
 
     out = Path(args.out)
     if out.suffix.lower() not in (".gcode", ".g", ".gco"):
         raise FabError(out, "the output must end in .gcode")
     printer, material = profile_opts.from_args(args)
-    relief = read_relief_map(args.relief)
-    fw, fh = _frame(args.frame_mm)
     try:
         settings = slicer.SliceSettings(
             layer_mm=args.layer_mm, first_layer_mm=args.first_layer_mm, variable_layers=args.variable_layers,
@@ -76,10 +66,7 @@ def run(args) -> int:
         raise FabError("fab slice", str(err)) from None
     progress = TextProgress() if sys.stderr.isatty() else no_progress
     try:
-        solid = make_solid(relief, printer, width_mm=args.width_mm, fit=args.fit, margin_mm=args.margin_mm,
-                           relief_mm=args.relief_mm, base_mm=args.base_mm, frame_width_mm=fw, frame_height_mm=fh,
-                           hole_diameter_mm=args.hole_mm, pitch_mm=args.pitch_mm, layer_mm=args.layer_mm,
-                           progress=progress)
+        solid = solid_options.solid_from_args(args, printer, progress)
         result = slicer.slice_solid(solid, printer, material, settings, progress=progress)
         progress("writing G-code", None)
         text, stats = gcode.render(result, flavor=args.flavor)
