@@ -297,10 +297,13 @@ class Protocol:
         self._urgent.clear()
         if self.state != "ready":
             return bytes(out)
+        force = False
         if self._force_probe:
             self._force_probe = False
-            if self._resend_from is None:  # a rewind pending is its own probe: the line goes next
+            if self._resend_from is None:
                 out += self._send_new("M105", None, force=True)
+            else:  # a rewind pending is its own probe: its line goes next, full window or not
+                force = True
         if now_s < self._hold_until_s:
             return bytes(out)
         while True:
@@ -311,8 +314,9 @@ class Protocol:
                     continue
                 command, tag = self._history[n]
                 data = frame(n, command)
-                if not self._fits(len(data)):
+                if not (force or self._fits(len(data))):
                     break
+                force = False
                 self._resend_from = n + 1
                 self._push_in_flight(_InFlight(n, command, tag, len(data), _is_m105(command)))
                 out += data
@@ -367,6 +371,14 @@ class Protocol:
         # printer's buffer and the job's final M400 could count as done before it ran. So they
         # stay in flight and the probe settles it: its "ok T:" comes after every line sent before
         # it (written off there if their oks were lost), or the printer asks for a resend.
+        if all(f.is_m105 for f in self._in_flight):
+            # Only temperature queries are out (a reply garbled into a bare ok leaves one behind,
+            # and every later reply would be taken for the one before it): nothing of the job
+            # waits on them, so they are written off and the probe starts afresh.
+            self.stats.written_off_oks += len(self._in_flight)
+            self._in_flight.clear()
+            self._m105_out.clear()
+            self._in_flight_bytes = 0
         self._resend_n = None
         self._ignore_left = 0
         self._hold_until_s = 0.0
