@@ -40,6 +40,8 @@ CELLS_PER_WINDOW = 5
 THRESHOLD_SMOOTHING = 16.0
 # Rows handled at once in the per-pixel stage (bounds memory on 12-megapixel photos).
 STRIP_ROWS = 128
+# Cells of at least this many pixels are counted by cv2.calcHist (its per-call cost pays off).
+CALCHIST_CELL_PX = 1024
 # cv2.remap takes sources of fewer than 32767 rows.
 REMAP_ROWS = 32000
 
@@ -138,9 +140,11 @@ def _threshold_map_fast(depth, focal_depth, bins, cell, cells, counts, total, cl
 
 
 def bin_index(values: np.ndarray, bins: int) -> np.ndarray:
-    """The bin (0..bins-1) of each value in [0, 1]."""
-    t = np.clip(values, 0.0, 1.0) * np.float32(bins)
-    return np.minimum(t.astype(np.intp), bins - 1)
+    """The bin (0..bins-1, uint16: cv2.calcHist counts it) of each value in [0, 1]."""
+    t = np.clip(values, 0.0, 1.0)
+    t *= np.float32(bins)
+    index = t.astype(np.uint16)
+    return np.minimum(index, bins - 1, out=index)
 
 
 def _interpolate(table: np.ndarray, cell: int, position: np.ndarray, level=None, rows_px=None, cols_px=None) -> np.ndarray:
@@ -216,18 +220,32 @@ def _window_histograms(index: np.ndarray, bins: int, cell: int, cells: int) -> n
     """Exact histograms of the windows centred on each cell's centre pixel: (gy, gx, bins)."""
     rows, cols = index.shape
     gy, gx = -(-rows // cell), -(-cols // cell)
-    cell_of = (np.arange(rows) // cell)[:, None] * gx + (np.arange(cols) // cell)[None, :]
-    per_cell = np.bincount((cell_of * bins + index).ravel(), minlength=gy * gx * bins)
-    counts = per_cell.reshape(gy, gx, bins).astype(np.float32)  # exact: counts stay below 2^24
-    # window sums over cells x cells neighbours (zero outside): box filters down the rows of two
-    # 2-D views, y as rows of (gy, gx*bins) and x as rows of (gy*(gx + pad), bins) with zero pads
-    box = dict(ddepth=-1, ksize=(1, cells), normalize=False, borderType=cv2.BORDER_CONSTANT)
-    counts = cv2.boxFilter(counts.reshape(gy, gx * bins), **box).reshape(gy, gx, bins)
-    pad = cells // 2
-    padded = np.zeros((gy, gx + 2 * pad, bins), np.float32)
-    padded[:, pad : pad + gx] = counts
-    summed = cv2.boxFilter(padded.reshape(gy * (gx + 2 * pad), bins), **box)
-    return summed.reshape(gy, gx + 2 * pad, bins)[:, pad : pad + gx]
+    if cell * cell < CALCHIST_CELL_PX:  # one bincount over (cell, bin) keys
+        key = (np.arange(rows) // cell)[:, None] * (gx * bins) + (np.arange(cols) // cell)[None, :] * bins
+        key += index
+        counts = np.bincount(key.ravel(), minlength=gy * gx * bins).reshape(gy, gx, bins).astype(np.float32)
+    else:  # calcHist cell by cell: about 2× faster than the bincount on big cells (12 MP photos)
+        counts = np.empty((gy, gx, bins), np.float32)
+        for cy in range(gy):
+            strip = index[cy * cell : (cy + 1) * cell]
+            for cx in range(gx):
+                hist = cv2.calcHist([strip[:, cx * cell : (cx + 1) * cell]], [0], None, [bins], [0, bins])
+                counts[cy, cx] = hist.reshape(bins)
+    # window sums over cells x cells neighbours (zero outside); exact, counts stay below 2^24
+    return _neighbour_sum(_neighbour_sum(counts, cells // 2, axis=0), cells // 2, axis=1)
+
+
+def _neighbour_sum(a: np.ndarray, reach: int, axis: int) -> np.ndarray:
+    """Sum over the 2·reach + 1 neighbours along ``axis`` (zero outside), by shifted adds."""
+    out = a.copy()
+    n = a.shape[axis]
+    for shift in range(1, min(reach, n - 1) + 1):
+        lo = [slice(None)] * a.ndim
+        hi = [slice(None)] * a.ndim
+        lo[axis], hi[axis] = slice(0, n - shift), slice(shift, n)
+        out[tuple(hi)] += a[tuple(lo)]
+        out[tuple(lo)] += a[tuple(hi)]
+    return out
 
 
 def _clipped_mappings(counts: np.ndarray, total: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
