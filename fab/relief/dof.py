@@ -85,7 +85,7 @@ def dof(relief: np.ndarray, depth: np.ndarray, mu_px: float, focal_depth: float,
     radii = layer_radii(max_radius)
     # layer l takes max(0, 1 - |position - l|) of a pixel's weight: a linear split between two
     position = layer_position(radius)
-    behind = (depth < np.float32(focal_depth)).astype(np.float32)
+    behind = depth < np.float32(focal_depth)  # bool: multiplies as 0/1
 
     own = np.subtract(np.float32(1.0), position)  # layer 0: the pixel itself
     np.maximum(own, np.float32(0.0), out=own)
@@ -97,9 +97,7 @@ def dof(relief: np.ndarray, depth: np.ndarray, mu_px: float, focal_depth: float,
     else:
         num, den = _blurred_on_a_grid(relief, own, position, behind, radius, radii, grid)
     out = relief.copy()
-    ok = den > 0
-    out[ok] = num[ok] / den[ok]
-    return out
+    return np.divide(num, den, out=out, where=den > 0)
 
 
 def _blurred_layers(relief, weight, position, behind, radius, radii, scale):
@@ -144,29 +142,29 @@ def _blurred_on_a_grid(relief, own, position, behind, radius, radii, grid):
     def shrink(image):
         return cv2.resize(image, small, interpolation=cv2.INTER_AREA)
 
-    def grow(image):
-        return cv2.resize(image, (cols, rows), interpolation=cv2.INTER_LINEAR)
-
     blurred = np.subtract(np.float32(1.0), own)
+    scratch = np.empty_like(relief)  # full-resolution buffers are reused: fresh ones cost page faults
 
     def shrink_weighted(image):  # the cell's mean over its pixels' blurred weight
         return shrink(np.multiply(image, blurred, out=scratch)) / safe
 
-    scratch = np.empty_like(relief)
     weight = shrink(blurred)
     safe = np.maximum(weight, np.float32(1e-12))
     value = shrink_weighted(relief)
     where = np.maximum(shrink_weighted(position), np.float32(1.0))  # all of it in layers ≥ 1
     side = shrink_weighted(behind)
-    del blurred, scratch
     parts = _blurred_layers(value, weight, where, side, shrink(radius), radii, grid)
-    gate = radius >= np.float32(radii[1] * SHARPER)
-    num = np.multiply(relief, own)
+    gate = (radius >= np.float32(radii[1] * SHARPER)).view(np.uint8)  # accumulate's mask
+
+    def grow(image):
+        return cv2.resize(image, (cols, rows), dst=scratch, interpolation=cv2.INTER_LINEAR)
+
+    num = np.multiply(relief, own, out=blurred)
     num += grow(parts[0])
-    num += np.where(gate, grow(parts[2]), np.float32(0.0))
-    den = own.copy()
+    cv2.accumulate(grow(parts[2]), num, mask=gate)
+    den = own  # own is not needed any more
     den += grow(parts[1])
-    den += np.where(gate, grow(parts[3]), np.float32(0.0))
+    cv2.accumulate(grow(parts[3]), den, mask=gate)
     return num, den
 
 
