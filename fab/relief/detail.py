@@ -92,4 +92,6 @@ def contrast_image(image: np.ndarray, window_px: float, bins: int, clip: float) 
 
 def detail_map(i_contrast: np.ndarray, edges: np.ndarray, beta: float, gamma: float) -> np.ndarray:
     """D_detail = β·I_contrast + γ·E."""
-    return (np.float32(beta) * i_contrast + np.float32(gamma) * edges).astype(np.float32)
+    out = np.multiply(i_contrast, np.float32(beta), dtype=np.float32)
+    out += np.float32(gamma) * edges
+    return out

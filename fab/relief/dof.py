@@ -114,21 +114,23 @@ def _blurred_layers(relief, weight, position, behind, radius, radii, scale):
         box = _layer_box(index, row_lo, row_hi, col_lo, col_hi, _reach_px(r_here))
         if box is None:
             continue
-        share = np.float32(1.0) - np.abs(position[box] - np.float32(index))
-        share = np.maximum(share, np.float32(0.0))
+        share = np.subtract(position[box], np.float32(index))
+        np.abs(share, out=share)
+        np.subtract(np.float32(1.0), share, out=share)
+        np.maximum(share, np.float32(0.0), out=share)
         if weight is not None:
             share *= weight[box]
         value = relief[box]
-        w_back = share * behind[box]
-        w_front = share - w_back
+        w_back = np.multiply(share, behind[box], dtype=np.float32)
+        w_front = np.subtract(share, w_back, out=share)
         if w_front.any():
             num_front[box] += _disc_filter(value * w_front, r_here)
             den_front[box] += _disc_filter(w_front, r_here)
         if w_back.any():
             # no leaking: what comes from behind focus reaches only pixels not much sharper
-            receives = radius[box] >= np.float32(radii[index] * SHARPER)
-            num_back[box] += np.where(receives, _disc_filter(value * w_back, r_here), np.float32(0.0))
-            den_back[box] += np.where(receives, _disc_filter(w_back, r_here), np.float32(0.0))
+            receives = (radius[box] >= np.float32(radii[index] * SHARPER)).view(np.uint8)
+            cv2.accumulate(_disc_filter(value * w_back, r_here), num_back[box], mask=receives)
+            cv2.accumulate(_disc_filter(w_back, r_here), den_back[box], mask=receives)
     return num_front, den_front, num_back, den_back
 
 

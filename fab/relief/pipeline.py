@@ -83,7 +83,9 @@ def normalize01(image: np.ndarray) -> np.ndarray:
     lo, hi = float(image.min()), float(image.max())
     if hi <= lo:
         return np.zeros_like(image, dtype=np.float32)
-    return ((image - np.float32(lo)) * np.float32(1.0 / (hi - lo))).astype(np.float32)
+    out = np.subtract(image, np.float32(lo), dtype=np.float32)
+    out *= np.float32(1.0 / (hi - lo))
+    return out
 
 
 def compute_relief(
@@ -119,7 +121,8 @@ def compute_relief(
     progress("detail map", 1.0)
 
     progress("depth of field", 0.0)
-    blended = np.float32(params.alpha) * d_base + d_detail
+    blended = np.multiply(d_base, np.float32(params.alpha))
+    blended += d_detail
     blurred = impl.dof(blended, orig, px("dof_mu_px"), focal, px("coc_max_px"))
     final = normalize01(blurred)
     progress("depth of field", 1.0)
