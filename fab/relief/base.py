@@ -38,8 +38,8 @@ THRESHOLD_LEVELS = 3
 CELLS_PER_WINDOW = 5
 # Θ is smoothed with σ = window / this.
 THRESHOLD_SMOOTHING = 16.0
-# Rows handled at once in the per-pixel stage (bounds memory on 12-megapixel photos).
-STRIP_ROWS = 128
+# Pixels handled at once in the per-pixel stage (bounds memory on 12-megapixel photos).
+STRIP_PX = 1 << 19
 # Cells of at least this many pixels are counted by cv2.calcHist (its per-call cost pays off).
 CALCHIST_CELL_PX = 1024
 # cv2.remap takes sources of fewer than 32767 rows.
@@ -178,8 +178,9 @@ def _interpolate(table: np.ndarray, cell: int, position: np.ndarray, level=None,
             col_of = ((x_lo - cx0) * levels).astype(np.float32)
             c0, c1 = xs[0], xs[-1] + 1
             wxs = wx[None, c0:c1]
-            for r0 in range(ys[0], ys[-1] + 1, STRIP_ROWS):
-                r1 = min(ys[-1] + 1, r0 + STRIP_ROWS)
+            strip_rows = max(1, STRIP_PX // (c1 - c0))
+            for r0 in range(ys[0], ys[-1] + 1, strip_rows):
+                r1 = min(ys[-1] + 1, r0 + strip_rows)
                 map_x = position[r0:r1, c0:c1]
                 map_y = row_of[r0:r1, None] + col_of[None, c0:c1]
                 if level is not None:
