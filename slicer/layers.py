@@ -32,6 +32,25 @@ class Raster:
     res_mm: float
     width_mm: float
     depth_mm: float
+    surface_mm: np.ndarray | None = None  # the bilinear surface alone (no frame, no holes), edges replicated
+    frame: object = None
+    holes: tuple = ()
+
+    def level_field_mm(self, z_mm: float, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """A continuous field whose zero level is the edge of the cross-section at ``z_mm`` (positive
+        inside), at pixel coordinates: the surface minus z, raised by the frame, cut by the footprint's
+        edges and holes, each exact (the footprint and frame analytically), so edges can be placed
+        to a fraction of a pixel wherever they come from."""
+        x = (px - 0.5) * self.res_mm
+        y = self.depth_mm - (py - 0.5) * self.res_mm
+        g = sample(self.surface_mm, px, py) - np.float32(z_mm)
+        edge = np.minimum(np.minimum(x, self.width_mm - x), np.minimum(y, self.depth_mm - y))
+        if self.frame is not None and self.frame.width_mm > 0:
+            g = np.maximum(g, np.minimum(self.frame.width_mm - edge, self.frame.top_mm - z_mm))
+        fp = edge
+        for hole in self.holes:
+            fp = np.minimum(fp, np.hypot(x - hole.center_x_mm, y - hole.center_y_mm) - hole.radius_mm)
+        return np.minimum(g, fp)
 
     def px_to_mm(self, pts_px: np.ndarray) -> np.ndarray:
         """(N, 2) pixel coordinates (x=col, y=row) → (N, 2) object millimetres."""
@@ -45,6 +64,26 @@ class Raster:
         out[..., 0] = pts_mm[..., 0] / self.res_mm + 0.5
         out[..., 1] = (self.depth_mm - pts_mm[..., 1]) / self.res_mm + 0.5
         return out
+
+
+def sample(image: np.ndarray, px: np.ndarray, py: np.ndarray, border=cv2.BORDER_REPLICATE, value=0.0) -> np.ndarray:
+    """Bilinear samples of ``image`` at pixel coordinates of any shape (OpenCV's remap takes maps
+    under 32767 rows and columns, so they are folded into rows of 4096)."""
+    shape = np.shape(px)
+    n = int(np.prod(shape))
+    width = 4096
+    rows = -(-n // width) if n else 0
+    fx = np.zeros(rows * width, np.float32)
+    fy = np.zeros(rows * width, np.float32)
+    fx[:n] = np.ravel(px)
+    fy[:n] = np.ravel(py)
+    out = np.empty(rows * width, np.float32)
+    step = 8000  # rows per call
+    fx2, fy2, out2 = fx.reshape(rows, width), fy.reshape(rows, width), out.reshape(rows, width)
+    for r0 in range(0, rows, step):
+        out2[r0:r0 + step] = cv2.remap(image, fx2[r0:r0 + step], fy2[r0:r0 + step], cv2.INTER_LINEAR,
+                                       borderMode=border, borderValue=value)
+    return out[:n].reshape(shape)
 
 
 def raster_resolution_mm(solid: Solid, target_mm: float = 0.1) -> float:
@@ -110,7 +149,8 @@ def rasterize(solid: Solid, res_mm: float | None = None) -> Raster:
         h = np.where((xx - hole.center_x_mm) ** 2 + (yy - hole.center_y_mm) ** 2 < hole.radius_mm ** 2, OUTSIDE, h)
     padded = np.full((n_rows + 2, n_cols + 2), OUTSIDE, np.float32)
     padded[1:-1, 1:-1] = h
-    return Raster(padded, float(res), solid.width_mm, solid.depth_mm)
+    surface = np.pad((rows_i[:, c0] * (1 - tc) + rows_i[:, c0 + 1] * tc).astype(np.float32), 1, mode="edge")
+    return Raster(padded, float(res), solid.width_mm, solid.depth_mm, surface, solid.frame, tuple(solid.holes))
 
 
 @dataclass(frozen=True)
@@ -157,7 +197,8 @@ def plan_layers(top_mm: float, first_mm: float, layer_mm: float, *, base_top_mm:
 def inside_distance_px(mask: np.ndarray) -> np.ndarray:
     """Signed-ish distance to the region's edge in pixels: positive inside (distance to the nearest
     outside pixel centre minus half a pixel, so the edge itself is at 0), -0.5 outside."""
-    d = cv2.distanceTransform(mask.view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    # The 5×5 chamfer is within about 1 % of Euclidean; wall edges are placed exactly afterwards.
+    d = cv2.distanceTransform(mask.view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_5)
     d -= 0.5
     return d
 
@@ -170,17 +211,17 @@ def iso_contours_px(field: np.ndarray, level: float, *, max_dev_px: float, min_s
     the continuous (bilinear) field by one Newton step along the field's gradient, so contours are
     sub-pixel rather than pixel staircases; then simplified (see ``simplify_loops``).
 
-    ``surface`` = (height image, z): ``field`` is a distance from that surface's z-level edge, and each
-    point is moved so that it lies exactly ``level`` from where the (linearly interpolated) surface
-    crosses z along the field's gradient: the pixel-centre distance transform knows the edge only to
-    half a pixel, the height field knows it to a fraction of one.
+    ``surface`` = (raster, z): ``field`` is a distance from the edge of the cross-section at z, and
+    each point is moved so that it lies exactly ``level`` from where ``raster.level_field_mm`` crosses
+    zero along the field's gradient: the pixel-centre distance transform knows the edge only to half
+    a pixel, the height field and the footprint know it to a fraction of one.
     """
     binary = (field >= level).view(np.uint8)
     contours, _ = cv2.findContours(binary, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
     if not contours:
         return []
     lengths = np.fromiter((len(c) for c in contours), np.intp, len(contours))
-    keep = [c for c, n in zip(contours, lengths) if n >= 3 and n >= min_perimeter_px * 0.7]
+    keep = [c for c, n in zip(contours, lengths) if n >= min_perimeter_px * 0.7]
     if not keep:
         return []
     lengths = np.fromiter((len(c) for c in keep), np.intp, len(keep))
@@ -196,14 +237,16 @@ def simplify_loops(loops: list[np.ndarray], max_dev_px: float, min_seg_px: float
     ``min_seg_px`` where dropping them moves the path by at most twice the deviation (short segments
     make a USB print stutter; a sharp corner is kept). Loops that vanish are left out."""
     approx = [cv2.approxPolyDP(lp.reshape(-1, 1, 2), max_dev_px, True).reshape(-1, 2) for lp in loops]
-    approx = [a for a in approx if len(a) >= 3]
+    # A loop of one or two points is a spot just big enough for a road (the region holds a disc of
+    # the road's width there): it is printed as a short dab rather than dropped.
+    approx = [a if len(a) >= 2 else np.vstack([a, a + np.float32(0.5)]) for a in approx if len(a)]
     if not approx:
         return []
     sizes = np.fromiter((len(a) for a in approx), np.intp, len(approx))
     p = np.concatenate(approx).astype(np.float64)
     if min_seg_px > 0:
         p, sizes = _merge_short(p, sizes, min_seg_px, 2.0 * max_dev_px)
-    keep = sizes >= 3
+    keep = sizes >= 2
     parts = np.split(p.astype(np.float32), np.cumsum(sizes)[:-1])
     return [part for part, k in zip(parts, keep) if k]
 
@@ -212,7 +255,7 @@ def _merge_short(p: np.ndarray, sizes: np.ndarray, min_seg: float, max_dev: floa
     """All loops at once (concatenated, ``sizes`` points each). Each pass may remove vertices of one
     parity only, so two neighbours never go together and every removal's deviation is measured
     against neighbours that survive the pass."""
-    for k in range(6):
+    for k in range(8):
         n = len(p)
         loop = np.repeat(np.arange(len(sizes)), sizes)
         first = np.cumsum(sizes) - sizes
@@ -260,23 +303,30 @@ def _newton_onto_level(field: np.ndarray, pts: np.ndarray, level: float) -> np.n
     return np.stack([x + dx, y + dy], axis=1).astype(np.float32), normal
 
 
-def _onto_surface_edge(pts: np.ndarray, normal: np.ndarray, level: float, height: np.ndarray, z: float,
+def _onto_surface_edge(pts: np.ndarray, normal: np.ndarray, level: float, raster: "Raster", z: float,
                        reach_px: float = 1.5, steps: int = 7) -> np.ndarray:
-    """Move each point along its normal so it is ``level`` px from the surface's z crossing."""
-    t = level + np.linspace(-reach_px, reach_px, steps)  # distances outward from the point
-    px = (pts[:, 0:1] - normal[:, 0:1] * t[None, :]).astype(np.float32)
-    py = (pts[:, 1:2] - normal[:, 1:2] * t[None, :]).astype(np.float32)
-    f = cv2.remap(height, px, py, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) - np.float32(z)
-    f = np.maximum(f, np.float32(-10.0))  # OUTSIDE pixels: a steep but finite drop
-    inside = f >= 0
-    # The first inside→outside change going outward.
-    change = inside[:, :-1] & ~inside[:, 1:]
-    has = change.any(axis=1)
-    j = np.argmax(change, axis=1)
+    """Move each point along its normal so it is ``level`` px from the cross-section's edge.
+
+    The distance to the edge is the shortest of three rays (along the outward normal and 45° to
+    either side): along the normal alone, a corner of the offset curve would see the edge √2 too far.
+    """
+    best = np.full(len(pts), np.inf)
     rows = np.arange(len(pts))
-    fa = f[rows, j].astype(np.float64)
-    fb = f[rows, j + 1].astype(np.float64)
-    frac = np.where(fa - fb > 1e-12, fa / np.maximum(fa - fb, 1e-12), 0.5)
-    t_edge = t[j] + frac * (t[1] - t[0])
-    shift = np.where(has, t_edge - level, 0.0)
+    for angle in (0.0, math.pi / 4, -math.pi / 4):
+        c, s_ = math.cos(angle), math.sin(angle)
+        ray = np.stack([normal[:, 0] * c - normal[:, 1] * s_, normal[:, 0] * s_ + normal[:, 1] * c], axis=1)
+        t = level / c + np.linspace(-reach_px, reach_px, steps)  # distances outward along the ray
+        px = pts[:, 0:1] - ray[:, 0:1] * t[None, :]
+        py = pts[:, 1:2] - ray[:, 1:2] * t[None, :]
+        f = raster.level_field_mm(z, px, py)
+        inside = f >= 0
+        change = inside[:, :-1] & ~inside[:, 1:]  # the first inside→outside change going outward
+        has = change.any(axis=1)
+        j = np.argmax(change, axis=1)
+        fa = f[rows, j].astype(np.float64)
+        fb = f[rows, j + 1].astype(np.float64)
+        frac = np.where(fa - fb > 1e-12, fa / np.maximum(fa - fb, 1e-12), 0.5)
+        t_edge = t[j] + frac * (t[1] - t[0])
+        best = np.where(has, np.minimum(best, t_edge), best)  # any ray is at least the distance
+    shift = np.where(np.isfinite(best), best - level, 0.0)
     return (pts - normal * shift[:, None]).astype(np.float32)

@@ -49,7 +49,8 @@ class SliceSettings:
     brim_width_mm: float = 8.0
     max_deviation_mm: float | None = None
     min_segment_mm: float = 0.5
-    raster_mm: float = 0.1  # target raster resolution (the node pitch is divided evenly down to it)
+    gap_fill: bool = True  # fill features thinner than the walls need (else they are left out)
+    raster_mm: float = 0.125  # coarsest raster pixel (the node pitch is divided evenly down to it)
     retract_min_travel_mm: float | None = None
     comb_max_mm: float = 20.0  # a travel inside the part this long retracts anyway
     z_hop_mm: float | None = None
@@ -127,8 +128,7 @@ def _scan_runs(fields, levels_ok, d, n, spacing_px, step_px, bbox, phase_px=0.0)
         return e, e, np.zeros(0, np.intp), e
     px = (us[None, :] * d[0] + vs[:, None] * n[0]).astype(np.float32)
     py = (us[None, :] * d[1] + vs[:, None] * n[1]).astype(np.float32)
-    samples = [cv2.remap(f, px, py, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=-1e9)
-               for f in fields]
+    samples = [L.sample(f, px, py, cv2.BORDER_CONSTANT, -1e9) for f in fields]
     ok = levels_ok(samples)
     ok[:, 0] = False
     ok[:, -1] = False
@@ -179,7 +179,7 @@ class _Geometry:
 
 
 def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float, max_dev_px: float,
-                    min_seg_px: float) -> _Geometry:
+                    min_seg_px: float, gap_fill: bool = True) -> _Geometry:
     mask = raster.height_mm >= z_mid_mm
     dist = L.inside_distance_px(mask)
     n_labels, labels = cv2.connectedComponents(mask.view(np.uint8), connectivity=8)
@@ -187,12 +187,12 @@ def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float
     for k in range(n_walls):
         level = (k + 0.5) * w_px
         loops = L.iso_contours_px(dist, level, max_dev_px=max_dev_px, min_seg_px=min_seg_px,
-                                  surface=(raster.height_mm, z_mid_mm))
-        walls.append([(lp, _label_of_loop(labels, dist, lp, level)) for lp in loops])
+                                  surface=(raster, z_mid_mm))
+        walls.append(list(zip(loops, _labels_of_loops(labels, dist, loops))))
     ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
     bbox = (float(xs[0]) - 1, float(ys[0]) - 1, float(xs[-1]) + 1, float(ys[-1]) + 1) if len(xs) else None
     area = float(np.count_nonzero(mask)) * raster.res_mm ** 2
-    return _Geometry(mask, dist, labels, walls, bbox, area, _gaps(mask, dist, n_walls, w_px))
+    return _Geometry(mask, dist, labels, walls, bbox, area, _gaps(mask, dist, n_walls, w_px) if gap_fill else None)
 
 
 def _gaps(mask, dist, n_walls, w_px):
@@ -214,12 +214,23 @@ def _gaps(mask, dist, n_walls, w_px):
     return np.where(gap, np.float32(1), np.float32(-1))
 
 
-def _label_of_loop(labels, dist, loop, level):
-    # The pixel of the loop's vertex furthest inside the field belongs to the loop's island.
-    xi = np.clip(np.rint(loop[:, 0]).astype(np.intp), 0, labels.shape[1] - 1)
-    yi = np.clip(np.rint(loop[:, 1]).astype(np.intp), 0, labels.shape[0] - 1)
-    best = int(np.argmax(dist[yi, xi]))
-    return int(labels[yi[best], xi[best]])
+def _labels_of_loops(labels, dist, loops) -> list[int]:
+    """Each loop's island: the label under the loop's vertex that lies furthest inside the region."""
+    if not loops:
+        return []
+    sizes = np.fromiter((len(lp) for lp in loops), np.intp, len(loops))
+    pts = np.concatenate(loops)
+    xi = np.clip(np.rint(pts[:, 0]).astype(np.intp), 0, labels.shape[1] - 1)
+    yi = np.clip(np.rint(pts[:, 1]).astype(np.intp), 0, labels.shape[0] - 1)
+    d = dist[yi, xi]
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    loop_of = np.repeat(np.arange(len(loops)), sizes)
+    best_d = np.maximum.reduceat(d, starts)
+    is_best = d == best_d[loop_of]
+    first_best = np.full(len(loops), -1, np.intp)
+    idx = np.flatnonzero(is_best)
+    first_best[loop_of[idx[::-1]]] = idx[::-1]  # the first such vertex of each loop
+    return labels[yi[first_best], xi[first_best]].tolist()
 
 
 def fill_runs(geom: _Geometry, skin_field: np.ndarray | None, *, all_skin: bool, n_walls: int, w_px: float,
@@ -262,7 +273,13 @@ def fill_runs(geom: _Geometry, skin_field: np.ndarray | None, *, all_skin: bool,
         fill = runs([inner, skin_field], lambda s: (s[0] > 0) & (s[1] >= 0), infill_spacing_px, fill_min)
     if geom.gaps is not None:
         # Gaps are filled solid in every layer: they are too thin for anything else.
-        gap = runs([geom.gaps], lambda s: s[0] > 0, w_px, 0.2 * w_px)
+        a, b, lab = runs([geom.gaps], lambda s: s[0] > 0, w_px, 0.5 * w_px)
+        # A road's round ends reach half a width past its ends: pull them in so the road stays in
+        # the gap, leaving at least a short dab in the middle of a crossing narrower than a road.
+        length = np.hypot(*(b - a).T)[:, None]
+        u = (b - a) / np.maximum(length, 1e-9)
+        cut = np.minimum(0.5 * w_px, np.maximum(0.5 * length - 0.1 * w_px, 0.0))
+        gap = (a + u * cut, b - u * cut, lab)
         skin = tuple(np.concatenate([x, y]) for x, y in zip(skin, gap))
     return skin, fill
 
