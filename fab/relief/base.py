@@ -18,7 +18,7 @@ p in bin i maps to (c_i - c_1)/(c_B - c_1)·D'max, the paper's formula. Two deli
 Θ is smoothed over window/16 (threshold_map), so it follows regions rather than texture.
 
 The fast version computes exact window histograms at a grid of window centres (one per cell of
-about window/5 pixels: per-cell histograms summed by box filters), builds the clipped mapping there
+about window/5 pixels: per-cell histograms summed over 5×5 cells), builds the clipped mapping there
 for three thresholds spanning [θ(1-k), θ], and interpolates per pixel bilinearly between the four
 nearest centres, linearly inside the bin and between thresholds (cv2.remap on the table laid out as
 an image). RankRatio comes from the same window histograms: the share at least |D - f| from focus
