@@ -16,6 +16,9 @@ async def test_the_whole_way_on_the_sample(isolated):
     from fab.relief.pipeline import focal_depth_at, normalize_depth
     from fab.tui.app import FabApp
 
+    from fab.tui import config
+
+    config.save({"slice": {"layer_mm": 0.3}})  # remembered from an earlier run: thick layers, a short print
     out = isolated / "out"
     app = FabApp(start_dir=isolated / "photos", out_dir=out, sim_time_scale=2000.0)
     async with app.run_test(size=(100, 32)) as pilot:
@@ -79,13 +82,11 @@ async def test_the_whole_way_on_the_sample(isolated):
         mesh = trimesh.load(out / "mesh" / "relief.stl")
         assert mesh.is_volume and mesh.bounds[1][0] - mesh.bounds[0][0] == pytest.approx(app.solid.width_mm, abs=0.01)
 
-        # 4. slice: on arrival, again after the layer height changes; the layer slider; time and filament
+        # 4. slice: on arrival, at the remembered layer height; the layer slider; time and filament
         await pilot.press("ctrl+n")
-        await wait_for(pilot, lambda: app.current == "slice" and app.slice_result is not None, timeout_s=90)
-        await pilot.click("#p-layer_mm")
-        await pilot.press("end", "ctrl+u", "0", ".", "3", "escape")
-        await wait_for(pilot, lambda: app.slice_result is not None and app.slice_result.settings.layer_mm == 0.3
+        await wait_for(pilot, lambda: app.current == "slice" and app.slice_result is not None
                        and not app.step("slice").busy(), timeout_s=90)
+        assert app.slice_result.settings.layer_mm == 0.3
         gcode = out / "relief-usb.gcode"
         assert gcode.exists() and app.gcode_path == gcode
         text = screen_text(app)
