@@ -132,7 +132,7 @@ def _closed_solid(solid: Solid, top, max_error_mm: float, what: str) -> Mesh:
     """Walls and bottom under ``top``, then the frame added and the holes cut (manifold3d)."""
     import manifold3d
 
-    body = _manifold(*close_top(solid, *top), what)
+    body = _manifold(*close_top(solid, *top), solid.pitch_mm, what)
     if solid.frame is not None:
         f = solid.frame
         outer = manifold3d.Manifold.cube([solid.width_mm, solid.depth_mm, f.top_mm])
@@ -152,15 +152,36 @@ def circle_segments(radius_mm: float, max_error_mm: float) -> int:
     return int(min(1024, max(12, math.ceil(math.pi / math.acos(1 - max_error_mm / radius_mm)))))
 
 
-def _manifold(vertices: np.ndarray, triangles: np.ndarray, what: str):
+def _manifold(vertices: np.ndarray, triangles: np.ndarray, pitch_mm: float, what: str):
     import manifold3d
 
-    m = manifold3d.Manifold(manifold3d.Mesh64(
-        vert_properties=np.ascontiguousarray(vertices, dtype=np.float64),
-        tri_verts=np.ascontiguousarray(triangles, dtype=np.uint64)))
+    vertices, triangles = _z_order(vertices, triangles, pitch_mm)
+    m = manifold3d.Manifold(manifold3d.Mesh64(vert_properties=vertices, tri_verts=triangles))
     if m.status() != manifold3d.Error.NoError:
         raise RuntimeError(f"{what} is not a closed 2-manifold: manifold3d says {m.status().name}")
     return m
+
+
+def _z_order(vertices: np.ndarray, triangles: np.ndarray, pitch_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """The same mesh with vertices in Morton (Z) order of their grid position and triangles by their
+    first vertex. manifold3d sorts its input that way itself; hmm's insertion order is scattered,
+    and handing manifold3d a mesh already in order halves its construction time (cache misses)."""
+    q = np.rint(vertices[:, :2] / pitch_mm).astype(np.uint64)
+    order = np.argsort(_spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << np.uint64(1)), kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    tris = rank[triangles]
+    tris = tris[np.argsort(tris.min(axis=1), kind="stable")]
+    return np.ascontiguousarray(vertices[order], dtype=np.float64), np.ascontiguousarray(tris, dtype=np.uint64)
+
+
+def _spread_bits(v: np.ndarray) -> np.ndarray:
+    """The low 21 bits of ``v`` (uint64) moved to the even bit positions (for Morton codes)."""
+    v = v & np.uint64(0x1FFFFF)
+    for shift, mask in ((16, 0x0000FFFF0000FFFF), (8, 0x00FF00FF00FF00FF), (4, 0x0F0F0F0F0F0F0F0F),
+                        (2, 0x3333333333333333), (1, 0x5555555555555555)):
+        v = (v | (v << np.uint64(shift))) & np.uint64(mask)
+    return v
 
 
 def checked_mesh(manifold, what: str) -> Mesh:
@@ -172,9 +193,13 @@ def checked_mesh(manifold, what: str) -> Mesh:
         raise RuntimeError(f"{what} is not a closed 2-manifold: manifold3d says {manifold.status().name}")
     out = manifold.to_mesh64()
     mesh = Mesh(np.asarray(out.vert_properties)[:, :3].astype(np.float64), np.asarray(out.tri_verts).astype(np.int64))
+    # trimesh's is_volume less its mass properties (a third of the check's time): watertight and
+    # consistently wound by trimesh's edge graph, finite, and enclosing a positive volume.
     tm = trimesh.Trimesh(mesh.vertices, mesh.triangles, process=False)
-    if not tm.is_volume:
-        raise RuntimeError(f"{what} is not a volume by trimesh (watertight {tm.is_watertight}, winding {tm.is_winding_consistent})")
+    watertight, winding = tm.is_watertight, tm.is_winding_consistent
+    if not (watertight and winding and np.isfinite(mesh.vertices).all() and mesh.volume_mm3 > 0):
+        raise RuntimeError(f"{what} is not a volume by trimesh (watertight {watertight}, winding {winding}, "
+                           f"volume {mesh.volume_mm3:g} mm³)")
     return mesh
 
 

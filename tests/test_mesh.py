@@ -275,3 +275,25 @@ def test_demo_mesh_stage_writes_mesh_and_preview(tmp_path):
     assert back.is_volume and np.allclose(back.bounds[1][:2], [solid.width_mm, solid.depth_mm], atol=0.01)
     assert solid.width_mm == pytest.approx(100.0)
     assert cv2.imread(str(tmp_path / "relief.preview.png")) is not None
+
+
+def test_z_order_is_the_same_mesh_and_broken_meshes_are_refused():
+    solid = make_solid(_smooth(30, 40), UM2, width_mm=39.0, pitch_mm=1.0, relief_mm=3.0, base_mm=2.0)
+    v, t = M.close_top(solid, *M.top_surface(solid, EPS))
+    zv, zt = M._z_order(v, t, solid.pitch_mm)
+    # same triangles, each with its corners in the same (oriented) cyclic order
+    def oriented(vv, tt):
+        corners = vv[tt.astype(np.int64)]  # (M, 3 corners, xyz)
+        first = np.lexsort(corners.transpose(2, 0, 1)[::-1], axis=1)[:, 0]  # start at the smallest corner
+        rolled = np.stack([np.roll(c, -k, axis=0) for c, k in zip(corners, first)])
+        return sorted(map(tuple, rolled.reshape(len(tt), 9).round(9)))
+    assert oriented(zv, zt) == oriented(v, t)
+    assert not np.array_equal(zv, v)  # it did reorder
+    codes = [int(M._spread_bits(np.array([c], np.uint64))[0]) | int(M._spread_bits(np.array([r], np.uint64))[0]) << 1
+             for c, r in np.rint(zv[:, :2] / solid.pitch_mm).astype(int)]
+    assert codes == sorted(codes)
+    with pytest.raises(RuntimeError, match="manifold3d"):
+        M._manifold(v, t[1:], solid.pitch_mm, "holed")
+    inside_out = M._manifold(v, t[:, ::-1], solid.pitch_mm, "inside-out")
+    with pytest.raises(RuntimeError):
+        M.checked_mesh(inside_out, "inside-out")
