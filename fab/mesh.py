@@ -164,14 +164,14 @@ def _manifold(vertices: np.ndarray, triangles: np.ndarray, pitch_mm: float, what
 
 def _z_order(vertices: np.ndarray, triangles: np.ndarray, pitch_mm: float) -> tuple[np.ndarray, np.ndarray]:
     """The same mesh with vertices in Morton (Z) order of their grid position and triangles by their
-    first vertex. manifold3d sorts its input that way itself; hmm's insertion order is scattered,
-    and handing manifold3d a mesh already in order halves its construction time (cache misses)."""
+    lowest vertex. manifold3d sorts its input into spatial order itself, but hmm's insertion order
+    is scattered: a mesh already in order halves manifold3d's construction time (cache misses)."""
     q = np.rint(vertices[:, :2] / pitch_mm).astype(np.uint64)
-    order = np.argsort(_spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << np.uint64(1)), kind="stable")
+    order = np.argsort(_spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << np.uint64(1)))
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
     tris = rank[triangles]
-    tris = tris[np.argsort(tris.min(axis=1), kind="stable")]
+    tris = tris[np.argsort(tris.min(axis=1))]
     return np.ascontiguousarray(vertices[order], dtype=np.float64), np.ascontiguousarray(tris, dtype=np.uint64)
 
 
