@@ -17,6 +17,8 @@ import time
 
 import numpy as np
 
+SOLID_RUNS = 3  # the closed solid is timed this often (median): one run is at the mercy of the load
+
 
 def _maps(quick: bool):
     import cv2
@@ -47,11 +49,17 @@ def main(argv) -> int:
     ap.add_argument("--quick", action="store_true", help="skip the 4032×3024 map")
     ap.add_argument("--max-error-mm", type=float, default=None)
     args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    import manifold3d  # noqa: F401
+    import pydelatin  # noqa: F401
+    import trimesh  # noqa: F401
+    imports_s = time.perf_counter() - t0
     printer = profiles.load_printer("ultimaker2")
     bound = args.max_error_mm or M.default_max_error_mm(printer)
     print(f"mesh benchmark: 100 mm wide, 3 mm relief, 2 mm base, vertical error bound {bound * 1000:g} µm; each map "
           "meshed at its own resolution, then as `fab mesh` sizes it for the UM2")
-    print("(times from one run on a shared 2-core machine: noisy)")
+    print(f"(times from one run on a shared 2-core machine: noisy; solid s is the median of {SOLID_RUNS} runs; importing "
+          f"manifold3d, pydelatin and trimesh took {imports_s:.2f} s once, before any timing)")
     header = f"{'map':<26} {'grid tris':>10} | {'fab tris':>9} {'% grid':>6} {'err µm':>7} {'time s':>6} | " \
              f"{'hmm tris':>9} {'err µm':>7} {'time s':>6} | {'fab/hmm':>7} | {'solid tris':>10} {'solid s':>7}"
     print(header)
@@ -94,9 +102,12 @@ def _row(label, solid, bound, sizing_s):
     hmm_mm = np.column_stack([hmm_v[:, 0] * solid.pitch_mm, hmm_v[:, 1] * solid.pitch_mm, hmm_v[:, 2]])
     hmm_err = M.max_vertical_error_mm(hmm_mm, hmm_t.astype(np.int64), solid)
 
-    t0 = time.perf_counter()
-    closed = M.relief_mesh(solid, bound)
-    solid_s = time.perf_counter() - t0 + sizing_s
+    runs_s = []
+    for _ in range(SOLID_RUNS):
+        t0 = time.perf_counter()
+        closed = M.relief_mesh(solid, bound)
+        runs_s.append(time.perf_counter() - t0)
+    solid_s = float(np.median(runs_s)) + sizing_s
     print(f"{label:<26} {grid_tris:>10,} | {len(t):>9,} {100 * len(t) / grid_tris:>5.1f}% {fab_err * 1000:>7.2f} "
           f"{fab_s:>6.2f} | {len(hmm_t):>9,} {hmm_err * 1000:>7.2f} {hmm_s:>6.2f} | {len(t) / len(hmm_t):>7.3f} | "
           f"{len(closed.triangles):>10,} {solid_s:>7.2f}", flush=True)
