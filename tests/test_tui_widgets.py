@@ -203,8 +203,9 @@ async def test_long_work_runs_in_a_worker_that_escape_cancels(isolated):
     steps = []
 
     def slow(progress):
-        for i in range(400):
-            progress("counting", i / 400)
+        # long enough (60 s) that only Esc can end it, even on a loaded machine
+        for i in range(6000):
+            progress("counting", i / 6000)
             steps.append(i)
             time.sleep(0.01)
         return "finished"
@@ -219,7 +220,7 @@ async def test_long_work_runs_in_a_worker_that_escape_cancels(isolated):
         await wait_for(pilot, lambda: "cancelled" in screen_text(app))
         stopped_at = len(steps)
         await pilot.pause(0.2)
-        assert len(steps) <= stopped_at + 1 < 400
+        assert len(steps) <= stopped_at + 1 < 6000
         assert "finished" not in screen_text(app)
 
 
