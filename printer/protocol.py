@@ -302,8 +302,8 @@ class Protocol:
             self._force_probe = False
             if self._resend_from is None:
                 out += self._send_new("M105", None, force=True)
-            else:  # a rewind pending is its own probe: its line goes next, full window or not
-                force = True
+            else:  # a rewind pending is its own probe: its line goes next, past the slot count
+                force = True  # (bytes the buffer holds wait in it; only bytes beyond it are lost)
         if now_s < self._hold_until_s:
             return bytes(out)
         while True:
@@ -314,7 +314,8 @@ class Protocol:
                     continue
                 command, tag = self._history[n]
                 data = frame(n, command)
-                if not (force or self._fits(len(data))):
+                fits_bytes = self._in_flight_bytes + len(data) <= self.rx_usable_bytes
+                if not (self._fits(len(data)) or (force and fits_bytes)):
                     break
                 force = False
                 self._resend_from = n + 1
