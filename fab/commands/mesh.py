@@ -6,7 +6,6 @@ output, all or nothing.
 
 from __future__ import annotations
 
-import sys
 from contextlib import ExitStack
 from pathlib import Path
 
@@ -34,7 +33,6 @@ def run(args) -> int:
     from fab.mesh_preview import render_preview
     from fab.outputs import OutputSet
     from fab.progress import TextProgress
-    from fab.solid import solid_warnings
 
     outs = [Path(o) for o in args.out]
     for o in outs:
@@ -65,8 +63,7 @@ def run(args) -> int:
                 raise FabError(preview, "could not write the preview image")
     finally:
         progress.close()
-    for warning in solid_warnings(solid, printer, args.layer_mm):
-        print(f"fab: warning: {warning}", file=sys.stderr)
+    solid_options.print_warnings(solid, printer, args.layer_mm)
     print(f"{solid.width_mm:.2f} × {solid.depth_mm:.2f} × {solid.height_mm:.2f} mm on the {printer.printer.display_name}, "
           f"grid {solid.cols}×{solid.rows} at {solid.pitch_mm:.3f} mm, {len(mesh.triangles):,} triangles "
           f"(vertical error ≤ {max_error * 1000:.0f} µm), {mesh.volume_mm3 / 1000:.1f} cm³")

@@ -49,7 +49,6 @@ def run(args) -> int:
     import sys
 
     from fab.progress import TextProgress, no_progress
-    from fab.solid import solid_warnings
     from slicer import gcode, preview
 
     out = Path(args.out)
@@ -80,8 +79,7 @@ def run(args) -> int:
     finally:
         if isinstance(progress, TextProgress):
             progress.close()
-    for warning in solid_warnings(solid, printer, args.layer_mm):
-        print(f"fab: warning: {warning}", file=sys.stderr)
+    solid_options.print_warnings(solid, printer, args.layer_mm)
     print(f"{out}: {args.flavor} G-code, {stats.layer_count} layers, {stats.lines} lines, "
           f"about {gcode.estimate.format_duration(stats.time_s)}, "
           f"{stats.filament_mm / 1000:.2f} m of {printer.machine.filament_mm:g} mm filament ({stats.mass_g:.1f} g)")

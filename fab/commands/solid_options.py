@@ -43,3 +43,13 @@ def parse_frame(text) -> tuple[float, float]:
     except ValueError:
         raise FabError("--frame-mm", f"{text!r}: give the frame as WIDTH,HEIGHT in mm, e.g. 5,4") from None
     return w, h
+
+
+def print_warnings(solid, printer, layer_mm) -> None:
+    """What the operator should know before printing (e.g. a relief spanning too few layers)."""
+    import sys
+
+    from fab.solid import solid_warnings
+
+    for warning in solid_warnings(solid, printer, layer_mm):
+        print(f"fab: warning: {warning}", file=sys.stderr)
