@@ -234,54 +234,154 @@ def iso_contours_px(field: np.ndarray, level: float, *, max_dev_px: float, min_s
 
 def simplify_loops(loops: list[np.ndarray], max_dev_px: float, min_seg_px: float) -> list[np.ndarray]:
     """Douglas-Peucker within ``max_dev_px``, then drop vertices that leave a segment shorter than
-    ``min_seg_px`` where dropping them moves the path by at most twice the deviation (short segments
-    make a USB print stutter; a sharp corner is kept). Loops that vanish are left out."""
+    ``min_seg_px`` where the merged segment stays within twice the deviation of every traced point it
+    replaces (short segments make a USB print stutter; a sharp corner is kept), then fit each
+    segment to its traced points (``_fit_segments``). Loops that vanish are left out."""
+    loops = [np.asarray(lp, np.float32).reshape(-1, 2) for lp in loops]
+    loops = [lp for lp in loops if len(lp)]
+    if not loops:
+        return []
     approx = [cv2.approxPolyDP(lp.reshape(-1, 1, 2), max_dev_px, True).reshape(-1, 2) for lp in loops]
     # A loop of one or two points is a spot just big enough for a road (the region holds a disc of
     # the road's width there): it is printed as a short dab rather than dropped.
-    approx = [a if len(a) >= 2 else np.vstack([a, a + np.float32(0.5)]) for a in approx if len(a)]
-    if not approx:
-        return []
+    dabs = [len(a) < 2 for a in approx]
+    if min_seg_px <= 0 or all(dabs):
+        out = [a if len(a) >= 2 else np.vstack([a, a + np.float32(0.5)]) for a in approx]
+        return [a for a in out if len(a) >= 2]
+    trace_sizes = np.fromiter((len(lp) for lp in loops), np.intp, len(loops))
+    trace = np.concatenate(loops).astype(np.float64)
+    index = _vertex_indices(loops, approx)
     sizes = np.fromiter((len(a) for a in approx), np.intp, len(approx))
-    p = np.concatenate(approx).astype(np.float64)
-    if min_seg_px > 0:
-        p, sizes = _merge_short(p, sizes, min_seg_px, 2.0 * max_dev_px)
-    keep = sizes >= 2
-    parts = np.split(p.astype(np.float32), np.cumsum(sizes)[:-1])
-    return [part for part, k in zip(parts, keep) if k]
+    idx = np.concatenate(index)
+    idx, sizes = _merge_short(trace, trace_sizes, idx, sizes, min_seg_px, 2.0 * max_dev_px)
+    pts = _fit_segments(trace, trace_sizes, idx, sizes, max_dev_px)
+    parts = np.split(pts.astype(np.float32), np.cumsum(sizes)[:-1])
+    out = []
+    for part, dab in zip(parts, dabs):
+        if dab:
+            out.append(np.vstack([part[:1], part[:1] + np.float32(0.5)]))
+        elif len(part) >= 2:
+            out.append(part)
+    return out
 
 
-def _merge_short(p: np.ndarray, sizes: np.ndarray, min_seg: float, max_dev: float):
-    """All loops at once (concatenated, ``sizes`` points each). Each pass may remove vertices of one
-    parity only, so two neighbours never go together and every removal's deviation is measured
-    against neighbours that survive the pass."""
+def _vertex_indices(loops: list[np.ndarray], approx: list[np.ndarray]) -> list[np.ndarray]:
+    """Where each Douglas-Peucker vertex sits in its traced loop (as a global index into the
+    concatenated loops): its vertices are traced points, in order."""
+    out = []
+    base = 0
+    for lp, a in zip(loops, approx):
+        key = lp.view(np.uint64).ravel() if lp.flags.c_contiguous else np.ascontiguousarray(lp).view(np.uint64).ravel()
+        ak = np.ascontiguousarray(a, np.float32).view(np.uint64).ravel()
+        order = np.argsort(key, kind="stable")
+        pos = order[np.clip(np.searchsorted(key[order], ak), 0, len(key) - 1)]
+        out.append(np.sort(pos) + base)
+        base += len(lp)
+    return out
+
+
+def _fit_segments(trace, trace_sizes, idx, sizes, max_move):
+    """Vertices of the simplified loops moved so each segment runs through the middle of the traced
+    points it stands for rather than through its two end points: a chord across a curve lies wholly
+    on its inner side (up to the whole deviation), a fitted segment splits the error either side.
+
+    Each segment is shifted along its normal by the mean signed distance of its traced points; a
+    vertex goes where its two shifted neighbours meet (at most ``max_move`` from where it was)."""
+    n = len(idx)
+    loop = np.repeat(np.arange(len(sizes)), sizes)
+    first = np.cumsum(sizes) - sizes
+    i = np.arange(n)
+    pos = i - first[loop]
+    next_i = np.where(pos == sizes[loop] - 1, i - sizes[loop] + 1, i + 1)
+    prev_i = np.where(pos == 0, i + sizes[loop] - 1, i - 1)
+    trace_first = (np.cumsum(trace_sizes) - trace_sizes)[loop]
+    tl = trace_sizes[loop]
+    p = trace[idx]
+    a = idx - trace_first
+    b = idx[next_i] - trace_first
+    count = np.maximum(np.mod(b - a, tl) - 1, 0)  # traced points strictly inside segment i
+    d = p[next_i] - p
+    length = np.hypot(*d.T)
+    normal = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(length, 1e-9)[:, None]
+    owner = np.repeat(i, count)
+    step = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + 1
+    q = trace[np.mod(a[owner] + step, tl[owner]) + trace_first[owner]]
+    signed = np.einsum("ij,ij->i", q - p[owner], normal[owner])
+    total = np.bincount(owner, signed, minlength=n)
+    offset = np.where(count > 0, total / np.maximum(count, 1), 0.0)
+    offset = np.clip(offset, -max_move, max_move)
+    # Vertex i joins segment prev (shifted by offset[prev]) and segment i (shifted by offset[i]).
+    n1, o1 = normal[prev_i], offset[prev_i]
+    n2, o2 = normal, offset
+    det = n1[:, 0] * n2[:, 1] - n1[:, 1] * n2[:, 0]
+    # Solve n1·x = n1·p + o1, n2·x = n2·p + o2 for the vertex shift x - p.
+    sx = (o1 * n2[:, 1] - o2 * n1[:, 1]) / np.where(np.abs(det) > 0.2, det, 1.0)
+    sy = (n1[:, 0] * o2 - n2[:, 0] * o1) / np.where(np.abs(det) > 0.2, det, 1.0)
+    shift = np.where((np.abs(det) > 0.2)[:, None], np.stack([sx, sy], axis=1),
+                     0.5 * (n1 * o1[:, None] + n2 * o2[:, None]))
+    sl = np.hypot(*shift.T)
+    shift *= np.minimum(1.0, max_move / np.maximum(sl, 1e-12))[:, None]
+    ok = (length[prev_i] > 1e-9) & (length > 1e-9)
+    return p + np.where(ok[:, None], shift, 0.0)
+
+
+def _merge_short(trace: np.ndarray, trace_sizes: np.ndarray, idx: np.ndarray, sizes: np.ndarray,
+                 min_seg: float, max_dev: float):
+    """All loops at once: ``idx`` (global indices into ``trace``, the traced loops concatenated,
+    ``trace_sizes`` points each) lists ``sizes`` vertices per loop. Each pass may remove vertices of
+    one parity only, so two neighbours never go together; a removal is allowed when the chord between
+    its surviving neighbours stays within ``max_dev`` of every traced point between them, so
+    deviations never stack up over passes."""
+    trace_first = np.cumsum(trace_sizes) - trace_sizes
     for k in range(8):
-        n = len(p)
+        n = len(idx)
         loop = np.repeat(np.arange(len(sizes)), sizes)
         first = np.cumsum(sizes) - sizes
-        idx = np.arange(n)
-        pos = idx - first[loop]
+        i = np.arange(n)
+        pos = i - first[loop]
         size = sizes[loop]
-        prev_i = np.where(pos == 0, idx + size - 1, idx - 1)
-        next_i = np.where(pos == size - 1, idx - size + 1, idx + 1)
+        prev_i = np.where(pos == 0, i + size - 1, i - 1)
+        next_i = np.where(pos == size - 1, i - size + 1, i + 1)
+        p = trace[idx]
         prev, nxt = p[prev_i], p[next_i]
         seg_in = np.hypot(*(p - prev).T)
         seg_out = np.hypot(*(nxt - p).T)
-        chord = nxt - prev
-        clen = np.hypot(*chord.T)
-        cross = np.abs(chord[:, 0] * (p[:, 1] - prev[:, 1]) - chord[:, 1] * (p[:, 0] - prev[:, 0]))
-        dev = np.where(clen > 1e-9, cross / np.maximum(clen, 1e-9), seg_in)
-        removable = (np.minimum(seg_in, seg_out) < min_seg) & (dev <= max_dev) & (pos % 2 == k % 2)
-        removable &= ~((size % 2 == 1) & (pos == size - 1))  # last and first share a parity
-        count = np.bincount(loop[removable], minlength=len(sizes))
-        removable &= (sizes - count >= 3)[loop]  # a loop keeps at least a triangle
+        cand = (np.minimum(seg_in, seg_out) < min_seg) & (pos % 2 == k % 2)
+        cand &= ~((size % 2 == 1) & (pos == size - 1))  # last and first share a parity
+        cand &= size > 3
+        c = np.flatnonzero(cand)
+        if len(c):
+            # Traced points strictly between the neighbours (cyclic within the loop).
+            tl = trace_sizes[loop[c]]
+            a = idx[prev_i[c]] - trace_first[loop[c]]
+            b = idx[next_i[c]] - trace_first[loop[c]]
+            count = np.mod(b - a, tl) - 1
+            count = np.maximum(count, 0)
+            owner = np.repeat(np.arange(len(c)), count)
+            step = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + 1
+            j = np.mod(a[owner] + step, tl[owner]) + trace_first[loop[c]][owner]
+            q = trace[j]
+            pa, pb = prev[c][owner], nxt[c][owner]
+            chord = pb - pa
+            clen = np.hypot(*chord.T)
+            cross = np.abs(chord[:, 0] * (q[:, 1] - pa[:, 1]) - chord[:, 1] * (q[:, 0] - pa[:, 0]))
+            d = np.where(clen > 1e-9, cross / np.maximum(clen, 1e-9), np.hypot(*(q - pa).T))
+            dev = np.zeros(len(c))
+            np.maximum.at(dev, owner, d)
+            ok = dev <= max_dev
+            removable = np.zeros(n, bool)
+            removable[c[ok]] = True
+            cnt = np.bincount(loop[removable], minlength=len(sizes))
+            removable &= (sizes - cnt >= 3)[loop]  # a loop keeps at least a triangle
+        else:
+            removable = np.zeros(n, bool)
         if not removable.any():
             if k % 2:
                 break
             continue
-        p = p[~removable]
+        idx = idx[~removable]
         sizes = sizes - np.bincount(loop[removable], minlength=len(sizes))
-    return p, sizes
+    return idx, sizes
 
 
 def _newton_onto_level(field: np.ndarray, pts: np.ndarray, level: float) -> np.ndarray:

@@ -22,6 +22,13 @@ WALL_INNER = "WALL-INNER"
 SKIN = "SKIN"
 FILL = "FILL"
 SKIRT = "SKIRT"
+# A thin part smaller than this share of a road's disc gets no road (its spill would cost more than
+# it fills); one whose skeleton is shorter than GAP_DAB road widths gets a single dab.
+GAP_MIN_AREA = 0.5
+GAP_DAB = 1.0
+# Skin runs shorter than this many road widths are left to the walls and neighbouring runs' ends:
+# they are mostly sub-0.5-mm moves and add little cover.
+SKIN_MIN = 0.75
 KINDS = (WALL_OUTER, WALL_INNER, SKIN, FILL, SKIRT)
 
 
@@ -175,7 +182,7 @@ class _Geometry:
     walls: list  # per wall index: list of (loop px (N,2), label)
     bbox: tuple
     area_mm2: float
-    gaps: np.ndarray | None = None  # +1 where no wall or fill road reaches (thinner than a road), else -1
+    gap_lines: list = field(default_factory=list)  # (open polyline px (N,2), label): roads along thin parts
 
 
 def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float, max_dev_px: float,
@@ -192,26 +199,153 @@ def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float
     ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
     bbox = (float(xs[0]) - 1, float(ys[0]) - 1, float(xs[-1]) + 1, float(ys[-1]) + 1) if len(xs) else None
     area = float(np.count_nonzero(mask)) * raster.res_mm ** 2
-    return _Geometry(mask, dist, labels, walls, bbox, area, _gaps(mask, dist, n_walls, w_px) if gap_fill else None)
+    gap_lines = []
+    if gap_fill and n_walls:
+        gap = _gaps(mask, dist, n_walls, w_px)
+        if gap is not None:
+            lines = _gap_polylines(gap, raster, z_mid_mm, w_px, max_dev_px)
+            gap_lines = list(zip(lines, _labels_of_loops(labels, dist, lines)))
+    return _Geometry(mask, dist, labels, walls, bbox, area, gap_lines)
 
 
 def _gaps(mask, dist, n_walls, w_px):
     """Parts of the region that no wall road reaches and that lie outside the fill area: features
     thinner than a road, and strips between walls where the region is too thin for the next wall.
-    Wall k covers the pixels within half a road of its level set (k + ½)·w, which are those within
-    half a road of {dist >= (k + ½)·w} and less than (k + 1)·w deep."""
-    if n_walls == 0:
-        return None
-    r = max(1, int(round(w_px / 2)))
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    Wall k's road covers the pixels within half a road of its level set (k + ½)·w, i.e. within half
+    a road of {dist >= (k + ½)·w}, and less than (k + 1)·w deep. Returns a bool mask or None."""
     gap = mask & (dist < n_walls * w_px)
-    for k in range(n_walls):
-        core = (dist >= (k + 0.5) * w_px).view(np.uint8)
-        covered = cv2.dilate(core, kernel).view(bool)
-        gap &= ~(covered & (dist < (k + 1) * w_px + 0.5))
     if not gap.any():
         return None
-    return np.where(gap, np.float32(1), np.float32(-1))
+    # Every pixel centre within half a road (and half a pixel) of the core: a disc of whole pixels
+    # (radius round(w/2)) would leave one-pixel slivers along every wall.
+    r = int(math.floor(0.5 * w_px + 0.5))
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    kernel = (np.hypot(xx, yy) <= 0.5 * w_px + 0.5).astype(np.uint8)
+    for k in range(n_walls):
+        core = dist >= (k + 0.5) * w_px
+        if not core.any():
+            break
+        covered = cv2.dilate(core.view(np.uint8), kernel).view(bool)
+        gap &= ~(covered & (dist < (k + 1) * w_px + 0.5))
+    return gap if gap.any() else None
+
+
+def _gap_polylines(gap: np.ndarray, raster: L.Raster, z_mid_mm: float, w_px: float, max_dev_px: float,
+                   min_area_px: float | None = None) -> list[np.ndarray]:
+    """Roads along the middle (medial axis) of the thin parts: one road down the centre of a strip
+    narrower than a road covers it with the least spill on either side, where scan lines across
+    it would leave dabs with holes between them.
+
+    Each part is thinned to a one-pixel skeleton, traced into open polylines (each skeleton pixel
+    once), each vertex moved to the middle between the cross-section's edges on either side
+    (sub-pixel, where both edges are within reach; a strip between walls keeps the skeleton's
+    position), then simplified within ``max_dev_px``. Specks too small for a road to be worth its
+    spill are left out; a part whose skeleton is shorter than a road is one dab at its middle, and
+    spurs shorter than half a road (covered by their neighbours' round ends) are dropped.
+    """
+    if min_area_px is None:
+        min_area_px = GAP_MIN_AREA * math.pi * (0.5 * w_px) ** 2
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(gap.view(np.uint8), connectivity=8)
+    lines = []
+    for i in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_area_px) + 1:
+        x, y, w, h = stats[i, :4]
+        # Thinning the crop of one part (with a blank border) rather than the whole layer: parts are
+        # small and sparse, and OpenCV's thinning costs the whole image on every pass.
+        crop = np.zeros((h + 2, w + 2), np.uint8)
+        crop[1:-1, 1:-1] = (lab[y:y + h, x:x + w] == i).view(np.uint8) * np.uint8(255)
+        parts = _trace_skeleton(cv2.ximgproc.thinning(crop))
+        if not parts:
+            continue
+        lengths = [float(np.hypot(*np.diff(p, axis=0).T).sum()) for p in parts]
+        offset = np.array([x - 1, y - 1], np.float64)
+        if sum(lengths) < GAP_DAB * w_px:
+            allp = np.concatenate(parts)
+            c = allp[np.argmin(np.hypot(*(allp - allp.mean(axis=0)).T))]
+            lines.append(np.array([c - (0.25, 0), c + (0.25, 0)]) + offset)  # a short dab
+            continue
+        lines += [p + offset for p, length in zip(parts, lengths) if length >= 0.5 * w_px]
+    if not lines:
+        return []
+    lines = _centre_between_edges(lines, raster, z_mid_mm, 0.5 * w_px + 1.5)
+    out = []
+    for line in lines:
+        if len(line) > 2:
+            line = cv2.approxPolyDP(line.reshape(-1, 1, 2).astype(np.float32), max_dev_px, False).reshape(-1, 2)
+        out.append(line.astype(np.float32))
+    return out
+
+
+def _trace_skeleton(skel: np.ndarray) -> list[np.ndarray]:
+    """Open polylines through a one-pixel skeleton, every pixel in exactly one of them.
+
+    The contours of a one-pixel-wide shape run along each branch and back; keeping each pixel's first
+    visit and cutting where consecutive kept pixels are not neighbours leaves each branch once. A
+    contour that starts mid-branch leaves that branch in two pieces, rejoined here."""
+    contours, _ = cv2.findContours(skel, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return []
+    sizes = np.fromiter((len(c) for c in contours), np.intp, len(contours))
+    pts = np.concatenate(contours).reshape(-1, 2).astype(np.intp)
+    which = np.repeat(np.arange(len(contours)), sizes)
+    ids = pts[:, 1] * skel.shape[1] + pts[:, 0]
+    _, first = np.unique(ids, return_index=True)
+    kept = np.zeros(len(pts), bool)
+    kept[first] = True
+    p = pts[kept]
+    c = which[kept]
+    jump = np.abs(np.diff(p, axis=0)).max(axis=1) > 1
+    cut = np.flatnonzero(jump | (np.diff(c) != 0)) + 1
+    pieces = np.split(p, cut)
+    owner = c[np.concatenate([[0], cut])]
+    out = []
+    j = 0
+    while j < len(pieces):
+        k = j
+        while k + 1 < len(pieces) and owner[k + 1] == owner[j]:
+            k += 1
+        group = pieces[j:k + 1]
+        if len(group) > 1 and np.abs(group[-1][0] - group[0][0]).max() <= 1:
+            group = [np.concatenate([group[-1][::-1], group[0]])] + group[1:-1]
+        out += [g.astype(np.float64) for g in group]
+        j = k + 1
+    return out
+
+
+def _centre_between_edges(lines: list[np.ndarray], raster: L.Raster, z_mid_mm: float, reach_px: float,
+                          steps: int = 15) -> list[np.ndarray]:
+    """Move each vertex across its polyline to midway between the cross-section's edges, where both
+    lie within ``reach_px`` (a thin feature); elsewhere (next to a wall) it stays put."""
+    sizes = np.fromiter((len(ln) for ln in lines), np.intp, len(lines))
+    p = np.concatenate(lines)
+    first = np.cumsum(sizes) - sizes
+    loop = np.repeat(np.arange(len(lines)), sizes)
+    idx = np.arange(len(p))
+    prev_i = np.maximum(idx - 1, first[loop])
+    next_i = np.minimum(idx + 1, first[loop] + sizes[loop] - 1)
+    t = p[next_i] - p[prev_i]
+    tl = np.hypot(*t.T)
+    ok = tl > 1e-9
+    normal = np.where(ok[:, None], np.stack([-t[:, 1], t[:, 0]], axis=1) / np.maximum(tl, 1e-9)[:, None], 0.0)
+    s = np.linspace(0.0, reach_px, steps)
+    edges = []
+    for sign in (1.0, -1.0):
+        px = p[:, 0:1] + sign * normal[:, 0:1] * s[None, :]
+        py = p[:, 1:2] + sign * normal[:, 1:2] * s[None, :]
+        f = raster.level_field_mm(z_mid_mm, px, py)
+        inside = f >= 0
+        change = inside[:, :-1] & ~inside[:, 1:]
+        has = change.any(axis=1) & inside[:, 0]
+        j = np.argmax(change, axis=1)
+        rows = np.arange(len(p))
+        fa = f[rows, j].astype(np.float64)
+        fb = f[rows, j + 1].astype(np.float64)
+        frac = np.where(fa - fb > 1e-12, fa / np.maximum(fa - fb, 1e-12), 0.5)
+        edges.append((has, s[j] + frac * (s[1] - s[0])))
+    (h1, a), (h2, b) = edges
+    both = h1 & h2 & ok
+    shift = np.where(both, np.clip(0.5 * (a - b), -1.0, 1.0), 0.0)
+    q = p + normal * shift[:, None]
+    return np.split(q, np.cumsum(sizes)[:-1])
 
 
 def _labels_of_loops(labels, dist, loops) -> list[int]:
@@ -263,7 +397,7 @@ def fill_runs(geom: _Geometry, skin_field: np.ndarray | None, *, all_skin: bool,
         order = np.lexsort((np.where(odd, -idx, idx), line))
         return a2[order], b2[order], lab[order]
 
-    skin_min, fill_min = 0.25 * w_px, w_px
+    skin_min, fill_min = SKIN_MIN * w_px, w_px
     if all_skin:
         skin, fill = runs([inner], lambda s: s[0] > 0, w_px, skin_min), empty
     elif skin_field is None:
@@ -271,16 +405,6 @@ def fill_runs(geom: _Geometry, skin_field: np.ndarray | None, *, all_skin: bool,
     else:
         skin = runs([inner, -skin_field], lambda s: (s[0] > 0) & (s[1] > 0), w_px, skin_min)
         fill = runs([inner, skin_field], lambda s: (s[0] > 0) & (s[1] >= 0), infill_spacing_px, fill_min)
-    if geom.gaps is not None:
-        # Gaps are filled solid in every layer: they are too thin for anything else.
-        a, b, lab = runs([geom.gaps], lambda s: s[0] > 0, w_px, 0.5 * w_px)
-        # A road's round ends reach half a width past its ends: pull them in so the road stays in
-        # the gap, leaving at least a short dab in the middle of a crossing narrower than a road.
-        length = np.hypot(*(b - a).T)[:, None]
-        u = (b - a) / np.maximum(length, 1e-9)
-        cut = np.minimum(0.5 * w_px, np.maximum(0.5 * length - 0.1 * w_px, 0.0))
-        gap = (a + u * cut, b - u * cut, lab)
-        skin = tuple(np.concatenate([x, y]) for x, y in zip(skin, gap))
     return skin, fill
 
 
@@ -293,7 +417,9 @@ def order_layer(geom: _Geometry, skin, fill, start_px: np.ndarray):
     for k in range(len(geom.walls) - 1, -1, -1):
         kind = WALL_OUTER if k == 0 else WALL_INNER
         for loop, lab in geom.walls[k]:
-            by_island.setdefault(lab, [[], [], []])[0].append((kind, loop))
+            by_island.setdefault(lab, [[], [], [], []])[0].append((kind, loop))
+    for line, lab in geom.gap_lines:
+        by_island.setdefault(lab, [[], [], [], []])[3].append(line)
     for slot, (kind, (a, b, lab)) in ((1, (SKIN, skin)), (2, (FILL, fill))):
         if len(lab) == 0:
             continue
@@ -301,10 +427,10 @@ def order_layer(geom: _Geometry, skin, fill, start_px: np.ndarray):
         ls = lab[order]
         cuts = np.flatnonzero(np.diff(ls)) + 1
         for sel in np.split(order, cuts):
-            by_island.setdefault(int(lab[sel[0]]), [[], [], []])[slot].append((kind, a[sel], b[sel]))
+            by_island.setdefault(int(lab[sel[0]]), [[], [], [], []])[slot].append((kind, a[sel], b[sel]))
     islands = list(by_island.values())
-    anchors = np.array([(loops[0][1].mean(axis=0) if loops else (sk[0][1][0] if sk else fi[0][1][0]))
-                        for loops, sk, fi in islands], np.float64).reshape(-1, 2)
+    anchors = np.array([(loops[0][1].mean(axis=0) if loops else sk[0][1][0] if sk else fi[0][1][0] if fi
+                         else gl[0][0]) for loops, sk, fi, gl in islands], np.float64).reshape(-1, 2)
     pos = np.asarray(start_px, np.float64)
     done = np.zeros(len(islands), bool)
     chunks, sizes, kinds = [], [], []
@@ -313,8 +439,9 @@ def order_layer(geom: _Geometry, skin, fill, start_px: np.ndarray):
         dd[done] = np.inf
         i = int(np.argmin(dd))
         done[i] = True
-        loops, sk, fi = islands[i]
+        loops, sk, fi, gl = islands[i]
         pos = _emit_loops(loops, pos, chunks, sizes, kinds)
+        pos = _emit_lines(gl, pos, chunks, sizes, kinds)
         for group in (sk, fi):
             for kind, a, b in group:
                 if np.hypot(*(b[-1] - pos)) < np.hypot(*(a[0] - pos)):
@@ -350,6 +477,31 @@ def _emit_loops(loops, pos, chunks, sizes, kinds):
             sizes.append([len(lp)])
             kinds.append([KINDS.index(kind)])
             pos = lp[-1]
+    return pos
+
+
+def _emit_lines(lines, pos, chunks, sizes, kinds):
+    """Open polylines (gap fill) in nearest-next order, each from its nearer end."""
+    if not lines:
+        return pos
+    heads = np.array([ln[0] for ln in lines], np.float64)
+    tails = np.array([ln[-1] for ln in lines], np.float64)
+    done = np.zeros(len(lines), bool)
+    skin = KINDS.index(SKIN)
+    for _ in range(len(lines)):
+        dh = np.hypot(*(heads - pos).T)
+        dt = np.hypot(*(tails - pos).T)
+        dh[done] = np.inf
+        dt[done] = np.inf
+        i = int(np.argmin(np.minimum(dh, dt)))
+        done[i] = True
+        ln = lines[i].astype(np.float64)
+        if dt[i] < dh[i]:
+            ln = ln[::-1]
+        chunks.append(ln)
+        sizes.append([len(ln)])
+        kinds.append([skin])
+        pos = ln[-1]
     return pos
 
 
