@@ -11,6 +11,8 @@ regions, walls, skins and infill come from one sampled height field and per-laye
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +23,8 @@ from fab.solid import Solid
 from slicer import layers as L
 from slicer import paths as P
 from slicer.paths import KINDS, Layer, Path, SliceSettings
+
+_WORKERS = max(1, min(2, os.cpu_count() or 1))  # layers worked out at once
 
 __all__ = ["slice_solid", "SliceSettings", "SliceResult", "Layer", "Path", "KINDS"]
 
@@ -114,38 +118,53 @@ def slice_solid(solid: Solid, printer, material, settings: SliceSettings = Slice
         return mm
 
     base_geom = None
-    layers_out = []
-    pos_px = raster.mm_to_px(np.array([[-offset[0], -offset[1]]]))[0]  # the bed origin
     fill_cache = {}
-    for i in range(n_layers):
+
+    def work(i):
+        """Layer i's region geometry and fill runs: independent of every other layer (flat layers
+        share theirs, made before the threads start), so layers are worked out two at a time."""
         zm = float(z_mid[i])
         flat = zm < h_min  # the region is the whole footprint: geometry shared with the other flat layers
-        if flat:
-            if base_geom is None:
-                base_geom = P.region_geometry(raster, zm, settings.walls, w_px, max_dev_px, min_seg_px, settings.gap_fill)
-            geom = base_geom
-        else:
-            geom = P.region_geometry(raster, zm, settings.walls, w_px, max_dev_px, min_seg_px, settings.gap_fill)
+        geom = base_geom if flat else P.region_geometry(raster, zm, settings.walls, w_px, max_dev_px, min_seg_px,
+                                                        settings.gap_fill)
         all_skin = plan.z_lo_mm[i] < z_bottom_solid - 1e-6 or i + n_top >= n_layers
         z_above = None if i + n_top >= n_layers else float(z_mid[i + n_top])
         angle = math.radians(settings.infill_angle_deg + (90.0 if i % 2 else 0.0))
         covered = z_above is not None and z_above < h_min  # all of this layer lies under N more layers
         key = (i % 2, all_skin, covered) if flat else None
         if key is not None and key in fill_cache:
-            skin, fill = fill_cache[key]
-        else:
-            skin_field = None if (all_skin or covered) else h - np.float32(z_above)
-            skin, fill = P.fill_runs(geom, skin_field, all_skin=all_skin, n_walls=settings.walls, w_px=w_px,
-                                     infill_spacing_px=infill_spacing_px, angle_rad=angle, step_px=step_px)
-            if key is not None:
-                fill_cache[key] = (skin, fill)
-        (pts, starts, kinds), pos_end = P.order_layer(geom, skin, fill, pos_px)
-        retract = P.mark_retractions(pts, starts, geom.mask, pos_px, res, r["min_travel_mm"], settings.comb_max_mm)
-        pos_px = pos_end
-        layer = Layer(index=i, z_mm=float(plan.z_hi_mm[i]), height_mm=float(plan.height_mm[i]), width_mm=w_mm,
-                      points_mm=to_bed(pts), starts=starts, kind=kinds, retract=retract, area_mm2=geom.area_mm2)
-        layers_out.append(layer)
-        progress("slicing", (i + 1) / n_layers)
+            return geom, fill_cache[key]
+        skin_field = None if (all_skin or covered) else h - np.float32(z_above)
+        runs = P.fill_runs(geom, skin_field, all_skin=all_skin, n_walls=settings.walls, w_px=w_px,
+                           infill_spacing_px=infill_spacing_px, angle_rad=angle, step_px=step_px)
+        if key is not None:
+            fill_cache[key] = runs
+        return geom, runs
+
+    flat_layers = [i for i in range(n_layers) if float(z_mid[i]) < h_min]
+    if flat_layers:
+        base_geom = P.region_geometry(raster, float(z_mid[flat_layers[0]]), settings.walls, w_px, max_dev_px,
+                                      min_seg_px, settings.gap_fill)
+        for i in flat_layers[:4]:  # every (parity, skin, covered) case of the flat layers, before threading
+            work(i)
+
+    layers_out = []
+    pos_px = raster.mm_to_px(np.array([[-offset[0], -offset[1]]]))[0]  # the bed origin
+    # OpenCV and numpy release the GIL in their heavy calls; a few layers ahead bound the memory.
+    with (ThreadPoolExecutor(max_workers=_WORKERS) if _WORKERS > 1 else _Inline()) as pool:
+        ahead = {}
+        for i in range(n_layers):
+            for j in range(i, min(n_layers, i + 2 * _WORKERS)):
+                if j not in ahead:
+                    ahead[j] = pool.submit(work, j)
+            geom, (skin, fill) = ahead.pop(i).result()
+            (pts, starts, kinds), pos_end = P.order_layer(geom, skin, fill, pos_px)
+            retract = P.mark_retractions(pts, starts, geom.mask, pos_px, res, r["min_travel_mm"], settings.comb_max_mm)
+            pos_px = pos_end
+            layer = Layer(index=i, z_mm=float(plan.z_hi_mm[i]), height_mm=float(plan.height_mm[i]), width_mm=w_mm,
+                          points_mm=to_bed(pts), starts=starts, kind=kinds, retract=retract, area_mm2=geom.area_mm2)
+            layers_out.append(layer)
+            progress("slicing", (i + 1) / n_layers)
 
     if layers_out and settings.adhesion != "none":
         first = layers_out[0]
@@ -157,6 +176,23 @@ def slice_solid(solid: Solid, printer, material, settings: SliceSettings = Slice
             first.prepend([Path(P.SKIRT, lp, w_mm, True) for lp in loops])
     _check_in_volume(layers_out, printer)
     return SliceResult(layers_out, printer, material, settings, w_mm, offset, solid_volume_mm3(raster), raster)
+
+
+class _Inline:
+    """An executor that runs each job when it is submitted (one worker: no threads at all)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def submit(self, fn, *args):
+        from concurrent.futures import Future
+
+        f = Future()
+        f.set_result(fn(*args))
+        return f
 
 
 def _placement(solid: Solid, printer, settings: SliceSettings, w_mm: float, height_mm: float):

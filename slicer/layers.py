@@ -367,7 +367,9 @@ def _merge_short(trace: np.ndarray, trace_sizes: np.ndarray, idx: np.ndarray, si
             cross = np.abs(chord[:, 0] * (q[:, 1] - pa[:, 1]) - chord[:, 1] * (q[:, 0] - pa[:, 0]))
             d = np.where(clen > 1e-9, cross / np.maximum(clen, 1e-9), np.hypot(*(q - pa).T))
             dev = np.zeros(len(c))
-            np.maximum.at(dev, owner, d)
+            has = count > 0
+            if has.any():  # owner is sorted: one reduceat over the runs of each candidate
+                dev[has] = np.maximum.reduceat(d, (np.cumsum(count) - count)[has])
             ok = dev <= max_dev
             removable = np.zeros(n, bool)
             removable[c[ok]] = True
@@ -409,24 +411,41 @@ def _onto_surface_edge(pts: np.ndarray, normal: np.ndarray, level: float, raster
 
     The distance to the edge is the shortest of three rays (along the outward normal and 45° to
     either side): along the normal alone, a corner of the offset curve would see the edge √2 too far.
+    Where the contour turns little (its normal within ~15° over a few points) the side rays cannot
+    be shorter, so only points near a turn sample them.
     """
-    best = np.full(len(pts), np.inf)
-    rows = np.arange(len(pts))
-    for angle in (0.0, math.pi / 4, -math.pi / 4):
+    n = len(pts)
+    if n == 0:
+        return pts
+    nb = np.roll(normal, 2, axis=0)
+    na = np.roll(normal, -2, axis=0)
+    turn = np.minimum(np.einsum("ij,ij->i", normal, nb), np.einsum("ij,ij->i", normal, na)) < 0.966
+    side = np.flatnonzero(turn)
+    rays, owners, lv = [normal], [np.arange(n)], [np.full(n, level)]
+    for angle in (math.pi / 4, -math.pi / 4):
         c, s_ = math.cos(angle), math.sin(angle)
-        ray = np.stack([normal[:, 0] * c - normal[:, 1] * s_, normal[:, 0] * s_ + normal[:, 1] * c], axis=1)
-        t = level / c + np.linspace(-reach_px, reach_px, steps)  # distances outward along the ray
-        px = pts[:, 0:1] - ray[:, 0:1] * t[None, :]
-        py = pts[:, 1:2] - ray[:, 1:2] * t[None, :]
-        f = raster.level_field_mm(z, px, py)
-        inside = f >= 0
-        change = inside[:, :-1] & ~inside[:, 1:]  # the first inside→outside change going outward
-        has = change.any(axis=1)
-        j = np.argmax(change, axis=1)
-        fa = f[rows, j].astype(np.float64)
-        fb = f[rows, j + 1].astype(np.float64)
-        frac = np.where(fa - fb > 1e-12, fa / np.maximum(fa - fb, 1e-12), 0.5)
-        t_edge = t[j] + frac * (t[1] - t[0])
-        best = np.where(has, np.minimum(best, t_edge), best)  # any ray is at least the distance
+        ns = normal[side]
+        rays.append(np.stack([ns[:, 0] * c - ns[:, 1] * s_, ns[:, 0] * s_ + ns[:, 1] * c], axis=1))
+        owners.append(side)
+        lv.append(np.full(len(side), level / c))
+    ray = np.concatenate(rays)
+    owner = np.concatenate(owners)
+    start = np.concatenate(lv)
+    offs = np.linspace(-reach_px, reach_px, steps)
+    t = start[:, None] + offs[None, :]  # distances outward along each ray
+    px = pts[owner, 0:1] - ray[:, 0:1] * t
+    py = pts[owner, 1:2] - ray[:, 1:2] * t
+    f = raster.level_field_mm(z, px, py)
+    inside = f >= 0
+    change = inside[:, :-1] & ~inside[:, 1:]  # the first inside→outside change going outward
+    has = change.any(axis=1)
+    j = np.argmax(change, axis=1)
+    rows = np.arange(len(ray))
+    fa = f[rows, j].astype(np.float64)
+    fb = f[rows, j + 1].astype(np.float64)
+    frac = np.where(fa - fb > 1e-12, fa / np.maximum(fa - fb, 1e-12), 0.5)
+    t_edge = np.where(has, t[rows, j] + frac * (offs[1] - offs[0]), np.inf)
+    best = np.full(n, np.inf)
+    np.minimum.at(best, owner, t_edge)  # any ray is at least the distance
     shift = np.where(np.isfinite(best), best - level, 0.0)
     return (pts - normal * shift[:, None]).astype(np.float32)

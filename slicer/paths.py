@@ -246,24 +246,42 @@ def _gap_polylines(gap: np.ndarray, raster: L.Raster, z_mid_mm: float, w_px: flo
     if min_area_px is None:
         min_area_px = GAP_MIN_AREA * math.pi * (0.5 * w_px) ** 2
     n, lab, stats, _ = cv2.connectedComponentsWithStats(gap.view(np.uint8), connectivity=8)
-    lines = []
-    for i in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_area_px) + 1:
-        x, y, w, h = stats[i, :4]
+    skel = np.zeros((gap.shape[0] + 2, gap.shape[1] + 2), np.uint8)
+    for i in (np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_area_px) + 1).tolist():
+        x, y, w, h = stats[i, :4].tolist()
         # Thinning the crop of one part (with a blank border) rather than the whole layer: parts are
         # small and sparse, and OpenCV's thinning costs the whole image on every pass.
         crop = np.zeros((h + 2, w + 2), np.uint8)
-        crop[1:-1, 1:-1] = (lab[y:y + h, x:x + w] == i).view(np.uint8) * np.uint8(255)
-        parts = _trace_skeleton(cv2.ximgproc.thinning(crop))
-        if not parts:
-            continue
-        lengths = [float(np.hypot(*np.diff(p, axis=0).T).sum()) for p in parts]
-        offset = np.array([x - 1, y - 1], np.float64)
-        if sum(lengths) < GAP_DAB * w_px:
-            allp = np.concatenate(parts)
-            c = allp[np.argmin(np.hypot(*(allp - allp.mean(axis=0)).T))]
-            lines.append(np.array([c - (0.25, 0), c + (0.25, 0)]) + offset)  # a short dab
-            continue
-        lines += [p + offset for p, length in zip(parts, lengths) if length >= 0.5 * w_px]
+        crop[1:-1, 1:-1] = (lab[y:y + h, x:x + w] == i).view(np.uint8)
+        skel[y:y + h + 2, x:x + w + 2] |= cv2.ximgproc.thinning(crop * np.uint8(255))
+    parts = _trace_skeleton(skel)
+    if not parts:
+        return []
+    offset = np.array([-1.0, -1.0])
+    sizes = np.fromiter((len(p) for p in parts), np.intp, len(parts))
+    allp = np.concatenate(parts) + offset
+    starts = np.cumsum(sizes) - sizes
+    step = np.zeros(len(allp))
+    step[1:] = np.hypot(*np.diff(allp, axis=0).T)
+    step[starts] = 0.0
+    length = np.add.reduceat(step, starts)
+    comp = lab[allp[starts, 1].astype(np.intp), allp[starts, 0].astype(np.intp)]
+    total = np.bincount(comp, length, minlength=n)
+    dab = total[comp] < GAP_DAB * w_px
+    lines = [allp[a:a + k] for a, k, keep in zip(starts.tolist(), sizes.tolist(),
+                                                 ((~dab) & (length >= 0.5 * w_px)).tolist()) if keep]
+    # A part whose skeleton is shorter than a road: one dab at the skeleton point nearest its middle.
+    dab_pts = np.repeat(dab, sizes)
+    if dab_pts.any():
+        pc = np.repeat(comp, sizes)[dab_pts]
+        q = allp[dab_pts]
+        cnt = np.bincount(pc, minlength=n)
+        mean = np.stack([np.bincount(pc, q[:, 0], n), np.bincount(pc, q[:, 1], n)], axis=1) / np.maximum(cnt, 1)[:, None]
+        d = np.hypot(*(q - mean[pc]).T)
+        order = np.lexsort((d, pc))
+        firsts = order[np.concatenate([[True], np.diff(pc[order]) != 0])]
+        for c in q[firsts]:
+            lines.append(np.array([c - (0.25, 0), c + (0.25, 0)]))
     if not lines:
         return []
     lines = _centre_between_edges(lines, raster, z_mid_mm, 0.5 * w_px + 1.5)
@@ -457,52 +475,77 @@ def order_layer(geom: _Geometry, skin, fill, start_px: np.ndarray):
     return (np.concatenate(chunks), starts, np.concatenate(kinds).astype(np.int8)), pos
 
 
+GREEDY_MAX = 48  # up to this many items in a group are ordered nearest-next; more go in bands
+
+
+def _tour(anchors: np.ndarray, pos: np.ndarray, band_px: float) -> np.ndarray:
+    """An order to visit ``anchors`` (M, 2) from ``pos``: nearest-next for a few (quadratic), else a
+    serpentine over bands ``band_px`` tall (rows alternately left to right and back), which keeps
+    travel short at n log n cost when a layer has thousands of small pieces."""
+    m = len(anchors)
+    if m <= GREEDY_MAX:
+        done = np.zeros(m, bool)
+        order = np.empty(m, np.intp)
+        p = np.asarray(pos, np.float64)
+        for k in range(m):
+            dd = np.hypot(*(anchors - p).T)
+            dd[done] = np.inf
+            i = int(np.argmin(dd))
+            done[i] = True
+            order[k] = i
+            p = anchors[i]
+        return order
+    band = np.floor((anchors[:, 1] - anchors[:, 1].min()) / band_px).astype(np.intp)
+    x = np.where(band % 2 == 0, anchors[:, 0], -anchors[:, 0])
+    order = np.lexsort((x, band))
+    # Start from the end nearer the nozzle.
+    if np.hypot(*(anchors[order[-1]] - pos)) < np.hypot(*(anchors[order[0]] - pos)):
+        order = order[::-1]
+    return order
+
+
 def _emit_loops(loops, pos, chunks, sizes, kinds):
-    """Loops in nearest-next order, inner walls before the outer wall."""
+    """Loops in nearest-next order (see ``_tour``), inner walls before the outer wall, each from its
+    vertex nearest the nozzle."""
     for kind in (WALL_INNER, WALL_OUTER):
         group = [lp for k, lp in loops if k == kind]
         if not group:
             continue
-        centres = np.array([lp.mean(axis=0) for lp in group])
-        done = np.zeros(len(group), bool)
-        for _ in range(len(group)):
-            dd = np.hypot(*(centres - pos).T)
-            dd[done] = np.inf
-            i = int(np.argmin(dd))
-            done[i] = True
+        centres = np.array([lp.mean(axis=0) for lp in group], np.float64)
+        kind_i = KINDS.index(kind)
+        for i in _tour(centres, pos, BAND_PX):
             lp = group[i].astype(np.float64)
             j = int(np.argmin(np.hypot(*(lp - pos).T)))
             lp = np.concatenate([lp[j:], lp[:j + 1]])
             chunks.append(lp)
             sizes.append([len(lp)])
-            kinds.append([KINDS.index(kind)])
+            kinds.append([kind_i])
             pos = lp[-1]
     return pos
 
 
+BAND_PX = 24.0
+
+
 def _emit_lines(lines, pos, chunks, sizes, kinds):
-    """Open polylines (gap fill) in nearest-next order, each from its nearer end."""
+    """Open polylines (gap fill) in nearest-next order (see ``_tour``), each from its nearer end."""
     if not lines:
         return pos
     heads = np.array([ln[0] for ln in lines], np.float64)
     tails = np.array([ln[-1] for ln in lines], np.float64)
-    done = np.zeros(len(lines), bool)
     skin = KINDS.index(SKIN)
-    for _ in range(len(lines)):
-        dh = np.hypot(*(heads - pos).T)
-        dt = np.hypot(*(tails - pos).T)
-        dh[done] = np.inf
-        dt[done] = np.inf
-        i = int(np.argmin(np.minimum(dh, dt)))
-        done[i] = True
+    px, py = float(pos[0]), float(pos[1])
+    for i in _tour(0.5 * (heads + tails), pos, BAND_PX):
+        hx, hy = heads[i]
+        tx, ty = tails[i]
         ln = lines[i].astype(np.float64)
-        if dt[i] < dh[i]:
+        if (tx - px) ** 2 + (ty - py) ** 2 < (hx - px) ** 2 + (hy - py) ** 2:
             ln = ln[::-1]
         chunks.append(ln)
         sizes.append([len(ln)])
         kinds.append([skin])
-        pos = ln[-1]
-    return pos
+        px, py = ln[-1]
+    return np.array([px, py])
 
 
 def mark_retractions(points: np.ndarray, starts: np.ndarray, mask: np.ndarray, start_px, res_mm: float,
