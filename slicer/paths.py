@@ -28,7 +28,7 @@ GAP_MIN_AREA = 0.5
 GAP_DAB = 1.0
 # Skin runs shorter than this many road widths are left to the walls and neighbouring runs' ends:
 # they are mostly sub-0.5-mm moves and add little cover.
-SKIN_MIN = 0.75
+SKIN_MIN = 1.0
 KINDS = (WALL_OUTER, WALL_INNER, SKIN, FILL, SKIRT)
 
 
@@ -202,10 +202,39 @@ def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float
     gap_lines = []
     if gap_fill and n_walls:
         gap = _gaps(mask, dist, n_walls, w_px)
+        drawn = _gaps_drawn(mask, dist, walls, n_walls, w_px)
+        if drawn is not None:
+            # Only what is at least three pixels across: one-pixel slivers along a wall are rounding.
+            drawn = cv2.morphologyEx(drawn.view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).view(bool)
+            gap = drawn if gap is None else gap | drawn
         if gap is not None:
             lines = _gap_polylines(gap, raster, z_mid_mm, w_px, max_dev_px)
             gap_lines = list(zip(lines, _labels_of_loops(labels, dist, lines)))
     return _Geometry(mask, dist, labels, walls, bbox, area, gap_lines)
+
+
+# A pixel further than this share of half a road from every wall's centre line counts as uncovered
+# (a centre line drawn on whole pixels is up to half a pixel off, so the full half width would
+# count some uncovered pixels as covered).
+GAP_REACH = 0.8
+
+
+def _gaps_drawn(mask, dist, walls, n_walls, w_px):
+    """Parts of the region outside the fill area that the walls' roads, as they will be printed,
+    do not reach: the analytic ``_gaps`` reasons on the pixel distance field, which misplaces the
+    edge of pits and features a few pixels across, around which the walls (placed on the exact
+    edge) then leave rings and strips uncovered."""
+    gap = mask & (dist <= n_walls * w_px)
+    if not gap.any():
+        return None
+    loops = [lp for group in walls for lp, _ in group]
+    if loops:
+        lines = np.full(mask.shape, 255, np.uint8)
+        q = [np.rint(lp * 16).astype(np.int32) for lp in loops]
+        cv2.polylines(lines, q, True, 0, 1, cv2.LINE_8, 4)
+        reach = cv2.distanceTransform(lines, cv2.DIST_L2, cv2.DIST_MASK_5)
+        gap &= reach > GAP_REACH * 0.5 * w_px
+    return gap if gap.any() else None
 
 
 def _gaps(mask, dist, n_walls, w_px):
@@ -476,6 +505,7 @@ def order_layer(geom: _Geometry, skin, fill, start_px: np.ndarray):
 
 
 GREEDY_MAX = 48  # up to this many items in a group are ordered nearest-next; more go in bands
+BAND_PX = 24.0  # serpentine band height (about 2 mm on the usual raster)
 
 
 def _tour(anchors: np.ndarray, pos: np.ndarray, band_px: float) -> np.ndarray:
@@ -522,9 +552,6 @@ def _emit_loops(loops, pos, chunks, sizes, kinds):
             kinds.append([kind_i])
             pos = lp[-1]
     return pos
-
-
-BAND_PX = 24.0
 
 
 def _emit_lines(lines, pos, chunks, sizes, kinds):
