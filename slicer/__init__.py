@@ -122,7 +122,8 @@ def slice_solid(solid: Solid, printer, material, settings: SliceSettings = Slice
 
     def work(i):
         """Layer i's region geometry and fill runs: independent of every other layer (flat layers
-        share theirs, made before the threads start), so layers are worked out two at a time."""
+        share one geometry, made before the threads start, and runs where they can: two threads
+        may both make a shared entry, the same one), so layers are worked out two at a time."""
         zm = float(z_mid[i])
         flat = zm < h_min  # the region is the whole footprint: geometry shared with the other flat layers
         geom = base_geom if flat else P.region_geometry(raster, zm, settings.walls, w_px, max_dev_px, min_seg_px,
@@ -131,7 +132,8 @@ def slice_solid(solid: Solid, printer, material, settings: SliceSettings = Slice
         z_above = None if i + n_top >= n_layers else float(z_mid[i + n_top])
         angle = math.radians(settings.infill_angle_deg + (90.0 if i % 2 else 0.0))
         covered = z_above is not None and z_above < h_min  # all of this layer lies under N more layers
-        key = (i % 2, all_skin, covered) if flat else None
+        # Flat layers share runs only where no layer above shapes their skin (else z_above differs).
+        key = (i % 2, all_skin, covered) if flat and (all_skin or covered) else None
         if key is not None and key in fill_cache:
             return geom, fill_cache[key]
         skin_field = None if (all_skin or covered) else h - np.float32(z_above)
@@ -145,8 +147,6 @@ def slice_solid(solid: Solid, printer, material, settings: SliceSettings = Slice
     if flat_layers:
         base_geom = P.region_geometry(raster, float(z_mid[flat_layers[0]]), settings.walls, w_px, max_dev_px,
                                       min_seg_px, settings.gap_fill)
-        for i in flat_layers[:4]:  # every (parity, skin, covered) case of the flat layers, before threading
-            work(i)
 
     layers_out = []
     pos_px = raster.mm_to_px(np.array([[-offset[0], -offset[1]]]))[0]  # the bed origin
