@@ -292,29 +292,64 @@ def heic_values_to_depth(values: np.ndarray, metadata: dict) -> np.ndarray:
     return v.astype(np.float32)
 
 
+# What libheif lists as a depth image: HEIF's HEVC depth (also what iPhones write, with a disparity
+# depth_representation_info SEI in the auxC property) and MIAF's codec-independent type. Apple's own
+# auxiliary URNs (urn:com:apple:photo:...:aux:portraiteffectsmatte, ...semanticskinmatte, ...hdrgainmap)
+# are mattes and gain maps, never depth; they stay in info["aux"].
+HEIC_DEPTH_TYPES = ("urn:mpeg:hevc:2015:auxid:2", "urn:mpeg:mpegB:cicp:systems:auxiliary:depth")
+HEIC_REPRESENTATIONS = {0: "uniform inverse Z", 1: "uniform disparity", 2: "uniform Z", 3: "non-uniform disparity"}
+
+
+def _heic_values(depth_image) -> np.ndarray:
+    """Stored depth samples as fractions of their full scale. pillow-heif gives 10/12-bit samples
+    shifted to the top of 16 bits, so full scale is (2^bits - 1) << (16 - bits), not 65535; the bit
+    depth of a depth image is only on its C image (no public attribute)."""
+    stored = np.asarray(depth_image)
+    if stored.ndim == 3:
+        stored = stored[..., 0]
+    if stored.dtype == np.uint8:
+        return stored.astype(np.float64) / 255.0
+    bits = int(getattr(getattr(depth_image, "_c_image", None), "bit_depth", 16) or 16)
+    bits = min(max(bits, 9), 16)
+    return (stored.astype(np.float64) / (1 << (16 - bits))) / ((1 << bits) - 1)
+
+
+def _one_line(err: Exception) -> str:
+    return " ".join(str(err).split()) or type(err).__name__
+
+
 def read_heic(path) -> Depth:
+    """The depth of an iPhone Portrait (or any HEIF) photo from its depth auxiliary image."""
     try:
         import pillow_heif
     except ImportError:
         raise FabError(path, "reading HEIC photos needs the optional extra: pip install 'fab[heic]'") from None
-    try:
+    name = Path(str(path)).name
+    try:  # libheif reports bad files as ValueError/EOFError/RuntimeError, at opening or at decoding
         heif = pillow_heif.open_heif(str(path), convert_hdr_to_8bit=True)
-    except Exception as err:  # libheif's errors are plain ValueErrors/RuntimeErrors
-        raise FabError(path, f"not a readable HEIC file ({err})") from None
-    primary = heif
-    image = np.asarray(primary.to_pillow().convert("RGB"))[..., ::-1].copy()
-    depth_images = primary.info.get("depth_images") or []
-    if depth_images:
-        d = depth_images[0]
-        values = _normalised(np.asarray(d.to_pillow()))
-        depth = heic_values_to_depth(values, d.info.get("metadata") or {})
-        return _on_grid(image, depth, np.isfinite(depth), None, f"HEIC depth in {Path(str(path)).name}")
-    for aux_type, ids in (primary.info.get("aux") or {}).items():
-        if "depth" in aux_type.lower() or "disparity" in aux_type.lower():
-            aux = np.asarray(primary.get_aux_image(ids[0]).to_pillow())
-            depth = _normalised(aux).astype(np.float32)  # Apple's auxiliary disparity: larger = nearer
-            return _on_grid(image, depth, np.isfinite(depth), None, f"HEIC disparity in {Path(str(path)).name}")
-    raise FabError(path, "this HEIC photo has no depth or disparity image: take it in Portrait mode")
+        image = np.asarray(heif.to_pillow().convert("RGB"))[..., ::-1].copy()
+        depth_images = heif.info.get("depth_images") or []
+        values = _heic_values(depth_images[0]) if depth_images else None
+    except (ValueError, EOFError, SyntaxError, RuntimeError, OSError) as err:
+        raise FabError(path, f"not a readable HEIC file, it is truncated or corrupted ({_one_line(err)})") from None
+    if values is None:
+        aux_types = sorted(heif.info.get("aux") or {})
+        if any(t in HEIC_DEPTH_TYPES for t in aux_types):
+            raise FabError(path, "this pillow-heif cannot read the photo's depth image: pip install -U pillow-heif")
+        others = f" (only {', '.join(aux_types)})" if aux_types else ""
+        raise FabError(path, f"this HEIC photo has no depth or disparity image{others}: take it in Portrait mode")
+    h, w = image.shape[:2]
+    dh, dw = values.shape
+    if abs(dw * h - dh * w) > 0.02 * dh * w:  # resizing would stretch it: rotated or cropped apart
+        raise FabError(path, f"the depth image ({dw}x{dh} px) does not have the photo's shape ({w}x{h} px)")
+    metadata = depth_images[0].info.get("metadata") or {}
+    depth = heic_values_to_depth(values, metadata)
+    if metadata:
+        kind = int(metadata.get("representation_type", 1) or 0)
+        what = HEIC_REPRESENTATIONS.get(kind, f"representation {kind}")
+    else:
+        what = "no representation info: values taken as disparity"
+    return _on_grid(image, depth, np.isfinite(depth), None, f"HEIC depth ({what}) in {name}")
 
 
 # -- one entry point ---------------------------------------------------------------------------------
