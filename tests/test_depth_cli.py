@@ -86,3 +86,31 @@ def test_demo_photo_depth_stage(tmp_path):
     gt = motorcycle().disparity_px
     ok = np.isfinite(gt)
     assert written.dtype == np.uint16 and np.corrcoef(written[ok].astype(float), gt[ok])[0, 1] > 0.9
+
+
+def test_iphone_style_heic_to_depth(fab, tmp_path):
+    pytest.importorskip("pillow_heif")
+    from tests.test_depth_phone import _heic_depth_file, _heic_or_skip
+
+    _heic_or_skip()
+    path, image, low, _ = _heic_depth_file(tmp_path, 1, scale=3, tile_px=64)  # iPhone-like: grid photo, small depth
+    r = fab("depth", path, "-o", tmp_path / "out" / "depth.png")
+    assert r.returncode == 0, r.stderr
+    depth = cv2.imread(str(tmp_path / "out" / "depth.png"), cv2.IMREAD_UNCHANGED)
+    assert depth.dtype == np.uint16 and depth.shape == image.shape[:2]
+    # larger = nearer: on the depth image's own pixels the order follows 1/distance
+    on_low = depth[1::3, 1::3].astype(float)
+    assert np.corrcoef(on_low.ravel(), (1 / low).ravel())[0, 1] > 0.99
+    assert "HEIC depth (uniform disparity)" in r.stdout + r.stderr
+
+
+def test_truncated_heic_is_one_line_and_writes_nothing(fab, tmp_path):
+    pytest.importorskip("pillow_heif")
+    from tests.test_depth_phone import _heic_depth_file, _heic_or_skip
+
+    _heic_or_skip()
+    path, *_ = _heic_depth_file(tmp_path, 1, name="cut.heic")
+    path.write_bytes(path.read_bytes()[:-500])
+    r = fab("depth", path, "-o", tmp_path / "d.png")
+    assert_one_line_error(r, "cut.heic", "truncated or corrupted")
+    assert list(tmp_path.iterdir()) == [path]

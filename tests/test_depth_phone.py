@@ -6,6 +6,7 @@ import pytest
 
 from fab.depth import jpeg, phone
 from fab.errors import FabError
+from tests import heif_build as hb
 from tests.phone_files import dynamic_depth_jpeg, gdepth_jpeg, scene
 
 
@@ -160,3 +161,153 @@ def test_dynamic_depth_reference_image_from_its_item(tmp_path):
     gray = image.astype(np.float64) @ [0.114, 0.587, 0.299] / 255
     blurred = cv2.GaussianBlur(image, (9, 9), 3).astype(np.float64) @ [0.114, 0.587, 0.299] / 255
     assert np.abs(depth.image_gray - gray).mean() < 0.5 * np.abs(blurred - gray).mean()
+
+
+# -- HEIC with a depth auxiliary image (files made by tests/heif_build.py) --------------------------
+
+# The depth of the scene as each representation stores it: v in [0, 1] from the distance, and the fab
+# depth (1/m) as a function of v. Ranges enclose the scene's 0.9..4 m; the values avoid SEI bytes that
+# would need emulation prevention (which libheif does not undo).
+REPRESENTATIONS = {
+    0: (dict(z_near=0.6, z_far=4.5), lambda d: (1 / d - 1 / 4.5) / (1 / 0.6 - 1 / 4.5),
+        lambda v: v * (1 / 0.6 - 1 / 4.5) + 1 / 4.5),
+    1: (dict(d_min=0.2, d_max=1.25), lambda d: (1 / d - 0.2) / (1.25 - 0.2), lambda v: 0.2 + v * (1.25 - 0.2)),
+    2: (dict(z_near=0.7, z_far=4.3), lambda d: (d - 0.7) / (4.3 - 0.7), lambda v: 1 / (0.7 + v * (4.3 - 0.7))),
+}
+
+
+def _heic_or_skip():
+    pillow_heif = pytest.importorskip("pillow_heif")
+    if not pillow_heif.libheif_info().get("HEIF"):
+        pytest.skip("libheif has no HEVC encoder here")
+
+
+def _heic_depth_file(tmp_path, kind, urn=hb.URN_HEVC_DEPTH, scale=1, bits=8, quality=95, mattes=(), tile_px=None,
+                     name="IMG_0001.HEIC"):
+    """A HEIC of scene() whose depth image (1/scale of the photo's size) stores representation kind."""
+    image, distance = scene(180, 240, seed=3)
+    # sample the low-resolution depth at the photo pixels its pixel centres fall on (3i + 1 for scale 3)
+    low = distance[scale // 2 :: scale, scale // 2 :: scale]
+    params, to_v, _ = REPRESENTATIONS[kind]
+    full = (1 << bits) - 1
+    stored = np.round(np.clip(to_v(low), 0, 1) * full).astype(np.uint8 if bits == 8 else np.uint16)
+    subtype = hb.depth_representation_subtype(kind, **params)
+    path = tmp_path / name
+    path.write_bytes(hb.depth_heic(image, stored, urn, subtype, mattes=mattes, depth_quality=quality, tile_px=tile_px))
+    return path, image, low, stored
+
+
+@pytest.mark.parametrize("case", [
+    # iPhone layout: the photo a grid of tiles, the HEVC depth URN with uniform disparity at a third of
+    # the photo's size, Apple's portrait matte and gain map beside it
+    dict(kind=1, scale=3, apple=True),
+    dict(kind=0, urn=hb.URN_MIAF_DEPTH),
+    dict(kind=2),
+    dict(kind=0, bits=10),
+    dict(kind=1, quality=-1),  # lossless: only the quantisation of v remains
+    dict(kind=0, bits=10, quality=-1),  # 10-bit samples come back shifted to 16 bits: full scale 1023 << 6
+], ids=["iphone-disparity-small", "miaf-inverse-z", "uniform-z", "10-bit-inverse-z", "lossless-disparity",
+        "lossless-10-bit"])
+def test_heic_depth_round_trip(tmp_path, case):
+    _heic_or_skip()
+    kind, scale, bits, quality = case["kind"], case.get("scale", 1), case.get("bits", 8), case.get("quality", 95)
+    mattes = ()
+    if case.get("apple"):  # aux images that are not depth: a reader taking them would read constants
+        mattes = ((hb.URN_APPLE_MATTE, np.full((60, 80), 230, np.uint8)),
+                  (hb.URN_APPLE_GAIN_MAP, np.full((90, 120), 40, np.uint8)))
+    path, image, low, stored = _heic_depth_file(tmp_path, kind, case.get("urn", hb.URN_HEVC_DEPTH), scale, bits, quality,
+                                                mattes, tile_px=64 if case.get("apple") else None)
+    depth = phone.read_phone_depth(path)
+    assert depth.depth.shape == image.shape[:2]  # on the photo's grid
+    assert f"HEIC depth ({phone.HEIC_REPRESENTATIONS[kind]})" in depth.source and path.name in depth.source
+    on_low = depth.depth[scale // 2 :: scale, scale // 2 :: scale].astype(np.float64)
+    assert on_low.shape == low.shape
+    # tolerance: half a step of v (quantisation) plus the HEVC coding error at quality 95, measured at
+    # <= 1 level of 255 for 8 bits and <= 3 of 1023 for 10 bits: allowed 2 and 6; lossless: none
+    full = (1 << bits) - 1
+    levels = 0.5 + (0 if quality == -1 else (2 if bits == 8 else 6))
+    _, to_v, from_v = REPRESENTATIONS[kind]
+    v = to_v(low)
+    slope = np.abs(from_v(np.clip(v + 1e-4, 0, 1)) - from_v(np.clip(v - 1e-4, 0, 1))) / 2e-4
+    slope = np.maximum(slope, np.abs(from_v(np.clip(v + levels / full, 0, 1)) - from_v(v)) / (levels / full))
+    err = np.abs(on_low - 1 / low)  # fab keeps inverse distance in 1/m: larger = nearer
+    assert np.all(err <= slope * levels / full * 1.01 + 1e-6), err.max()
+    if quality == -1:
+        assert np.allclose(on_low, from_v(stored / full), atol=1e-5)
+    box, wall = depth.depth[50:85, 65:115].mean(), depth.depth[140:, 200:].mean()
+    assert box > wall  # the box at 0.9 m is nearer than the back wall
+    gray = image.astype(np.float64) @ [0.114, 0.587, 0.299] / 255
+    assert np.abs(depth.image_gray - gray).mean() < 0.05
+
+
+def test_heic_depth_without_representation_info(tmp_path):
+    _heic_or_skip()
+    image, distance = scene(seed=4)
+    stored = np.round(np.clip((1 / distance - 0.2) / 1.05, 0, 1) * 255).astype(np.uint8)
+    path = tmp_path / "IMG_0003.heic"
+    path.write_bytes(hb.depth_heic(image, stored, depth_quality=-1))
+    depth = phone.read_phone_depth(path)
+    assert np.allclose(depth.depth, stored / 255.0, atol=1e-6)  # as stored, larger = nearer
+    assert "no representation info" in depth.source
+
+
+def test_heic_with_only_apple_mattes_has_no_depth(tmp_path):
+    _heic_or_skip()
+    image, _ = scene()
+    matte = np.zeros((60, 80), np.uint8)
+    matte[15:30, 20:40] = 255
+    items = [hb.Item(hb.encode(image)), hb.Item(hb.encode(matte), hb.URN_APPLE_MATTE)]
+    path = tmp_path / "IMG_0004.HEIC"
+    path.write_bytes(hb.heif_file(items))
+    with pytest.raises(FabError, match="no depth or disparity image .*portraiteffectsmatte") as info:
+        phone.read_phone_depth(path)
+    assert "IMG_0004.HEIC" in str(info.value)
+
+
+def test_heic_depth_rotated_against_the_photo_is_refused(tmp_path):
+    # libheif applies each item's own irot: a photo rotated by its irot and a depth item without one
+    # no longer line up, and resizing one onto the other would stretch the depth
+    _heic_or_skip()
+    image, distance = scene()
+    stored = np.round(np.clip((1 / distance - 0.2) / 1.05, 0, 1) * 255).astype(np.uint8)
+    sub = hb.depth_representation_subtype(1, **REPRESENTATIONS[1][0])
+    irot_90 = hb.box("irot", b"\x01")  # 90 degrees anticlockwise
+    items = [hb.Item(hb.encode(image), extra=[irot_90]), hb.Item(hb.encode(stored), hb.URN_HEVC_DEPTH, sub)]
+    path = tmp_path / "IMG_0005.HEIC"
+    path.write_bytes(hb.heif_file(items))
+    with pytest.raises(FabError, match=r"depth image \(160x120 px\) does not have the photo's shape \(120x160 px\)"):
+        phone.read_phone_depth(path)
+    # with the same irot on both items, the depth turns with the photo
+    items[1].extra = [irot_90]
+    path.write_bytes(hb.heif_file(items))
+    depth = phone.read_phone_depth(path)
+    assert depth.depth.shape == (160, 120)
+    assert np.allclose(1 / depth.depth, np.rot90(distance), rtol=0.03)
+
+
+def _heic_corrupt_cases(tmp_path):
+    path, *_ = _heic_depth_file(tmp_path, 1)
+    data = path.read_bytes()
+    meta = next(b for b in hb.read_boxes(data) if b[0] == "meta")
+    bad_iloc = bytearray(data)
+    iloc = data.index(b"iloc", meta[1])
+    bad_iloc[iloc + 18 : iloc + 22] = b"\x7f\xff\xff\xff"  # the first extent's offset, far past the end
+    return {
+        "truncated in the depth data": data[: len(data) - 500],
+        "truncated in the photo data": data[: meta[3] + 1000],
+        "truncated in meta": data[: meta[1] + 100],
+        "iloc offset past the end": bytes(bad_iloc),
+        "not HEIF": b"\x00\x00\x00\x18ftypheic" + bytes(64),
+    }
+
+
+@pytest.mark.parametrize("case", ["truncated in the depth data", "truncated in the photo data", "truncated in meta",
+                                  "iloc offset past the end", "not HEIF"])
+def test_corrupt_heic_gives_a_clear_one_line_error(tmp_path, case):
+    _heic_or_skip()
+    data = _heic_corrupt_cases(tmp_path)[case]
+    path = tmp_path / "IMG_0006.HEIC"
+    path.write_bytes(data)
+    with pytest.raises(FabError, match="not a readable HEIC file, it is truncated or corrupted") as info:
+        phone.read_phone_depth(path)
+    assert "IMG_0006.HEIC" in str(info.value) and "\n" not in str(info.value)
