@@ -285,7 +285,8 @@ class PrintStep(Step):
         self.query_one("#pr-bar", ProgressBar).update(total=100, progress=100 * fraction)
         parts = []
         if layer is not None:
-            parts.append(f"layer {layer}/{layers}" if layers else f"layer {layer}")
+            shown = max(layer, 0) + 1  # the job counts layers from 0, people from 1
+            parts.append(f"layer {shown}/{layers}" if layers else f"layer {shown}")
         parts.append(f"{100 * fraction:.0f} %")
         if eta_s is not None:
             parts.append(f"ETA {int(eta_s // 60)}:{int(eta_s % 60):02d}")
