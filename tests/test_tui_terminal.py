@@ -50,13 +50,16 @@ class Tmux:
         return self._tmux("capture-pane", "-p", "-t", "fab")
 
     def wait_for(self, text: str, timeout_s: float = 60.0) -> str:
+        return self.wait_until(lambda screen: text in screen, f"'{text}'", timeout_s)
+
+    def wait_until(self, shows, what: str, timeout_s: float = 60.0) -> str:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             screen = self.screen()
-            if text in screen:
+            if shows(screen):
                 return screen
             time.sleep(0.2)
-        raise AssertionError(f"'{text}' never appeared; the terminal shows:\n{self.screen()}")
+        raise AssertionError(f"{what} never appeared; the terminal shows:\n{self.screen()}")
 
     def close(self) -> None:
         subprocess.run(["tmux", "-L", self.socket, "kill-server"], capture_output=True, timeout=20)
@@ -105,8 +108,12 @@ def test_the_sample_flow_typed_into_a_real_terminal(terminal, tmp_path):
     term.keys("C-n")
     screen = term.wait_for("preview 192×130 px")
     assert "D_final" in screen and "α alpha" in screen, screen
-    term.keys("e", "End", "C-u", "2", "Escape")  # α = 2
-    time.sleep(0.5)  # a lone Escape byte is told from the start of a key sequence by a pause
+    term.keys("e", "End", "C-u", "2")  # α = 2
+    term.wait_until(lambda screen: "e Edit" not in screen, "the α field being edited")
+    # A lone Escape byte is told from the start of a key sequence by a pause: the next key goes
+    # only once the footer shows that Escape left the field.
+    term.keys("Escape")
+    term.wait_for("e Edit")
     term.keys("C-n")
     screen = term.wait_for("triangles", timeout_s=60)
     assert "12.0 × 8.0" in screen and "fits the 223 × 223 × 205 mm" in screen, screen
