@@ -23,7 +23,11 @@ What it does (facts in shared/reference/marlin-protocol.md):
 - ``Resend: <n>`` after an ``Error:`` line (with or without a following ``ok``): rewinds once. The
   lines that were in flight behind the bad one each cause another error and ``Resend: <n>`` (or are
   flushed silently); those repeats are ignored, and nothing is resent until they have drained (or a
-  short quiet time has passed), so the printer's buffer flush cannot eat the retransmission. A
+  short quiet time has passed), so the printer's buffer flush cannot eat the retransmission. The
+  flush can cut a line still arriving: Marlin 2 runs its tail, which has lost its ``N``, unchecked
+  (the UM2 drops it for its ``*``); no host that keeps lines in flight can rule that out, which is
+  why ``fallback_resends`` (resends within ``fallback_window_lines`` before going to one line at a
+  time) is 1 for Marlin 2 in ``printer.stream``. A
   ``Resend:`` with no ``Error:`` before it (a duplicate, a glitch) is ignored; a request for a line
   not sent yet means nothing is missing; one far behind the window means the printer lost track.
 - ``echo:busy:``, temperature reports (M105 replies, M155 auto-reports, the lines printed during

@@ -28,7 +28,8 @@
   reset, disconnected, halted and failed: the start of the layer holding the oldest line the
   printer may have acknowledged without executing (UM2: 8 slots + 16 planner blocks).
 
-``job.traffic`` is the session's log (``(t_s, "->"|"<-", text)``), ``job.protocol.stats`` counts
+``job.traffic`` is the session's log (``(t_s, "->"|"<-"|"··", text)``: every line sent, every line
+received, and what the host made of them: resends, timeouts), ``job.protocol.stats`` counts
 resends and timeouts. Nothing here checks the file: run ``printer.preflight.check`` first.
 """
 
@@ -114,6 +115,7 @@ class PrintJob:
         self.resume_line: Optional[int] = None
         self.resume_layer: Optional[int] = None
         self.traffic: deque = deque(maxlen=200_000)
+        self._rx_partial = b""  # a reply line not complete yet, for the traffic log
         self.temperatures = TemperatureUpdate(None, None, None, None)
         self.acked_index = -1  # highest job line the printer acknowledged
         self.protocol: Optional[P.Protocol] = None
@@ -244,6 +246,10 @@ class PrintJob:
             timeout_s=self.timeout_s,
             max_timeouts=self.max_timeouts,
             resend_ok=True if self.profile.link.dialect == "um2" else None,  # Marlin 2: 2.0.x sends none
+            # Marlin 2 runs a line that reaches it without its N (the tail of a line cut by the
+            # buffer flush after an error) unchecked; the UM2 drops it for its `*`. On a link that
+            # has corrupted a line once, one line in flight leaves nothing on the wire to be cut.
+            fallback_resends=1 if self.profile.link.dialect == "marlin2" else 8,
         )
         self.protocol = proto
         try:
@@ -329,10 +335,15 @@ class PrintJob:
     def _read(self, ser) -> Optional[bytes]:
         try:
             waiting = ser.in_waiting
-            return ser.read(max(waiting, 1))
+            data = ser.read(max(waiting, 1))
         except (serial.SerialException, OSError) as err:
             self._set_state("disconnected", f"the printer went away ({err}); reconnect and resume")
             return None
+        self._rx_partial += data
+        *lines, self._rx_partial = self._rx_partial.split(b"\n")
+        for line in lines:
+            self._log("<-", line.rstrip(b"\r").decode("ascii", "backslashreplace"))
+        return data
 
     def _write(self, ser, data: bytes) -> bool:
         try:
@@ -390,10 +401,8 @@ class PrintJob:
             self._emit(PrinterMessage(ev.text))
         elif isinstance(ev, P.FallbackToSingleLine):
             self._emit(PrinterMessage(ev.text))
-        elif isinstance(ev, P.Garbage):
-            self._log("<-", f"(unreadable) {ev.data!r}")
-        if isinstance(ev, (P.Message, P.Busy, P.ResendRequested, P.Timeout)):
-            self._log("<-", repr(ev))
+        if isinstance(ev, (P.ResendRequested, P.Timeout, P.FallbackToSingleLine)):
+            self._log("··", repr(ev))  # what the host made of the replies logged above
 
     def _progress(self) -> Progress:
         i = self.acked_index

@@ -110,9 +110,12 @@ async def test_the_whole_way_on_the_sample(isolated):
         await wait_for(pilot, lambda: step.state == "done", timeout_s=120)
         text = screen_text(app)
         assert "DONE" in text and "100 %" in text
+        layers = step.gcode_job.layer_count
+        assert f"layer {layers}/{layers}" in text  # the last layer, counted from 1
         assert "hot end" in text and "°C" in text
         traffic = (out / "print-traffic.log").read_text()
         assert f"-> N{len(app.step('print').gcode_job.lines)}" in traffic  # the session's lines, numbered
+        assert "<- ok" in traffic and "<- ok T:" in traffic  # the replies too, temperatures included
 
         await pilot.press("ctrl+q")
 
