@@ -27,7 +27,10 @@ What it does (facts in shared/reference/marlin-protocol.md):
   flush can cut a line still arriving: Marlin 2 runs its tail, which has lost its ``N``, unchecked
   (the UM2 drops it for its ``*``); no host that keeps lines in flight can rule that out, which is
   why ``fallback_resends`` (resends within ``fallback_window_lines`` before going to one line at a
-  time) is 1 for Marlin 2 in ``printer.stream``. A
+  time) is 1 for Marlin 2 in ``printer.stream``. A line whose ``N`` was corrupted is lost without a
+  Resend: the UM2 says ``No Line Number with checksum``, Marlin 2 echoes it as an unknown command
+  with our checksum in it and an ``ok`` that is no line's; either way the host probes at once. An
+  error about line n once n has gone out again is about the retransmission, never a repeat. A
   ``Resend:`` with no ``Error:`` before it (a duplicate, a glitch) is ignored; a request for a line
   not sent yet means nothing is missing; one far behind the window means the printer lost track.
 - ``echo:busy:``, temperature reports (M105 replies, M155 auto-reports, the lines printed during
@@ -139,6 +142,10 @@ class FallbackToSingleLine:
 # ---------------------------------------------------------------------------------------------
 
 
+# The text of an unknown command that still carries our checksum but no command word at its start.
+_LOST_ITS_N = re.compile(r'command: "(?![GMT]\d)[^"]*\*\d+"?', re.I)
+
+
 def frame(line_number: int, command: str) -> bytes:
     """``N<n> <command>*<checksum>\\n``: checksum = XOR of every byte before the ``*``."""
     prefix = f"N{line_number} {command}".encode("ascii", "replace")
@@ -227,6 +234,7 @@ class Protocol:
         self._now_s = 0.0
         self._stale_resends = 0
         self._after_error = False
+        self._oks_not_ours = 0
 
     # -- what the caller asks ------------------------------------------------------------------
 
@@ -387,6 +395,7 @@ class Protocol:
         self._resend_n = None
         self._ignore_left = 0
         self._hold_until_s = 0.0
+        self._oks_not_ours = 0
         self._force_probe = True
         return [Timeout(self._timeouts, quiet_s)]
 
@@ -472,6 +481,12 @@ class Protocol:
             return
         if self._position(text, events):
             return
+        if low.startswith("echo:unknown command") and _LOST_ITS_N.search(text):
+            # One of our lines arrived with its N corrupted (or is the tail of one the flush cut):
+            # Marlin 2 took it for an unnumbered command. The ok after this echo is not a line's,
+            # and the line itself is lost without a word: probe now rather than at the timeout.
+            self._oks_not_ours += 1
+            self._force_probe = True
         events.append(Message(text))
 
     def _ok(self, text: str, after_resend: bool, events: list) -> None:
@@ -480,6 +495,9 @@ class Protocol:
             self._consumed_resend_ok = True
             return  # the ok UM2 and Marlin 2.1 send after every Resend: not a line's ok
         self._consumed_resend_ok = False
+        if not rest and self._oks_not_ours:
+            self._oks_not_ours -= 1
+            return
         if rest:
             self._temperatures(rest, events)
         adv = dict(_ADV_OK.findall(rest)) if rest and not ("T:" in rest or "B:" in rest) else {}
@@ -547,7 +565,9 @@ class Protocol:
             self.stats.ignored_resends += 1
             events.append(ResendRequested(n, True, "no error before it: a duplicate"))
             return
-        if n == self._resend_n and self._ignore_left > 0:
+        if n == self._resend_n and self._ignore_left > 0 and self._resend_from == n:
+            # Only while line n has not gone out again: after that, an error about n is about
+            # the retransmission (the count of lines behind can be off by an ok that was not ours).
             self._ignore_left -= 1
             self.stats.ignored_resends += 1
             if self._ignore_left == 0:
@@ -580,6 +600,8 @@ class Protocol:
         low = text.lower()
         if any(k in low for k in _LINK_ERRORS):
             self._after_error = True
+            if "no line number" in low:  # UM2: a line that lost its N, dropped with no Resend: probe
+                self._force_probe = True
             events.append(Message(f"Error:{text}"))
             return
         if text.isdigit():  # UM2: "Error:0" then ": Extruder switched off. MAXTEMP triggered !"
@@ -604,6 +626,7 @@ class Protocol:
         self._hold_until_s = 0.0
         self._force_probe = False
         self._halt_text = None
+        self._oks_not_ours = 0
         events.append(PrinterReset())
 
     def _temperatures(self, text: str, events: list) -> bool:

@@ -101,6 +101,48 @@ def test_resend_without_ok_marlin_20x():
     assert p.in_flight == 0 or p.in_flight_bytes <= 127
 
 
+def test_ok_after_marlin2_ran_our_line_without_its_n_acknowledges_nothing():
+    # Line 2 arrived as "L2 G1 X2*.." (its N corrupted): Marlin 2 runs it as an unknown unnumbered
+    # command and says ok; line 3 is then rejected and the printer asks for line 2.
+    p = started(["G1 X1", "G1 X2", "G1 X3"], resend_ok=True)
+    assert [n for n, _ in sent_lines(p.data_to_send(0.0))] == [0, 1, 2, 3]
+    reply = b'ok\nok\necho:Unknown command: "L2 G1 X2*81"\nok\n'
+    reply += b"Error:Line Number is not Last Line Number+1, Last Line: 1\nResend: 2\nok\n"
+    events = p.receive_data(reply, 0.001)
+    assert [e.line_number for e in events if isinstance(e, P.Acked)] == [1]  # not line 2
+    assert [n for n, _ in sent_lines(p.data_to_send(1.0))] == [2, 3]
+    # an unknown command of the file itself (numbered, no N lost) is acknowledged as usual
+    q = started(["M9999"], resend_ok=True)
+    q.data_to_send(0.0)
+    events = q.receive_data(b'ok\necho:Unknown command: "M9999"\nok\n', 0.001)
+    assert [e.line_number for e in events if isinstance(e, P.Acked)] == [1]
+
+
+def test_a_line_dropped_for_its_lost_n_is_probed_at_once():
+    # UM2: line 2 lost its N and is dropped with neither Resend nor ok; Marlin 2: it ran as an
+    # unknown command. Either way nothing more will come about it: probe now, not after timeout_s.
+    for reply in (b"ok\nok\nError:No Line Number with checksum, Last Line: 1\n",
+                  b'ok\nok\necho:Unknown command: "F2 G1 X2*81"\nok\n'):
+        p = started(["G1 X1", "G1 X2"], max_in_flight=2, timeout_s=5.0, resend_ok=True)
+        assert [n for n, _ in sent_lines(p.data_to_send(0.0))] == [0, 1]
+        p.receive_data(b"ok\n", 0.001)
+        assert [n for n, _ in sent_lines(p.data_to_send(0.001))] == [2]
+        p.receive_data(reply[3:], 0.002)
+        assert sent_lines(p.data_to_send(0.003)) == [(3, "M105")], reply
+
+
+def test_an_error_about_a_line_already_sent_again_rewinds_again():
+    # Line 2 is rejected with line 3 behind it; line 3 never arrives (no repeat), so the hold ends
+    # by time. The retransmitted line 2 is corrupted too: that error must not pass for the repeat.
+    p = started(["G1 X1", "G1 X2", "G1 X3"], resend_ok=True)
+    p.data_to_send(0.0)
+    p.receive_data(b"ok\nok\nError:checksum mismatch, Last Line: 1\nResend: 2\nok\n", 0.001)
+    assert [n for n, _ in sent_lines(p.data_to_send(1.0))] == [2, 3]
+    events = p.receive_data(b"Error:checksum mismatch, Last Line: 1\nResend: 2\nok\n", 1.001)
+    assert [(e.line_number, e.ignored) for e in events if isinstance(e, P.ResendRequested)] == [(2, False)]
+    assert [n for n, _ in sent_lines(p.data_to_send(2.0))] == [2, 3]
+
+
 def test_spurious_resend_for_next_line_is_ignored():
     p = started(["G1 X1"])
     p.data_to_send(0.0)
