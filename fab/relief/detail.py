@@ -20,8 +20,13 @@ from fab.relief.base import depth_weighted_clahe
 _OUTSIDE = np.float32(1e30)
 # Above this σ the selective Gaussian runs on a shrunk image (selective_gaussian_scaled).
 FULL_RES_SIGMA_PX = 1.2
-# The kernel reaches this many σ (weight e^-3.1 = 4 % there).
+# The kernel is the disk of this many σ (weight e^-3.1 = 4 % at its rim), and never less than the
+# four nearest neighbours.
 TRUNCATE = 2.5
+
+
+def kernel_radius_px(sigma_px: float) -> float:
+    return max(1.0, TRUNCATE * sigma_px)
 
 
 def gradient_magnitude(image: np.ndarray) -> np.ndarray:
@@ -35,14 +40,15 @@ def gradient_magnitude(image: np.ndarray) -> np.ndarray:
 def selective_gaussian(values: np.ndarray, sigma_px: float, tau: float) -> np.ndarray:
     """Gaussian mean over neighbours within τ of the centre value (the paper's selective Gaussian).
 
-    Exact: one pass per offset pair of the (2⌈2.5σ⌉+1)² kernel; the mask |v(q) - v(p)| ≤ τ is
-    symmetric, so each pair's mask serves both of its pixels.
+    Exact: one pass per offset pair of the disk kernel; the mask |v(q) - v(p)| ≤ τ is symmetric,
+    so each pair's mask serves both of its pixels.
     """
     values = np.asarray(values, dtype=np.float32)
     if sigma_px <= 0:
         return values.copy()
     rows, cols = values.shape
-    r = max(1, int(math.ceil(TRUNCATE * sigma_px)))
+    reach_px = kernel_radius_px(sigma_px)
+    r = int(math.floor(reach_px))
     padded = np.full((rows + 2 * r, cols + 2 * r), _OUTSIDE, np.float32)
     padded[r : r + rows, r : r + cols] = values
     num = np.zeros_like(padded)
@@ -54,8 +60,8 @@ def selective_gaussian(values: np.ndarray, sigma_px: float, tau: float) -> np.nd
     tau32 = float(np.float32(tau))
     for dy in range(0, r + 1):
         for dx in range(-r, r + 1):
-            if dy == 0 and dx <= 0:
-                continue  # each unordered pair once
+            if (dy == 0 and dx <= 0) or dy * dy + dx * dx > reach_px * reach_px:
+                continue  # each unordered pair once, inside the disk
             w = math.exp(-(dy * dy + dx * dx) / (2.0 * sigma_px * sigma_px))
             other = padded[r + dy : r + dy + rows, r + dx : r + dx + cols]
             diff = cv2.absdiff(other, values)

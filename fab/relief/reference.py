@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from fab.relief.base import effective_window_px, quantize, threshold_map
-from fab.relief.detail import TRUNCATE
+from fab.relief.detail import kernel_radius_px
 from fab.relief.dof import SHARPER, coc_diameter_px
 
 
@@ -71,17 +71,19 @@ def depth_weighted_clahe_literal(depth, window_px, bins=256, clip=0.02, spread_k
 
 
 def selective_gaussian_literal(values, sigma_px, tau, pixels=None):
-    """Per pixel: Gaussian-weighted mean of the neighbours (inside the image) within τ of it."""
+    """Per pixel: Gaussian-weighted mean of the neighbours (inside the image and the kernel disk)
+    within τ of it."""
     values = np.asarray(values, dtype=np.float32)
     rows, cols = values.shape
-    radius = max(1, int(math.ceil(TRUNCATE * sigma_px))) if sigma_px > 0 else 0
+    reach_px = kernel_radius_px(sigma_px) if sigma_px > 0 else 0.0
+    radius = int(math.floor(reach_px))
     out = np.zeros_like(values)
     for y, x in pixels if pixels is not None else every_pixel(values.shape):
         num = den = 0.0
         for dy in range(-radius, radius + 1):
             for dx in range(-radius, radius + 1):
                 qy, qx = y + dy, x + dx
-                if not (0 <= qy < rows and 0 <= qx < cols):
+                if not (0 <= qy < rows and 0 <= qx < cols) or dy * dy + dx * dx > reach_px * reach_px:
                     continue
                 if abs(values[qy, qx] - values[y, x]) > np.float32(tau):
                     continue
