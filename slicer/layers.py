@@ -24,6 +24,7 @@ import numpy as np
 from fab.solid import Solid
 
 OUTSIDE = np.float32(-1e9)  # the height of "no material" (outside the footprint, in a hole)
+MERGE_DEV = 2.0
 
 
 @dataclass(frozen=True)
@@ -204,7 +205,8 @@ def inside_distance_px(mask: np.ndarray) -> np.ndarray:
 
 
 def iso_contours_px(field: np.ndarray, level: float, *, max_dev_px: float, min_seg_px: float,
-                    min_perimeter_px: float = 0.0, surface: tuple | None = None) -> list[np.ndarray]:
+                    min_perimeter_px: float = 0.0, surface: tuple | None = None,
+                    merge_dev_px: float | None = None) -> list[np.ndarray]:
     """Closed iso-lines ``field == level`` (field > level inside) as (N, 2) float32 pixel points.
 
     Traced on the thresholded field, each traced pixel centre is then moved onto the level set of
@@ -229,14 +231,16 @@ def iso_contours_px(field: np.ndarray, level: float, *, max_dev_px: float, min_s
     refined, normal = _newton_onto_level(field, pts, level)
     if surface is not None:
         refined = _onto_surface_edge(refined, normal, level, *surface)
-    return simplify_loops(np.split(refined, np.cumsum(lengths)[:-1]), max_dev_px, min_seg_px)
+    return simplify_loops(np.split(refined, np.cumsum(lengths)[:-1]), max_dev_px, min_seg_px, merge_dev_px)
 
 
-def simplify_loops(loops: list[np.ndarray], max_dev_px: float, min_seg_px: float) -> list[np.ndarray]:
+def simplify_loops(loops: list[np.ndarray], max_dev_px: float, min_seg_px: float,
+                   merge_dev_px: float | None = None) -> list[np.ndarray]:
     """Douglas-Peucker within ``max_dev_px``, then drop vertices that leave a segment shorter than
-    ``min_seg_px`` where the merged segment stays within twice the deviation of every traced point it
-    replaces (short segments make a USB print stutter; a sharp corner is kept), then fit each
-    segment to its traced points (``_fit_segments``). Loops that vanish are left out."""
+    ``min_seg_px`` where the merged segment stays within ``merge_dev_px`` (default twice the
+    deviation) of every traced point it replaces (short segments make a USB print stutter; a sharp
+    corner is kept), then fit each segment to its traced points (``_fit_segments``). Loops that
+    vanish are left out."""
     loops = [np.asarray(lp, np.float32).reshape(-1, 2) for lp in loops]
     loops = [lp for lp in loops if len(lp)]
     if not loops:
@@ -253,7 +257,8 @@ def simplify_loops(loops: list[np.ndarray], max_dev_px: float, min_seg_px: float
     index = _vertex_indices(loops, approx)
     sizes = np.fromiter((len(a) for a in approx), np.intp, len(approx))
     idx = np.concatenate(index)
-    idx, sizes = _merge_short(trace, trace_sizes, idx, sizes, min_seg_px, 2.0 * max_dev_px)
+    merge = MERGE_DEV * max_dev_px if merge_dev_px is None else merge_dev_px
+    idx, sizes = _merge_short(trace, trace_sizes, idx, sizes, min_seg_px, merge)
     pts = _fit_segments(trace, trace_sizes, idx, sizes, max_dev_px)
     parts = np.split(pts.astype(np.float32), np.cumsum(sizes)[:-1])
     out = []

@@ -25,6 +25,12 @@ SKIRT = "SKIRT"
 # A thin part smaller than this share of a road's disc gets no road (its spill would cost more than
 # it fills); one whose skeleton is shorter than GAP_DAB road widths gets a single dab.
 GAP_MIN_AREA = 0.5
+# Merging short wall segments may move a wall by this many times the maximum deviation (measured
+# against the traced contour): the outer wall forms the printed edge and is held close; an inner
+# wall is hidden under the next layers and between the outer wall and the skin, so it may give
+# more for fewer sub-0.5-mm moves.
+OUTER_MERGE = 1.75
+INNER_MERGE = 3.0
 GAP_DAB = 1.0
 # Skin runs shorter than this many road widths are left to the walls and neighbouring runs' ends:
 # they are mostly sub-0.5-mm moves and add little cover.
@@ -194,7 +200,8 @@ def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float
     for k in range(n_walls):
         level = (k + 0.5) * w_px
         loops = L.iso_contours_px(dist, level, max_dev_px=max_dev_px, min_seg_px=min_seg_px,
-                                  surface=(raster, z_mid_mm))
+                                  surface=(raster, z_mid_mm),
+                                  merge_dev_px=(OUTER_MERGE if k == 0 else INNER_MERGE) * max_dev_px)
         walls.append(list(zip(loops, _labels_of_loops(labels, dist, loops))))
     ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
     bbox = (float(xs[0]) - 1, float(ys[0]) - 1, float(xs[-1]) + 1, float(ys[-1]) + 1) if len(xs) else None

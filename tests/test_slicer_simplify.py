@@ -46,20 +46,20 @@ def _point_to_polygon_px(q, poly):
     return best
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3])
-def test_simplified_loops_stay_within_the_stated_deviation_of_the_traced_contour(seed):
+@pytest.mark.parametrize("seed,merge", [(1, 2.0), (2, 2.0), (3, 2.0), (4, 1.75), (5, 3.0)])
+def test_simplified_loops_stay_within_the_stated_deviation_of_the_traced_contour(seed, merge):
     """Douglas-Peucker within max_dev, merges within 2·max_dev of every traced point they replace
     (measured against the traced contour, so deviations cannot stack over merge passes), and the
-    fit moves a vertex by at most max_dev: every traced point ends within 2·max_dev of the result
-    and every vertex within max_dev of the traced contour."""
+    fit moves a vertex by at most max_dev: every traced point ends within the merge bound of the
+    result and every vertex within max_dev of the traced contour."""
     max_dev, min_seg = 0.48, 6.0  # px: nozzle/10 and 0.5 mm on a 0.083-mm raster
     loops = _wiggly_loops(seed)
-    out = L.simplify_loops(loops, max_dev, min_seg)
+    out = L.simplify_loops(loops, max_dev, min_seg, merge * max_dev)
     assert len(out) == len(loops)
     for traced, simple in zip(loops, out):
         assert len(simple) < len(traced) / 2  # really simplified
         worst = max(_point_to_polygon_px(q, simple.astype(np.float64)) for q in traced.astype(np.float64))
-        assert worst <= 2 * max_dev + 1e-6, worst
+        assert worst <= max(merge, 1.0) * max_dev + 1e-4, worst
         back = max(_point_to_polygon_px(v, traced.astype(np.float64)) for v in simple.astype(np.float64))
         assert back <= max_dev + 1e-4, back  # float32 vertices
 
