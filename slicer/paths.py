@@ -224,14 +224,24 @@ def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float
 # (a centre line drawn on whole pixels is up to half a pixel off, so the full half width would
 # count some uncovered pixels as covered).
 GAP_REACH = 0.8
+# Parts of the fill area narrower than this many road widths get skeleton roads too: fill runs
+# across them would be shorter than SKIN_MIN and dropped, leaving a sliver between the inner walls.
+THIN_FILL = 1.0
 
 
 def _gaps_drawn(mask, dist, walls, n_walls, w_px):
-    """Parts of the region outside the fill area that the walls' roads, as they will be printed,
-    do not reach: the analytic ``_gaps`` reasons on the pixel distance field, which misplaces the
+    """Parts of the region outside the fill area (or in slivers of it too thin for fill runs) that
+    the walls' roads, as they will be printed, do not reach: the analytic ``_gaps`` reasons on the pixel distance field, which misplaces the
     edge of pits and features a few pixels across, around which the walls (placed on the exact
     edge) then leave rings and strips uncovered."""
-    gap = mask & (dist <= n_walls * w_px)
+    inner = dist > n_walls * w_px
+    gap = mask & ~inner
+    if THIN_FILL > 0 and inner.any():
+        # Parts of the fill area too narrow for a fill run of the shortest kept length at any angle.
+        r = max(1, int(round(0.5 * THIN_FILL * w_px)))
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        wide = cv2.morphologyEx(inner.view(np.uint8), cv2.MORPH_OPEN, disc).view(bool)
+        gap |= inner & ~wide
     if not gap.any():
         return None
     loops = [lp for group in walls for lp, _ in group]
