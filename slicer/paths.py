@@ -246,11 +246,15 @@ def _gaps_drawn(mask, dist, walls, n_walls, w_px):
         return None
     loops = [lp for group in walls for lp, _ in group]
     if loops:
-        lines = np.full(mask.shape, 255, np.uint8)
+        lines = np.zeros(mask.shape, np.uint8)
         q = [np.rint(lp * 16).astype(np.int32) for lp in loops]
-        cv2.polylines(lines, q, True, 0, 1, cv2.LINE_8, 4)
-        reach = cv2.distanceTransform(lines, cv2.DIST_L2, cv2.DIST_MASK_5)
-        gap &= reach > GAP_REACH * 0.5 * w_px
+        cv2.polylines(lines, q, True, 1, 1, cv2.LINE_8, 4)
+        # Every pixel centre within the reach of a line pixel: a dilation by that disc.
+        radius = GAP_REACH * 0.5 * w_px
+        r = int(math.floor(radius))
+        yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+        disc = (np.hypot(xx, yy) <= radius).astype(np.uint8)
+        gap &= ~cv2.dilate(lines, disc).view(bool)
     return gap if gap.any() else None
 
 
