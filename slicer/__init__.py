@@ -15,6 +15,7 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from fab.errors import FabError
@@ -148,9 +149,32 @@ def slice_solid(solid: Solid, printer, material, settings: SliceSettings = Slice
         base_geom = P.region_geometry(raster, float(z_mid[flat_layers[0]]), settings.walls, w_px, max_dev_px,
                                       min_seg_px, settings.gap_fill)
 
+    # Our threads are the parallelism: OpenCV's own thread pool on top only makes them contend.
+    cv_threads = cv2.getNumThreads()
+    if _WORKERS > 1:
+        cv2.setNumThreads(1)
+    try:
+        layers_out = _order_layers(n_layers, work, plan, w_mm, res, r, settings, to_bed, offset, raster, progress)
+    finally:
+        cv2.setNumThreads(cv_threads)
+
+    if layers_out and settings.adhesion != "none":
+        first = layers_out[0]
+        outer = first.points_mm[np.repeat(first.kind == KINDS.index(P.WALL_OUTER), np.diff(first.starts))]
+        if len(outer):
+            loops = P.skirt_loops(outer, settings, w_mm)
+            if len(first.retract):
+                first.retract[0] = True
+            first.prepend([Path(P.SKIRT, lp, w_mm, True) for lp in loops])
+    _check_in_volume(layers_out, printer)
+    return SliceResult(layers_out, printer, material, settings, w_mm, offset, solid_volume_mm3(raster), raster)
+
+
+def _order_layers(n_layers, work, plan, w_mm, res, r, settings, to_bed, offset, raster, progress):
+    """Each layer's ``work`` (a few layers ahead, on ``_WORKERS`` threads: OpenCV and numpy release
+    the GIL in their heavy calls), then its toolpaths ordered from where the last layer ended."""
     layers_out = []
     pos_px = raster.mm_to_px(np.array([[-offset[0], -offset[1]]]))[0]  # the bed origin
-    # OpenCV and numpy release the GIL in their heavy calls; a few layers ahead bound the memory.
     with (ThreadPoolExecutor(max_workers=_WORKERS) if _WORKERS > 1 else _Inline()) as pool:
         ahead = {}
         for i in range(n_layers):
@@ -165,17 +189,7 @@ def slice_solid(solid: Solid, printer, material, settings: SliceSettings = Slice
                           points_mm=to_bed(pts), starts=starts, kind=kinds, retract=retract, area_mm2=geom.area_mm2)
             layers_out.append(layer)
             progress("slicing", (i + 1) / n_layers)
-
-    if layers_out and settings.adhesion != "none":
-        first = layers_out[0]
-        outer = first.points_mm[np.repeat(first.kind == KINDS.index(P.WALL_OUTER), np.diff(first.starts))]
-        if len(outer):
-            loops = P.skirt_loops(outer, settings, w_mm)
-            if len(first.retract):
-                first.retract[0] = True
-            first.prepend([Path(P.SKIRT, lp, w_mm, True) for lp in loops])
-    _check_in_volume(layers_out, printer)
-    return SliceResult(layers_out, printer, material, settings, w_mm, offset, solid_volume_mm3(raster), raster)
+    return layers_out
 
 
 class _Inline:
