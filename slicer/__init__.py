@@ -10,6 +10,7 @@ regions, walls, skins and infill come from one sampled height field and per-laye
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -142,6 +143,8 @@ def slice_solid(solid: Solid, printer, material, settings: SliceSettings = Slice
                            infill_spacing_px=infill_spacing_px, angle_rad=angle, step_px=step_px)
         if key is not None:
             fill_cache[key] = runs
+        if not flat:  # ordering needs only the walls, gap lines and mask: free the fields meanwhile
+            geom = dataclasses.replace(geom, dist_px=None, labels=None)
         return geom, runs
 
     flat_layers = [i for i in range(n_layers) if float(z_mid[i]) < h_min]
@@ -178,7 +181,7 @@ def _order_layers(n_layers, work, plan, w_mm, res, r, settings, to_bed, offset, 
     with (ThreadPoolExecutor(max_workers=_WORKERS) if _WORKERS > 1 else _Inline()) as pool:
         ahead = {}
         for i in range(n_layers):
-            for j in range(i, min(n_layers, i + 2 * _WORKERS)):
+            for j in range(i, min(n_layers, i + _WORKERS + 1)):
                 if j not in ahead:
                     ahead[j] = pool.submit(work, j)
             geom, (skin, fill) = ahead.pop(i).result()

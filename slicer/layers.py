@@ -438,8 +438,9 @@ def _onto_surface_edge(pts: np.ndarray, normal: np.ndarray, level: float, raster
     start = np.concatenate(lv)
     offs = np.linspace(-reach_px, reach_px, steps)
     t = start[:, None] + offs[None, :]  # distances outward along each ray
-    px = pts[owner, 0:1] - ray[:, 0:1] * t
-    py = pts[owner, 1:2] - ray[:, 1:2] * t
+    # float32 samples (what OpenCV's remap takes anyway): half the memory of the largest arrays here.
+    px = (pts[owner, 0:1] - ray[:, 0:1] * t).astype(np.float32)
+    py = (pts[owner, 1:2] - ray[:, 1:2] * t).astype(np.float32)
     f = raster.level_field_mm(z, px, py)
     inside = f >= 0
     change = inside[:, :-1] & ~inside[:, 1:]  # the first inside→outside change going outward
