@@ -185,11 +185,12 @@ def _order_layers(n_layers, work, plan, w_mm, res, r, settings, to_bed, offset, 
                 if j not in ahead:
                     ahead[j] = pool.submit(work, j)
             geom, (skin, fill) = ahead.pop(i).result()
-            (pts, starts, kinds), pos_end = P.order_layer(geom, skin, fill, pos_px)
+            (pts, starts, kinds, flow), pos_end = P.order_layer(geom, skin, fill, pos_px)
             retract = P.mark_retractions(pts, starts, geom.mask, pos_px, res, r["min_travel_mm"], settings.comb_max_mm)
             pos_px = pos_end
             layer = Layer(index=i, z_mm=float(plan.z_hi_mm[i]), height_mm=float(plan.height_mm[i]), width_mm=w_mm,
-                          points_mm=to_bed(pts), starts=starts, kind=kinds, retract=retract, area_mm2=geom.area_mm2)
+                          points_mm=to_bed(pts), starts=starts, kind=kinds, retract=retract, area_mm2=geom.area_mm2,
+                          flow=flow if (flow < 1).any() else None)
             layers_out.append(layer)
             progress("slicing", (i + 1) / n_layers)
     return layers_out

@@ -79,7 +79,7 @@ def build_job(result) -> _Job:
     path_layer = np.concatenate([np.full(len(layer.kind), layer.index, np.int32) for layer in layers])
     path_z = np.concatenate([np.full(len(layer.kind), layer.z_mm) for layer in layers])
     path_h = np.concatenate([np.full(len(layer.kind), layer.height_mm) for layer in layers])
-    path_w = np.concatenate([np.full(len(layer.kind), layer.width_mm) for layer in layers])
+    path_w = np.concatenate([layer.path_widths_mm() for layer in layers])
     retract = np.concatenate([layer.retract for layer in layers]).astype(bool)
     first_in_layer = np.zeros(n_paths, bool)
     first_in_layer[np.cumsum([0] + [len(layer.kind) for layer in layers[:-1]])] = True

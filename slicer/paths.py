@@ -32,6 +32,7 @@ GAP_MIN_AREA = 0.5
 OUTER_MERGE = 1.75
 INNER_MERGE = 3.0
 GAP_DAB = 1.0
+GAP_FLOW_MIN = 0.5  # a gap road never gets less than half a road of material (a 0.2-mm bead)
 # Skin runs shorter than this many road widths are left to the walls and neighbouring runs' ends:
 # they are mostly sub-0.5-mm moves and add little cover.
 SKIN_MIN = 1.0
@@ -103,11 +104,17 @@ class Layer:
     kind: np.ndarray
     retract: np.ndarray
     area_mm2: float = 0.0  # cross-section area
+    flow: np.ndarray | None = None  # per path: share of a full road's width of material (None: all full)
+
+    def path_widths_mm(self) -> np.ndarray:
+        w = np.full(len(self.kind), self.width_mm)
+        return w if self.flow is None else w * self.flow
 
     @property
     def paths(self) -> list[Path]:
         s = self.starts
-        return [Path(KINDS[self.kind[j]], self.points_mm[s[j]:s[j + 1]], self.width_mm, bool(self.retract[j]))
+        w = self.path_widths_mm()
+        return [Path(KINDS[self.kind[j]], self.points_mm[s[j]:s[j + 1]], float(w[j]), bool(self.retract[j]))
                 for j in range(len(self.kind))]
 
     def prepend(self, paths: list[Path]) -> None:
@@ -119,6 +126,8 @@ class Layer:
         self.starts = np.concatenate([[0], np.cumsum(sizes), self.starts[1:] + sizes.sum()])
         self.kind = np.concatenate([[KINDS.index(p.kind) for p in paths], self.kind]).astype(np.int8)
         self.retract = np.concatenate([[p.retract for p in paths], self.retract]).astype(bool)
+        if self.flow is not None:
+            self.flow = np.concatenate([[p.width_mm / self.width_mm for p in paths], self.flow])
 
 
 def _scan_runs(fields, levels_ok, d, n, spacing_px, step_px, bbox, phase_px=0.0):
@@ -188,7 +197,7 @@ class _Geometry:
     walls: list  # per wall index: list of (loop px (N,2), label)
     bbox: tuple
     area_mm2: float
-    gap_lines: list = field(default_factory=list)  # (open polyline px (N,2), label): roads along thin parts
+    gap_lines: list = field(default_factory=list)  # (open polyline px (N,2), label, flow): roads along thin parts
 
 
 def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float, max_dev_px: float,
@@ -216,7 +225,8 @@ def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float
             gap = drawn if gap is None else gap | drawn
         if gap is not None:
             lines = _gap_polylines(gap, raster, z_mid_mm, w_px, max_dev_px)
-            gap_lines = list(zip(lines, _labels_of_loops(labels, dist, lines)))
+            labs = _labels_of_loops(labels, dist, [ln for ln, _ in lines])
+            gap_lines = [(ln, lab, flow) for (ln, flow), lab in zip(lines, labs)]
     return _Geometry(mask, dist, labels, walls, bbox, area, gap_lines)
 
 
@@ -334,12 +344,15 @@ def _gap_polylines(gap: np.ndarray, raster: L.Raster, z_mid_mm: float, w_px: flo
             lines.append(np.array([c - (0.25, 0), c + (0.25, 0)]))
     if not lines:
         return []
-    lines = _centre_between_edges(lines, raster, z_mid_mm, 0.5 * w_px + 1.5)
+    lines, widths = _centre_between_edges(lines, raster, z_mid_mm, 0.5 * w_px + 1.5)
     out = []
-    for line in lines:
+    for line, width in zip(lines, widths):
         if len(line) > 2:
             line = cv2.approxPolyDP(line.reshape(-1, 1, 2).astype(np.float32), max_dev_px, False).reshape(-1, 2)
-        out.append(line.astype(np.float32))
+        # A road down a strip narrower than a road gets the strip's width of material (no less than
+        # GAP_FLOW_MIN of a road): full flow there would spill the surplus beside the strip.
+        flow = 1.0 if not math.isfinite(width) else min(1.0, max(GAP_FLOW_MIN, width / w_px))
+        out.append((line.astype(np.float32), flow))
     return out
 
 
@@ -413,7 +426,12 @@ def _centre_between_edges(lines: list[np.ndarray], raster: L.Raster, z_mid_mm: f
     both = h1 & h2 & ok
     shift = np.where(both, np.clip(0.5 * (a - b), -1.0, 1.0), 0.0)
     q = p + normal * shift[:, None]
-    return np.split(q, np.cumsum(sizes)[:-1])
+    # Each line's width across: the median over its vertices that see both edges (NaN if under half do).
+    across = np.where(both, a + b, np.nan)
+    widths = []
+    for part, seen in zip(np.split(across, np.cumsum(sizes)[:-1]), np.split(both, np.cumsum(sizes)[:-1])):
+        widths.append(float(np.nanmedian(part)) if 2 * np.count_nonzero(seen) >= len(seen) else math.nan)
+    return np.split(q, np.cumsum(sizes)[:-1]), widths
 
 
 def _labels_of_loops(labels, dist, loops) -> list[int]:
@@ -480,14 +498,15 @@ def order_layer(geom: _Geometry, skin, fill, start_px: np.ndarray):
     """Order one layer's work island by island (nearest island next): inner walls, outer wall, skin,
     infill; loops start at the vertex nearest the nozzle, line groups are run from their nearer end.
 
-    Returns (points px (M, 2), starts (P+1,), kind (P,)) and the final nozzle position."""
+    Returns (points px (M, 2), starts (P+1,), kind (P,), flow (P,): share of a full road's material)
+    and the final nozzle position."""
     by_island: dict[int, list] = {}
     for k in range(len(geom.walls) - 1, -1, -1):
         kind = WALL_OUTER if k == 0 else WALL_INNER
         for loop, lab in geom.walls[k]:
             by_island.setdefault(lab, [[], [], [], []])[0].append((kind, loop))
-    for line, lab in geom.gap_lines:
-        by_island.setdefault(lab, [[], [], [], []])[3].append(line)
+    for line, lab, flow in geom.gap_lines:
+        by_island.setdefault(lab, [[], [], [], []])[3].append((line, flow))
     for slot, (kind, (a, b, lab)) in ((1, (SKIN, skin)), (2, (FILL, fill))):
         if len(lab) == 0:
             continue
@@ -498,10 +517,10 @@ def order_layer(geom: _Geometry, skin, fill, start_px: np.ndarray):
             by_island.setdefault(int(lab[sel[0]]), [[], [], [], []])[slot].append((kind, a[sel], b[sel]))
     islands = list(by_island.values())
     anchors = np.array([(loops[0][1].mean(axis=0) if loops else sk[0][1][0] if sk else fi[0][1][0] if fi
-                         else gl[0][0]) for loops, sk, fi, gl in islands], np.float64).reshape(-1, 2)
+                         else gl[0][0][0]) for loops, sk, fi, gl in islands], np.float64).reshape(-1, 2)
     pos = np.asarray(start_px, np.float64)
     done = np.zeros(len(islands), bool)
-    chunks, sizes, kinds = [], [], []
+    chunks, sizes, kinds, flows = [], [], [], []
     for _ in range(len(islands)):
         dd = np.hypot(*(anchors - pos).T)
         dd[done] = np.inf
@@ -509,7 +528,8 @@ def order_layer(geom: _Geometry, skin, fill, start_px: np.ndarray):
         done[i] = True
         loops, sk, fi, gl = islands[i]
         pos = _emit_loops(loops, pos, chunks, sizes, kinds)
-        pos = _emit_lines(gl, pos, chunks, sizes, kinds)
+        n_before = sum(len(k) for k in kinds)
+        pos = _emit_lines(gl, pos, chunks, sizes, kinds, flows, n_before)
         for group in (sk, fi):
             for kind, a, b in group:
                 if np.hypot(*(b[-1] - pos)) < np.hypot(*(a[0] - pos)):
@@ -519,10 +539,13 @@ def order_layer(geom: _Geometry, skin, fill, start_px: np.ndarray):
                 kinds.append(np.full(len(a), KINDS.index(kind)))
                 pos = b[-1]
     if not chunks:
-        return (np.zeros((0, 2)), np.zeros(1, np.intp), np.zeros(0, np.int8)), pos
+        return (np.zeros((0, 2)), np.zeros(1, np.intp), np.zeros(0, np.int8), np.ones(0)), pos
     sizes = np.concatenate(sizes)
     starts = np.concatenate([[0], np.cumsum(sizes)])
-    return (np.concatenate(chunks), starts, np.concatenate(kinds).astype(np.int8)), pos
+    flow = np.ones(len(sizes))
+    for j, f in flows:
+        flow[j] = f
+    return (np.concatenate(chunks), starts, np.concatenate(kinds).astype(np.int8), flow), pos
 
 
 GREEDY_MAX = 48  # up to this many items in a group are ordered nearest-next; more go in bands
@@ -575,23 +598,27 @@ def _emit_loops(loops, pos, chunks, sizes, kinds):
     return pos
 
 
-def _emit_lines(lines, pos, chunks, sizes, kinds):
-    """Open polylines (gap fill) in nearest-next order (see ``_tour``), each from its nearer end."""
+def _emit_lines(lines, pos, chunks, sizes, kinds, flows, first_path):
+    """Open polylines (gap fill, with their flow) in nearest-next order (see ``_tour``), each from
+    its nearer end; ``flows`` gets (path index, flow) for those under a full road."""
     if not lines:
         return pos
-    heads = np.array([ln[0] for ln in lines], np.float64)
-    tails = np.array([ln[-1] for ln in lines], np.float64)
+    heads = np.array([ln[0] for ln, _ in lines], np.float64)
+    tails = np.array([ln[-1] for ln, _ in lines], np.float64)
     skin = KINDS.index(SKIN)
     px, py = float(pos[0]), float(pos[1])
-    for i in _tour(0.5 * (heads + tails), pos, BAND_PX):
+    for k, i in enumerate(_tour(0.5 * (heads + tails), pos, BAND_PX).tolist()):
         hx, hy = heads[i]
         tx, ty = tails[i]
-        ln = lines[i].astype(np.float64)
+        ln, flow = lines[i]
+        ln = ln.astype(np.float64)
         if (tx - px) ** 2 + (ty - py) ** 2 < (hx - px) ** 2 + (hy - py) ** 2:
             ln = ln[::-1]
         chunks.append(ln)
         sizes.append([len(ln)])
         kinds.append([skin])
+        if flow < 1.0:
+            flows.append((first_path + k, flow))
         px, py = ln[-1]
     return np.array([px, py])
 

@@ -133,6 +133,12 @@ def test_a_strip_narrower_than_a_road_gets_one_road_down_its_middle():
     assert width < 0.8 * layer.width_mm  # too thin for a wall loop
     spill = np.count_nonzero(road & ~strip & (np.hypot(xx - 10, yy - 10) < 8)) * res * res
     assert spill <= (layer.width_mm - width) * length * 1.3, (spill, width)
+    # Its material is the strip's width, not a full road's (the surplus would spill beside it).
+    mid = np.hypot((moves.x0 + moves.x1) / 2 - off[0] - 10, (moves.y0 + moves.y1) / 2 - off[1] - 10) < 7
+    area = math.pi * (PRINTER.machine.filament_mm / 2) ** 2
+    vol = float(moves.e[sel & mid].sum()) * area
+    run = float(moves.length[sel & mid].sum())
+    assert vol / (run * layer.height_mm) == pytest.approx(width, rel=0.3), (vol / (run * layer.height_mm), width)
 
 
 def _gcode(result):
