@@ -216,7 +216,10 @@ async def test_long_work_runs_in_a_worker_that_escape_cancels(isolated):
         await wait_for(pilot, lambda: len(steps) > 5 and "counting … (Esc cancels)" in screen_text(app))
         await pilot.press("f2")  # the UI answers while the job runs
         assert app.current == "relief"
-        await pilot.press("f1", "escape")
+        await pilot.press("f3", "f1")  # typed fast: the second key wins, focus and all
+        await wait_for(pilot, lambda: app.current == "input" and app.focused is not None
+                       and step in app.focused.ancestors_with_self)
+        await pilot.press("escape")
         await wait_for(pilot, lambda: "cancelled" in screen_text(app))
         stopped_at = len(steps)
         await pilot.pause(0.2)

@@ -109,6 +109,10 @@ class FabApp(App):
 
     def on_tabbed_content_tab_activated(self, event: TabbedContent.TabActivated) -> None:
         name = event.pane.id
+        if name != self.current:
+            # A later key (F2 then F1, typed fast) has moved on already: focusing this step now
+            # would make Textual switch back to its tab.
+            return
         step = self.step(name)
         if self.focused is None or step not in self.focused.ancestors_with_self:
             step.focus_home()
