@@ -28,6 +28,16 @@ STEPS = ("input", "relief", "mesh", "slice", "print")
 TITLES = {"input": "Input", "relief": "Relief", "mesh": "Mesh", "slice": "Slice", "print": "Print"}
 
 
+class StepTabs(TabbedContent):
+    """The steps' tabs, switched by keys and clicks only. Textual also switches to the tab of
+    whatever widget gets focus; a focus that arrives late (the step just left, typed F2 F1 fast)
+    would switch back to it and swallow the key."""
+
+    def _on_tab_pane_focused(self, event: TabPane.Focused) -> None:
+        event.stop()
+        event.prevent_default()
+
+
 class FabApp(App):
     TITLE = "fab"
     ENABLE_COMMAND_PALETTE = False
@@ -84,7 +94,7 @@ class FabApp(App):
         self.material = profiles.load_material(self.material_name)
 
     def compose(self) -> ComposeResult:
-        with TabbedContent(initial="input", id="steps"):
+        with StepTabs(initial="input", id="steps"):
             for i, name in enumerate(STEPS):
                 cls = {"input": InputStep, "relief": ReliefStep, "mesh": MeshStep, "slice": SliceStep,
                        "print": PrintStep}[name]
@@ -94,7 +104,7 @@ class FabApp(App):
 
     async def on_mount(self) -> None:
         await self.query_one(SliceStep).reset_params(self.printer)
-        self.query_one(InputStep).focus_home()
+        self.step(self.current).focus_home()  # a key (or a test) may have moved on meanwhile
 
     # -- moving between steps -------------------------------------------------------------------
     @property
@@ -110,9 +120,7 @@ class FabApp(App):
     def on_tabbed_content_tab_activated(self, event: TabbedContent.TabActivated) -> None:
         name = event.pane.id
         if name != self.current:
-            # A later key (F2 then F1, typed fast) has moved on already: focusing this step now
-            # would make Textual switch back to its tab.
-            return
+            return  # a later key (F2 then F1, typed fast) has moved on already
         step = self.step(name)
         if self.focused is None or step not in self.focused.ancestors_with_self:
             step.focus_home()
