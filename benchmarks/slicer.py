@@ -39,7 +39,6 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import cv2
@@ -408,7 +407,6 @@ def main(argv) -> int:
     print("(timings on a shared 2-core machine are noisy)")
     header = f"{'relief':34} {'slicer':8} {'wall s':>8} {'MiB':>6} {'lines':>8} {'<0.5mm':>16} {'est.':>8} {'vol mm3':>9} {'top MAE':>8} {'floor':>7} {'unfilled':>8}"
     print(header)
-    summary = {}
     for name, relief in reliefs(args.quick).items():
         if args.relief and not any(s in name for s in args.relief):
             continue
@@ -446,7 +444,6 @@ def main(argv) -> int:
                   f"{j['short']:7d} ({100 * j['short'] / max(j['moves'], 1):4.1f} %) {_hms(est):>8} {j['volume_mm3']:9.0f} "
                   f"{j['mae_mm']:8.4f} {j['floor_mm']:7.4f} {100 * j['unfilled']:7.2f}%"
                   + ("  (reused from an earlier run)" if reused else ""), flush=True)
-        summary[name] = rows
         _ratios(name, rows)
     if not args.keep:
         shutil.rmtree(work, ignore_errors=True)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -206,8 +206,6 @@ class _Inline:
         return False
 
     def submit(self, fn, *args):
-        from concurrent.futures import Future
-
         f = Future()
         f.set_result(fn(*args))
         return f

@@ -276,13 +276,36 @@ def _vertex_indices(loops: list[np.ndarray], approx: list[np.ndarray]) -> list[n
     out = []
     base = 0
     for lp, a in zip(loops, approx):
-        key = lp.view(np.uint64).ravel() if lp.flags.c_contiguous else np.ascontiguousarray(lp).view(np.uint64).ravel()
+        key = np.ascontiguousarray(lp).view(np.uint64).ravel()
         ak = np.ascontiguousarray(a, np.float32).view(np.uint64).ravel()
         order = np.argsort(key, kind="stable")
         pos = order[np.clip(np.searchsorted(key[order], ak), 0, len(key) - 1)]
         out.append(np.sort(pos) + base)
         base += len(lp)
     return out
+
+
+def _cyclic_neighbours(sizes: np.ndarray):
+    """For loops of ``sizes`` points concatenated: each point's loop, position in it, and the
+    indices of its previous and next points (wrapping round within the loop)."""
+    loop = np.repeat(np.arange(len(sizes)), sizes)
+    size = sizes[loop]
+    i = np.arange(len(loop))
+    pos = i - (np.cumsum(sizes) - sizes)[loop]
+    prev_i = np.where(pos == 0, i + size - 1, i - 1)
+    next_i = np.where(pos == size - 1, i - size + 1, i + 1)
+    return loop, pos, prev_i, next_i
+
+
+def _traced_between(trace, first, length, u, v):
+    """The traced points strictly between global indices ``u`` and ``v`` of ``trace`` going forward
+    (cyclic within a loop of ``length`` points starting at ``first``, each per pair): the points,
+    which pair each belongs to (sorted), and how many each pair has."""
+    a = u - first
+    count = np.maximum(np.mod(v - first - a, length) - 1, 0)
+    owner = np.repeat(np.arange(len(u)), count)
+    step = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + 1
+    return trace[np.mod(a[owner] + step, length[owner]) + first[owner]], owner, count
 
 
 def _fit_segments(trace, trace_sizes, idx, sizes, max_move):
@@ -293,24 +316,14 @@ def _fit_segments(trace, trace_sizes, idx, sizes, max_move):
     Each segment is shifted along its normal by the mean signed distance of its traced points; a
     vertex goes where its two shifted neighbours meet (at most ``max_move`` from where it was)."""
     n = len(idx)
-    loop = np.repeat(np.arange(len(sizes)), sizes)
-    first = np.cumsum(sizes) - sizes
-    i = np.arange(n)
-    pos = i - first[loop]
-    next_i = np.where(pos == sizes[loop] - 1, i - sizes[loop] + 1, i + 1)
-    prev_i = np.where(pos == 0, i + sizes[loop] - 1, i - 1)
-    trace_first = (np.cumsum(trace_sizes) - trace_sizes)[loop]
-    tl = trace_sizes[loop]
+    loop, _, prev_i, next_i = _cyclic_neighbours(sizes)
     p = trace[idx]
-    a = idx - trace_first
-    b = idx[next_i] - trace_first
-    count = np.maximum(np.mod(b - a, tl) - 1, 0)  # traced points strictly inside segment i
+    # The traced points strictly inside each segment.
+    q, owner, count = _traced_between(trace, (np.cumsum(trace_sizes) - trace_sizes)[loop], trace_sizes[loop],
+                                      idx, idx[next_i])
     d = p[next_i] - p
     length = np.hypot(*d.T)
     normal = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(length, 1e-9)[:, None]
-    owner = np.repeat(i, count)
-    step = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + 1
-    q = trace[np.mod(a[owner] + step, tl[owner]) + trace_first[owner]]
     signed = np.einsum("ij,ij->i", q - p[owner], normal[owner])
     total = np.bincount(owner, signed, minlength=n)
     offset = np.where(count > 0, total / np.maximum(count, 1), 0.0)
@@ -340,13 +353,8 @@ def _merge_short(trace: np.ndarray, trace_sizes: np.ndarray, idx: np.ndarray, si
     trace_first = np.cumsum(trace_sizes) - trace_sizes
     for k in range(8):
         n = len(idx)
-        loop = np.repeat(np.arange(len(sizes)), sizes)
-        first = np.cumsum(sizes) - sizes
-        i = np.arange(n)
-        pos = i - first[loop]
+        loop, pos, prev_i, next_i = _cyclic_neighbours(sizes)
         size = sizes[loop]
-        prev_i = np.where(pos == 0, i + size - 1, i - 1)
-        next_i = np.where(pos == size - 1, i - size + 1, i + 1)
         p = trace[idx]
         prev, nxt = p[prev_i], p[next_i]
         seg_in = np.hypot(*(p - prev).T)
@@ -356,16 +364,9 @@ def _merge_short(trace: np.ndarray, trace_sizes: np.ndarray, idx: np.ndarray, si
         cand &= size > 3
         c = np.flatnonzero(cand)
         if len(c):
-            # Traced points strictly between the neighbours (cyclic within the loop).
-            tl = trace_sizes[loop[c]]
-            a = idx[prev_i[c]] - trace_first[loop[c]]
-            b = idx[next_i[c]] - trace_first[loop[c]]
-            count = np.mod(b - a, tl) - 1
-            count = np.maximum(count, 0)
-            owner = np.repeat(np.arange(len(c)), count)
-            step = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + 1
-            j = np.mod(a[owner] + step, tl[owner]) + trace_first[loop[c]][owner]
-            q = trace[j]
+            # Traced points strictly between the neighbours.
+            q, owner, count = _traced_between(trace, trace_first[loop[c]], trace_sizes[loop[c]],
+                                              idx[prev_i[c]], idx[next_i[c]])
             pa, pb = prev[c][owner], nxt[c][owner]
             chord = pb - pa
             clen = np.hypot(*chord.T)

@@ -290,8 +290,8 @@ def _gaps(mask, dist, n_walls, w_px):
     return gap if gap.any() else None
 
 
-def _gap_polylines(gap: np.ndarray, raster: L.Raster, z_mid_mm: float, w_px: float, max_dev_px: float,
-                   min_area_px: float | None = None) -> list[np.ndarray]:
+def _gap_polylines(gap: np.ndarray, raster: L.Raster, z_mid_mm: float, w_px: float,
+                   max_dev_px: float) -> list[np.ndarray]:
     """Roads along the middle (medial axis) of the thin parts: one road down the centre of a strip
     narrower than a road covers it with the least spill on either side, where scan lines across
     it would leave dabs with holes between them.
@@ -303,8 +303,7 @@ def _gap_polylines(gap: np.ndarray, raster: L.Raster, z_mid_mm: float, w_px: flo
     spill are left out; a part whose skeleton is shorter than a road is one dab at its middle, and
     spurs shorter than half a road (covered by their neighbours' round ends) are dropped.
     """
-    if min_area_px is None:
-        min_area_px = GAP_MIN_AREA * math.pi * (0.5 * w_px) ** 2
+    min_area_px = GAP_MIN_AREA * math.pi * (0.5 * w_px) ** 2
     n, lab, stats, _ = cv2.connectedComponentsWithStats(gap.view(np.uint8), connectivity=8)
     skel = np.zeros((gap.shape[0] + 2, gap.shape[1] + 2), np.uint8)
     for i in (np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_area_px) + 1).tolist():
@@ -528,8 +527,7 @@ def order_layer(geom: _Geometry, skin, fill, start_px: np.ndarray):
         done[i] = True
         loops, sk, fi, gl = islands[i]
         pos = _emit_loops(loops, pos, chunks, sizes, kinds)
-        n_before = sum(len(k) for k in kinds)
-        pos = _emit_lines(gl, pos, chunks, sizes, kinds, flows, n_before)
+        pos = _emit_lines(gl, pos, chunks, sizes, kinds, flows)
         for group in (sk, fi):
             for kind, a, b in group:
                 if np.hypot(*(b[-1] - pos)) < np.hypot(*(a[0] - pos)):
@@ -540,11 +538,12 @@ def order_layer(geom: _Geometry, skin, fill, start_px: np.ndarray):
                 pos = b[-1]
     if not chunks:
         return (np.zeros((0, 2)), np.zeros(1, np.intp), np.zeros(0, np.int8), np.ones(0)), pos
+    first_path = np.cumsum([0] + [len(k) for k in kinds])  # each chunk's first path
     sizes = np.concatenate(sizes)
     starts = np.concatenate([[0], np.cumsum(sizes)])
     flow = np.ones(len(sizes))
-    for j, f in flows:
-        flow[j] = f
+    for c, f in flows:
+        flow[first_path[c]] = f
     return (np.concatenate(chunks), starts, np.concatenate(kinds).astype(np.int8), flow), pos
 
 
@@ -598,16 +597,17 @@ def _emit_loops(loops, pos, chunks, sizes, kinds):
     return pos
 
 
-def _emit_lines(lines, pos, chunks, sizes, kinds, flows, first_path):
+def _emit_lines(lines, pos, chunks, sizes, kinds, flows):
     """Open polylines (gap fill, with their flow) in nearest-next order (see ``_tour``), each from
-    its nearer end; ``flows`` gets (path index, flow) for those under a full road."""
+    its nearer end (one path per chunk); ``flows`` gets (chunk index, flow) for those under a full
+    road."""
     if not lines:
         return pos
     heads = np.array([ln[0] for ln, _ in lines], np.float64)
     tails = np.array([ln[-1] for ln, _ in lines], np.float64)
     skin = KINDS.index(SKIN)
     px, py = float(pos[0]), float(pos[1])
-    for k, i in enumerate(_tour(0.5 * (heads + tails), pos, BAND_PX).tolist()):
+    for i in _tour(0.5 * (heads + tails), pos, BAND_PX).tolist():
         hx, hy = heads[i]
         tx, ty = tails[i]
         ln, flow = lines[i]
@@ -618,7 +618,7 @@ def _emit_lines(lines, pos, chunks, sizes, kinds, flows, first_path):
         sizes.append([len(ln)])
         kinds.append([skin])
         if flow < 1.0:
-            flows.append((first_path + k, flow))
+            flows.append((len(kinds) - 1, flow))
         px, py = ln[-1]
     return np.array([px, py])
 
