@@ -313,7 +313,7 @@ class Protocol:
         if self._force_probe:
             self._force_probe = False
             if self._resend_from is None:
-                out += self._send_new("M105", None, force=True)
+                out += self._send_new("M105", None)  # a probe goes whatever the window says
             else:  # a rewind pending is its own probe: its line goes next, past the slot count
                 force = True  # (bytes the buffer holds wait in it; only bytes beyond it are lost)
         if now_s < self._hold_until_s:
@@ -326,8 +326,7 @@ class Protocol:
                     continue
                 command, tag = self._history[n]
                 data = frame(n, command)
-                fits_bytes = self._in_flight_bytes + len(data) <= self.rx_usable_bytes
-                if not (self._fits(len(data)) or (force and fits_bytes)):
+                if not self._fits(len(data), past_slots=force):
                     break
                 force = False
                 self._resend_from = n + 1
@@ -338,10 +337,11 @@ class Protocol:
             if not self._pending:
                 break
             command, tag = self._pending[0]
-            if not self._fits(len(frame(self._next_n, command))):
+            data = frame(self._next_n, command)
+            if not self._fits(len(data)):
                 break
             self._pending.popleft()
-            out += self._send_new(command, tag)
+            out += self._send_new(command, tag, data)
         return bytes(out)
 
     def next_deadline_s(self) -> Optional[float]:
@@ -665,17 +665,19 @@ class Protocol:
         self._urgent += data
         self._push_in_flight(_InFlight(-1, "M110", None, len(data), False))
 
-    def _fits(self, nbytes: int) -> bool:
+    def _fits(self, nbytes: int, past_slots: bool = False) -> bool:
         if not self._in_flight:
             return True  # one line always goes (a line longer than the buffer is the file's problem)
-        return len(self._in_flight) < self.max_lines and self._in_flight_bytes + nbytes <= self.rx_usable_bytes
+        slot_free = past_slots or len(self._in_flight) < self.max_lines
+        return slot_free and self._in_flight_bytes + nbytes <= self.rx_usable_bytes
 
-    def _send_new(self, command: str, tag: Any, force: bool = False) -> bytes:
+    def _send_new(self, command: str, tag: Any, data: Optional[bytes] = None) -> bytes:
+        """Number, frame (unless framed already), remember and count the next new line."""
         n = self._next_n
         self._next_n += 1
         self._history[n] = (command, tag)
         self._history.pop(n - self.history_lines, None)
-        data = frame(n, command)
+        data = data or frame(n, command)
         self._push_in_flight(_InFlight(n, command, tag, len(data), _is_m105(command)))
         self._count_sent(data)
         return data

@@ -53,7 +53,6 @@ from typing import Optional
 
 from printer import gcode
 
-PLANNER_BLOCKS = 16
 AMBIENT_C = 21.0
 
 
@@ -95,7 +94,7 @@ class Firmware:
         self.marlin_resend_ok = marlin_resend_ok
         self.rng = rng or random.Random(faults.seed)
         self.max_hotend_c = profile.limits.max_hotend_c
-        self.planner_blocks = getattr(profile.link, "planner_blocks", PLANNER_BLOCKS)  # newer profiles say
+        self.planner_blocks = profile.link.planner_blocks
         self.executed: list = []
         self.dropped_bytes = 0
         self.log: list = []  # (t_s, "rx"|"tx", text) of whole lines, for debugging
@@ -735,7 +734,6 @@ class Simulator:
                 del wire_out[:written]
                 if self.bytes_per_s:
                     out_clock = max(out_clock, now) + written / self.bytes_per_s
-                    # the host could have had this reply in full at line_end + its length, not before
                     # a reply to a line that just arrived: the host could have had it in full at the
                     # line's end + the reply's length, not before (and no sooner than we wrote it
                     # minus our own lateness, which a real printer does not have)

@@ -33,10 +33,16 @@ def small_gcode(isolated):
 
 
 
-def at_print_step(app, gcode_path):
+async def connect_at_print_step(pilot, gcode_path, until: str = "printing", timeout_s: float = 30.0):
+    """The print step on ``gcode_path``, connected (c) to the simulated printer, once its job is
+    in state ``until``."""
+    app = pilot.app
     app.gcode_path, app.gcode_flavor = gcode_path, "usb"
     app.action_goto("print")
-    return app.step("print")
+    step = app.step("print")
+    await pilot.press("c")
+    await wait_for(pilot, lambda: step.state == until, timeout_s=timeout_s)
+    return step
 
 
 def slow_link_app(folder):
@@ -50,9 +56,7 @@ def slow_link_app(folder):
 async def test_a_line_by_hand_shows_the_reply_and_cancel_asks_first(isolated, small_gcode):
     app = slow_link_app(isolated)
     async with app.run_test(size=(100, 32)) as pilot:
-        step = at_print_step(app, small_gcode)
-        await pilot.press("c")
-        await wait_for(pilot, lambda: step.state == "printing")
+        step = await connect_at_print_step(pilot, small_gcode)
         await pilot.press("p")
         await wait_for(pilot, lambda: step.state == "paused")
         await pilot.press("g", *"M115", "enter")
@@ -73,9 +77,7 @@ async def test_a_line_by_hand_shows_the_reply_and_cancel_asks_first(isolated, sm
 async def test_emergency_stop_needs_its_confirming_key(isolated, small_gcode):
     app = slow_link_app(isolated)
     async with app.run_test(size=(100, 32)) as pilot:
-        step = at_print_step(app, small_gcode)
-        await pilot.press("c")
-        await wait_for(pilot, lambda: step.state == "printing")
+        step = await connect_at_print_step(pilot, small_gcode)
         await pilot.press("exclamation_mark")
         assert "EMERGENCY STOP" in screen_text(app)
         await pilot.press("n")  # any other key: nothing happens
@@ -95,9 +97,7 @@ async def test_after_a_reset_the_print_resumes_from_the_last_layer(isolated, sma
     app = FabApp(start_dir=isolated / "photos", out_dir=isolated / "out",
                  simulator_options={"time_scale": 2000.0, "faults": Faults(reset_after=450)})
     async with app.run_test(size=(100, 32)) as pilot:
-        step = at_print_step(app, small_gcode)
-        await pilot.press("c")
-        await wait_for(pilot, lambda: step.state == "reset", timeout_s=60)
+        step = await connect_at_print_step(pilot, small_gcode, until="reset", timeout_s=60)
         layer = step.resume_layer
         assert layer is not None and layer > 0
         assert f"press r to resume from layer {layer}" in screen_text(app)
