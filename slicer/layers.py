@@ -69,22 +69,31 @@ class Raster:
 
 def sample(image: np.ndarray, px: np.ndarray, py: np.ndarray, border=cv2.BORDER_REPLICATE, value=0.0) -> np.ndarray:
     """Bilinear samples of ``image`` at pixel coordinates of any shape (OpenCV's remap takes maps
-    under 32767 rows and columns, so they are folded into rows of 4096)."""
+    under 32767 rows and columns: a 2-D map narrower than that is sampled in bands of rows, in place;
+    anything else is folded into rows of 4096)."""
     shape = np.shape(px)
-    n = int(np.prod(shape))
-    width = 4096
-    rows = -(-n // width) if n else 0
-    fx = np.zeros(rows * width, np.float32)
-    fy = np.zeros(rows * width, np.float32)
-    fx[:n] = np.ravel(px)
-    fy[:n] = np.ravel(py)
-    out = np.empty(rows * width, np.float32)
-    step = 8000  # rows per call
-    fx2, fy2, out2 = fx.reshape(rows, width), fy.reshape(rows, width), out.reshape(rows, width)
-    for r0 in range(0, rows, step):
+    px = np.asarray(px, np.float32)
+    py = np.asarray(py, np.float32)
+    if px.ndim == 2 and 0 < shape[1] < _REMAP_MAX and px.flags.c_contiguous and py.flags.c_contiguous:
+        fx2, fy2 = px, py
+    else:
+        n = int(np.prod(shape))
+        width = 4096
+        rows = -(-n // width) if n else 0
+        fx = np.zeros(rows * width, np.float32)
+        fy = np.zeros(rows * width, np.float32)
+        fx[:n] = np.ravel(px)
+        fy[:n] = np.ravel(py)
+        fx2, fy2 = fx.reshape(rows, width), fy.reshape(rows, width)
+    out2 = np.empty(fx2.shape, np.float32)
+    step = _REMAP_MAX - 1  # rows per call
+    for r0 in range(0, fx2.shape[0], step):
         out2[r0:r0 + step] = cv2.remap(image, fx2[r0:r0 + step], fy2[r0:r0 + step], cv2.INTER_LINEAR,
                                        borderMode=border, borderValue=value)
-    return out[:n].reshape(shape)
+    return out2.reshape(-1)[:int(np.prod(shape))].reshape(shape)
+
+
+_REMAP_MAX = 32767
 
 
 def raster_resolution_mm(solid: Solid, target_mm: float = 0.1) -> float:
@@ -272,17 +281,26 @@ def simplify_loops(loops: list[np.ndarray], max_dev_px: float, min_seg_px: float
 
 def _vertex_indices(loops: list[np.ndarray], approx: list[np.ndarray]) -> list[np.ndarray]:
     """Where each Douglas-Peucker vertex sits in its traced loop (as a global index into the
-    concatenated loops): its vertices are traced points, in order."""
-    out = []
-    base = 0
-    for lp, a in zip(loops, approx):
-        key = np.ascontiguousarray(lp).view(np.uint64).ravel()
-        ak = np.ascontiguousarray(a, np.float32).view(np.uint64).ravel()
-        order = np.argsort(key, kind="stable")
-        pos = order[np.clip(np.searchsorted(key[order], ak), 0, len(key) - 1)]
-        out.append(np.sort(pos) + base)
-        base += len(lp)
-    return out
+    concatenated loops): its vertices are traced points, in order. All loops at once: traced points
+    and vertices are sorted together by (loop, coordinates); a vertex takes the first traced point
+    of its run of equals (a pinched contour visits a point twice)."""
+    n_t = sum(len(lp) for lp in loops)
+    sizes_a = np.fromiter((len(a) for a in approx), np.intp, len(approx))
+    pts = np.concatenate(loops + approx)
+    key = np.ascontiguousarray(pts, np.float32).view(np.uint64).ravel()
+    loop = np.concatenate([np.repeat(np.arange(len(loops)), [len(lp) for lp in loops]),
+                           np.repeat(np.arange(len(approx)), sizes_a)])
+    is_vertex = np.arange(len(key)) >= n_t
+    order = np.lexsort((is_vertex, key, loop))  # stable: equal traced points in trace order
+    k, lo = key[order], loop[order]
+    new_run = np.ones(len(order), bool)
+    new_run[1:] = (k[1:] != k[:-1]) | (lo[1:] != lo[:-1])
+    run_first = order[np.maximum.accumulate(np.where(new_run, np.arange(len(order)), 0))]
+    at = np.empty(len(order), np.intp)
+    at[order] = run_first
+    pos = at[n_t:]
+    pos = pos[np.lexsort((pos, np.repeat(np.arange(len(approx)), sizes_a)))]
+    return np.split(pos, np.cumsum(sizes_a)[:-1])
 
 
 def _cyclic_neighbours(sizes: np.ndarray):

@@ -304,15 +304,10 @@ def _gap_polylines(gap: np.ndarray, raster: L.Raster, z_mid_mm: float, w_px: flo
     spurs shorter than half a road (covered by their neighbours' round ends) are dropped.
     """
     min_area_px = GAP_MIN_AREA * math.pi * (0.5 * w_px) ** 2
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(gap.view(np.uint8), connectivity=8)
+    n, lab = cv2.connectedComponents(gap.view(np.uint8), connectivity=8)
     skel = np.zeros((gap.shape[0] + 2, gap.shape[1] + 2), np.uint8)
-    for i in (np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_area_px) + 1).tolist():
-        x, y, w, h = stats[i, :4].tolist()
-        # Thinning the crop of one part (with a blank border) rather than the whole layer: parts are
-        # small and sparse, and OpenCV's thinning costs the whole image on every pass.
-        crop = np.zeros((h + 2, w + 2), np.uint8)
-        crop[1:-1, 1:-1] = (lab[y:y + h, x:x + w] == i).view(np.uint8)
-        skel[y:y + h + 2, x:x + w + 2] |= cv2.ximgproc.thinning(crop * np.uint8(255))
+    sy, sx = _thin_parts(gap, lab, n, min_area_px)
+    skel[sy + 1, sx + 1] = 255
     parts = _trace_skeleton(skel)
     if not parts:
         return []
@@ -353,6 +348,56 @@ def _gap_polylines(gap: np.ndarray, raster: L.Raster, z_mid_mm: float, w_px: flo
         flow = 1.0 if not math.isfinite(width) else min(1.0, max(GAP_FLOW_MIN, width / w_px))
         out.append((line.astype(np.float32), flow))
     return out
+
+
+ATLAS_WIDTH_PX = 1024
+
+
+def _thin_parts(gap: np.ndarray, lab: np.ndarray, n: int, min_area_px: float):
+    """The one-pixel skeletons of the parts of ``gap`` (labelled ``lab``, ``n`` labels) of at least
+    ``min_area_px`` pixels: (rows, cols) of their pixels.
+
+    OpenCV's thinning costs the whole image on every pass, and the parts are small and sparse, so
+    they are thinned together in an atlas: each part's bounding box (with a blank border, so parts
+    never touch) placed on shelves, tallest first. A part's skeleton depends only on its own pixels,
+    so this is the same as thinning each part alone."""
+    ys, xs = np.nonzero(gap)
+    part = lab[ys, xs]
+    area = np.bincount(part, minlength=n)
+    keep = area >= min_area_px
+    keep[0] = False
+    sel = keep[part]
+    if not sel.any():
+        return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    ys, xs, part = ys[sel], xs[sel], part[sel]
+    order = np.argsort(part, kind="stable")
+    ys, xs, part = ys[order], xs[order], part[order]
+    firsts = np.flatnonzero(np.concatenate([[True], part[1:] != part[:-1]]))
+    ids = part[firsts]
+    x0, x1 = np.minimum.reduceat(xs, firsts), np.maximum.reduceat(xs, firsts)
+    y0, y1 = np.minimum.reduceat(ys, firsts), np.maximum.reduceat(ys, firsts)
+    bw, bh = x1 - x0 + 3, y1 - y0 + 3  # boxes with a one-pixel blank border all round
+    tall = np.argsort(-bh, kind="stable")
+    start = np.cumsum(bw[tall]) - bw[tall]
+    shelf = start // ATLAS_WIDTH_PX
+    ox = np.empty(len(ids), np.intp)
+    ox[tall] = start - shelf * ATLAS_WIDTH_PX
+    heights = np.maximum.reduceat(bh[tall], np.flatnonzero(np.concatenate([[True], np.diff(shelf) != 0])))
+    shelf_y = np.concatenate([[0], np.cumsum(heights)])
+    shelf_index = np.cumsum(np.concatenate([[0], np.diff(shelf) != 0]))
+    oy = np.empty(len(ids), np.intp)
+    oy[tall] = shelf_y[shelf_index]
+    slot = np.zeros(n, np.intp)
+    slot[ids] = np.arange(len(ids))
+    k = slot[part]
+    ay, ax = ys - y0[k] + 1 + oy[k], xs - x0[k] + 1 + ox[k]
+    atlas = np.zeros((int(shelf_y[-1]), int(ATLAS_WIDTH_PX + bw.max())), np.uint8)
+    atlas[ay, ax] = 255
+    owner = np.zeros(atlas.shape, np.int32)
+    owner[ay, ax] = k + 1
+    ty, tx = np.nonzero(cv2.ximgproc.thinning(atlas))
+    k = owner[ty, tx] - 1
+    return ty - 1 - oy[k] + y0[k], tx - 1 - ox[k] + x0[k]
 
 
 def _trace_skeleton(skel: np.ndarray) -> list[np.ndarray]:
