@@ -148,9 +148,12 @@ def _scan_runs(fields, levels_ok, d, n, spacing_px, step_px, bbox, phase_px=0.0)
     if len(vs) == 0 or len(us) < 2:
         e = np.zeros((0, 2))
         return e, e, np.zeros(0, np.intp), e
-    px = (us[None, :] * d[0] + vs[:, None] * n[0]).astype(np.float32)
-    py = (us[None, :] * d[1] + vs[:, None] * n[1]).astype(np.float32)
-    samples = [L.sample(f, px, py, cv2.BORDER_CONSTANT, -1e9) for f in fields]
+    # Sample (k, j) lies at us[j]·d + vs[k]·n: an affine map of the image, which OpenCV samples
+    # without per-sample coordinate maps (to 1/1024 px).
+    to_image = np.array([[step_px * d[0], spacing_px * n[0], us[0] * d[0] + vs[0] * n[0]],
+                         [step_px * d[1], spacing_px * n[1], us[0] * d[1] + vs[0] * n[1]]])
+    samples = [cv2.warpAffine(f, to_image, (len(us), len(vs)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=-1e9) for f in fields]
     ok = levels_ok(samples)
     ok[:, 0] = False
     ok[:, -1] = False
@@ -168,7 +171,7 @@ def _scan_runs(fields, levels_ok, d, n, spacing_px, step_px, bbox, phase_px=0.0)
     a = ua[:, None] * d[None, :] + vv[:, None] * n[None, :]
     b = ub[:, None] * d[None, :] + vv[:, None] * n[None, :]
     jm = (sj + 1 + ej) // 2
-    mid = np.stack([px[sl, jm], py[sl, jm]], axis=1)
+    mid = us[jm][:, None] * d[None, :] + vv[:, None] * n[None, :]
     return a, b, sl, mid
 
 
@@ -471,10 +474,14 @@ def _centre_between_edges(lines: list[np.ndarray], raster: L.Raster, z_mid_mm: f
     shift = np.where(both, np.clip(0.5 * (a - b), -1.0, 1.0), 0.0)
     q = p + normal * shift[:, None]
     # Each line's width across: the median over its vertices that see both edges (NaN if under half do).
-    across = np.where(both, a + b, np.nan)
-    widths = []
-    for part, seen in zip(np.split(across, np.cumsum(sizes)[:-1]), np.split(both, np.cumsum(sizes)[:-1])):
-        widths.append(float(np.nanmedian(part)) if 2 * np.count_nonzero(seen) >= len(seen) else math.nan)
+    across = np.where(both, a + b, np.inf)
+    seen = np.bincount(loop, both, minlength=len(lines)).astype(np.intp)
+    order = np.lexsort((across, loop))  # each line's widths ascending, the unseen (inf) last
+    ranked = across[order]
+    lo = first + (seen - 1) // 2
+    hi = first + seen // 2
+    median = 0.5 * (ranked[np.minimum(lo, len(p) - 1)] + ranked[np.minimum(hi, len(p) - 1)])
+    widths = np.where((seen > 0) & (2 * seen >= sizes), median, np.nan).tolist()
     return np.split(q, np.cumsum(sizes)[:-1]), widths
 
 
