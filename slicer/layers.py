@@ -15,6 +15,7 @@ Pixels tile the footprint exactly: the footprint [0, width] spans columns 1..n.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -42,9 +43,38 @@ class Raster:
         inside), at pixel coordinates: the surface minus z, raised by the frame, cut by the footprint's
         edges and holes, each exact (the footprint and frame analytically), so edges can be placed
         to a fraction of a pixel wherever they come from."""
+        g = sample(self.surface_mm, px, py) - np.float32(z_mm)
+        if np.ndim(px) == 2 and np.shape(px)[1] > 1 and not self.holes:
+            # Each row is a ray (samples along a straight line). Rays far from the footprint's edge
+            # see the surface alone: the edge terms are worked out only for rays where they can
+            # change a value (the surface is never more than its maximum above z).
+            px_lo, px_hi = np.minimum(px[:, 0], px[:, -1]), np.maximum(px[:, 0], px[:, -1])
+            py_lo, py_hi = np.minimum(py[:, 0], py[:, -1]), np.maximum(py[:, 0], py[:, -1])
+            edge_lo = self._edge_mm(px_lo, px_hi, py_lo, py_hi)
+            lo, hi = self._surface_range_mm
+            near = edge_lo <= hi - z_mm
+            if self.frame is not None and self.frame.width_mm > 0:
+                near |= self.frame.width_mm - edge_lo >= lo - z_mm
+            rows = np.flatnonzero(near)
+            g = g.astype(np.result_type(g, px), copy=False)
+            if len(rows):
+                g[rows] = self._cut_mm(g[rows], z_mm, px[rows], py[rows])
+            return g
+        return self._cut_mm(g, z_mm, px, py)
+
+    @functools.cached_property
+    def _surface_range_mm(self):
+        return float(self.surface_mm.min()), float(self.surface_mm.max())
+
+    def _edge_mm(self, px_lo, px_hi, py_lo, py_hi):
+        """The least distance to the footprint's outline over boxes of pixel coordinates."""
+        x_lo, x_hi = (px_lo - 0.5) * self.res_mm, (px_hi - 0.5) * self.res_mm
+        y_lo, y_hi = self.depth_mm - (py_hi - 0.5) * self.res_mm, self.depth_mm - (py_lo - 0.5) * self.res_mm
+        return np.minimum(np.minimum(x_lo, self.width_mm - x_hi), np.minimum(y_lo, self.depth_mm - y_hi))
+
+    def _cut_mm(self, g, z_mm, px, py):
         x = (px - 0.5) * self.res_mm
         y = self.depth_mm - (py - 0.5) * self.res_mm
-        g = sample(self.surface_mm, px, py) - np.float32(z_mm)
         edge = np.minimum(np.minimum(x, self.width_mm - x), np.minimum(y, self.depth_mm - y))
         if self.frame is not None and self.frame.width_mm > 0:
             g = np.maximum(g, np.minimum(self.frame.width_mm - edge, self.frame.top_mm - z_mm))
