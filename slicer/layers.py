@@ -269,7 +269,7 @@ def iso_contours_px(field: np.ndarray, level: float, *, max_dev_px: float, min_s
     pts = np.concatenate(keep).reshape(-1, 2)
     refined, normal = _newton_onto_level(field, pts, level)
     if surface is not None:
-        refined = _onto_surface_edge(refined, normal, level, *surface)
+        refined = _onto_surface_edge(refined, normal, level, *surface, sizes=lengths)
     return simplify_loops(np.split(refined, np.cumsum(lengths)[:-1]), max_dev_px, min_seg_px, merge_dev_px)
 
 
@@ -459,21 +459,52 @@ def _newton_onto_level(field: np.ndarray, pts: np.ndarray, level: float) -> np.n
     return np.stack([x + dx, y + dy], axis=1).astype(np.float32), normal
 
 
+def _first_exit(p: np.ndarray, ray: np.ndarray, start: np.ndarray, offs: np.ndarray, raster: "Raster",
+                z: float) -> np.ndarray:
+    """Along each ray from ``p`` (outward direction ``ray``), where the cross-section at ``z`` is first
+    left among samples at distances ``start + offs`` (linear between samples); inf where it is not."""
+    t = start[:, None] + offs[None, :]
+    # float32 samples (what OpenCV's remap takes anyway): half the memory of the largest arrays here.
+    px = (p[:, 0:1] - ray[:, 0:1] * t).astype(np.float32)
+    py = (p[:, 1:2] - ray[:, 1:2] * t).astype(np.float32)
+    f = raster.level_field_mm(z, px, py)
+    inside = f >= 0
+    change = inside[:, :-1] & ~inside[:, 1:]  # the first inside→outside change going outward
+    has = change.any(axis=1)
+    j = np.argmax(change, axis=1)
+    rows = np.arange(len(ray))
+    fa = f[rows, j].astype(np.float64)
+    fb = f[rows, j + 1].astype(np.float64)
+    frac = np.where(fa - fb > 1e-12, fa / np.maximum(fa - fb, 1e-12), 0.5)
+    return np.where(has, t[rows, j] + frac * (offs[1] - offs[0]), np.inf)
+
+
 def _onto_surface_edge(pts: np.ndarray, normal: np.ndarray, level: float, raster: "Raster", z: float,
-                       reach_px: float = 1.5, steps: int = 7) -> np.ndarray:
+                       sizes: np.ndarray | None = None, reach_px: float = 1.5, steps: int = 7) -> np.ndarray:
     """Move each point along its normal so it is ``level`` px from the cross-section's edge.
 
     The distance to the edge is the shortest of three rays (along the outward normal and 45° to
-    either side): along the normal alone, a corner of the offset curve would see the edge √2 too far.
-    Where the contour turns little (its normal within ~15° over a few points) the side rays cannot
-    be shorter, so only points near a turn sample them.
+    either side): along the normal alone, a sharp corner of the offset curve would see the edge √2
+    too far. The offset curve has sharp corners only where the region's edge has a convex corner,
+    where the inward normals on either side converge; where the contour turns little (its normal
+    within ~15° over a few points) or its normals diverge, the side rays cannot be shorter, so only
+    points at a converging turn sample them. ``sizes``: the points form loops of these lengths
+    (default: one loop).
     """
     n = len(pts)
     if n == 0:
         return pts
-    nb = np.roll(normal, 2, axis=0)
-    na = np.roll(normal, -2, axis=0)
+    sizes = np.array([n]) if sizes is None else np.asarray(sizes)
+    loop = np.repeat(np.arange(len(sizes)), sizes)
+    first = (np.cumsum(sizes) - sizes)[loop]
+    i = np.arange(n)
+    before = first + np.mod(i - first - 2, sizes[loop])
+    after = first + np.mod(i - first + 2, sizes[loop])
+    nb, na = normal[before], normal[after]
     turn = np.minimum(np.einsum("ij,ij->i", normal, nb), np.einsum("ij,ij->i", normal, na)) < 0.966
+    chord = pts[before].astype(np.float64) - pts[after]
+    spread = nb - na
+    turn &= 2 * np.einsum("ij,ij->i", chord, spread) + np.einsum("ij,ij->i", spread, spread) < 0
     side = np.flatnonzero(turn)
     rays, owners, lv = [normal], [np.arange(n)], [np.full(n, level)]
     for angle in (math.pi / 4, -math.pi / 4):
@@ -486,20 +517,14 @@ def _onto_surface_edge(pts: np.ndarray, normal: np.ndarray, level: float, raster
     owner = np.concatenate(owners)
     start = np.concatenate(lv)
     offs = np.linspace(-reach_px, reach_px, steps)
-    t = start[:, None] + offs[None, :]  # distances outward along each ray
-    # float32 samples (what OpenCV's remap takes anyway): half the memory of the largest arrays here.
-    px = (pts[owner, 0:1] - ray[:, 0:1] * t).astype(np.float32)
-    py = (pts[owner, 1:2] - ray[:, 1:2] * t).astype(np.float32)
-    f = raster.level_field_mm(z, px, py)
-    inside = f >= 0
-    change = inside[:, :-1] & ~inside[:, 1:]  # the first inside→outside change going outward
-    has = change.any(axis=1)
-    j = np.argmax(change, axis=1)
-    rows = np.arange(len(ray))
-    fa = f[rows, j].astype(np.float64)
-    fb = f[rows, j + 1].astype(np.float64)
-    frac = np.where(fa - fb > 1e-12, fa / np.maximum(fa - fb, 1e-12), 0.5)
-    t_edge = np.where(has, t[rows, j] + frac * (offs[1] - offs[0]), np.inf)
+    # Nearly every edge is within a pixel of where the distance field put it: search there first,
+    # and over the whole reach only along the rays that found no edge.
+    near = np.abs(offs) <= reach_px / 1.5 + 1e-9
+    base = pts[owner].astype(np.float64)
+    t_edge = _first_exit(base, ray, start, offs[near], raster, z)
+    again = np.flatnonzero(~np.isfinite(t_edge))
+    if len(again):
+        t_edge[again] = _first_exit(base[again], ray[again], start[again], offs, raster, z)
     best = np.full(n, np.inf)
     np.minimum.at(best, owner, t_edge)  # any ray is at least the distance
     shift = np.where(np.isfinite(best), best - level, 0.0)
