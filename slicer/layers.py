@@ -399,6 +399,11 @@ def _merge_short(trace: np.ndarray, trace_sizes: np.ndarray, idx: np.ndarray, si
     its surviving neighbours stays within ``max_dev`` of every traced point between them, so
     deviations never stack up over passes."""
     trace_first = np.cumsum(trace_sizes) - trace_sizes
+    # A removal once refused is refused again while the vertex keeps the same two neighbours: the
+    # verdict is kept per vertex with the neighbours it was judged between.
+    judged_prev = np.full(len(trace), -1, np.intp)
+    judged_next = np.full(len(trace), -1, np.intp)
+    judged_ok = np.zeros(len(trace), bool)
     for k in range(8):
         n = len(idx)
         loop, pos, prev_i, next_i = _cyclic_neighbours(sizes)
@@ -412,19 +417,24 @@ def _merge_short(trace: np.ndarray, trace_sizes: np.ndarray, idx: np.ndarray, si
         cand &= size > 3
         c = np.flatnonzero(cand)
         if len(c):
-            # Traced points strictly between the neighbours.
-            q, owner, count = _traced_between(trace, trace_first[loop[c]], trace_sizes[loop[c]],
-                                              idx[prev_i[c]], idx[next_i[c]])
-            pa, pb = prev[c][owner], nxt[c][owner]
-            chord = pb - pa
-            clen = np.hypot(*chord.T)
-            cross = np.abs(chord[:, 0] * (q[:, 1] - pa[:, 1]) - chord[:, 1] * (q[:, 0] - pa[:, 0]))
-            d = np.where(clen > 1e-9, cross / np.maximum(clen, 1e-9), np.hypot(*(q - pa).T))
-            dev = np.zeros(len(c))
-            has = count > 0
-            if has.any():  # owner is sorted: one reduceat over the runs of each candidate
-                dev[has] = np.maximum.reduceat(d, (np.cumsum(count) - count)[has])
-            ok = dev <= max_dev
+            v, a, b = idx[c], idx[prev_i[c]], idx[next_i[c]]
+            ok = judged_ok[v].copy()
+            new = np.flatnonzero((judged_prev[v] != a) | (judged_next[v] != b))
+            if len(new):
+                cn = c[new]
+                # Traced points strictly between the neighbours.
+                q, owner, count = _traced_between(trace, trace_first[loop[cn]], trace_sizes[loop[cn]], a[new], b[new])
+                pa, pb = prev[cn][owner], nxt[cn][owner]
+                chord = pb - pa
+                clen = np.hypot(*chord.T)
+                cross = np.abs(chord[:, 0] * (q[:, 1] - pa[:, 1]) - chord[:, 1] * (q[:, 0] - pa[:, 0]))
+                d = np.where(clen > 1e-9, cross / np.maximum(clen, 1e-9), np.hypot(*(q - pa).T))
+                dev = np.zeros(len(cn))
+                has = count > 0
+                if has.any():  # owner is sorted: one reduceat over the runs of each candidate
+                    dev[has] = np.maximum.reduceat(d, (np.cumsum(count) - count)[has])
+                ok[new] = dev <= max_dev
+                judged_prev[v[new]], judged_next[v[new]], judged_ok[v[new]] = a[new], b[new], ok[new]
             removable = np.zeros(n, bool)
             removable[c[ok]] = True
             cnt = np.bincount(loop[removable], minlength=len(sizes))
