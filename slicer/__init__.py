@@ -148,16 +148,20 @@ def slice_solid(solid: Solid, printer, material, settings: SliceSettings = Slice
         return geom, runs
 
     flat_layers = [i for i in range(n_layers) if float(z_mid[i]) < h_min]
-    if flat_layers:
-        base_geom = P.region_geometry(raster, float(z_mid[flat_layers[0]]), settings.walls, w_px, max_dev_px,
-                                      min_seg_px, settings.gap_fill)
-
     # Our threads are the parallelism: OpenCV's own thread pool on top only makes them contend.
     cv_threads = cv2.getNumThreads()
     if _WORKERS > 1:
         cv2.setNumThreads(1)
     try:
-        layers_out = _order_layers(n_layers, work, plan, w_mm, res, r, settings, to_bed, offset, raster, progress)
+        with (ThreadPoolExecutor(max_workers=_WORKERS) if _WORKERS > 1 else _Inline()) as pool:
+            # The first relief layers are worked out while this thread makes the flat layers' geometry.
+            relief = [i for i in range(n_layers) if float(z_mid[i]) >= h_min]
+            ahead = {j: pool.submit(work, j) for j in relief[:_WORKERS]} if _WORKERS > 1 else {}
+            if flat_layers:
+                base_geom = P.region_geometry(raster, float(z_mid[flat_layers[0]]), settings.walls, w_px, max_dev_px,
+                                              min_seg_px, settings.gap_fill)
+            layers_out = _order_layers(n_layers, work, pool, ahead, plan, w_mm, res, r, settings, to_bed, offset,
+                                       raster, progress)
     finally:
         cv2.setNumThreads(cv_threads)
 
@@ -173,26 +177,30 @@ def slice_solid(solid: Solid, printer, material, settings: SliceSettings = Slice
     return SliceResult(layers_out, printer, material, settings, w_mm, offset, solid_volume_mm3(raster), raster)
 
 
-def _order_layers(n_layers, work, plan, w_mm, res, r, settings, to_bed, offset, raster, progress):
-    """Each layer's ``work`` (a few layers ahead, on ``_WORKERS`` threads: OpenCV and numpy release
-    the GIL in their heavy calls), then its toolpaths ordered from where the last layer ended."""
+# Layers worked out ahead of the one being ordered: enough that the workers never wait while this
+# thread orders a flat layer's long skin and infill (a relief layer's geometry is a few MB).
+AHEAD = 8
+
+
+def _order_layers(n_layers, work, pool, ahead, plan, w_mm, res, r, settings, to_bed, offset, raster, progress):
+    """Each layer's ``work`` (up to ``AHEAD`` layers ahead, on ``_WORKERS`` threads: OpenCV and numpy
+    release the GIL in their heavy calls), then its toolpaths ordered from where the last layer ended."""
     layers_out = []
     pos_px = raster.mm_to_px(np.array([[-offset[0], -offset[1]]]))[0]  # the bed origin
-    with (ThreadPoolExecutor(max_workers=_WORKERS) if _WORKERS > 1 else _Inline()) as pool:
-        ahead = {}
-        for i in range(n_layers):
-            for j in range(i, min(n_layers, i + _WORKERS + 1)):
-                if j not in ahead:
-                    ahead[j] = pool.submit(work, j)
-            geom, (skin, fill) = ahead.pop(i).result()
-            (pts, starts, kinds, flow), pos_end = P.order_layer(geom, skin, fill, pos_px)
-            retract = P.mark_retractions(pts, starts, geom.mask, pos_px, res, r["min_travel_mm"], settings.comb_max_mm)
-            pos_px = pos_end
-            layer = Layer(index=i, z_mm=float(plan.z_hi_mm[i]), height_mm=float(plan.height_mm[i]), width_mm=w_mm,
-                          points_mm=to_bed(pts), starts=starts, kind=kinds, retract=retract, area_mm2=geom.area_mm2,
-                          flow=flow if (flow < 1).any() else None)
-            layers_out.append(layer)
-            progress("slicing", (i + 1) / n_layers)
+    window = AHEAD if _WORKERS > 1 else 1
+    for i in range(n_layers):
+        for j in range(i, min(n_layers, i + window)):
+            if j not in ahead:
+                ahead[j] = pool.submit(work, j)
+        geom, (skin, fill) = ahead.pop(i).result()
+        (pts, starts, kinds, flow), pos_end = P.order_layer(geom, skin, fill, pos_px)
+        retract = P.mark_retractions(pts, starts, geom.mask, pos_px, res, r["min_travel_mm"], settings.comb_max_mm)
+        pos_px = pos_end
+        layer = Layer(index=i, z_mm=float(plan.z_hi_mm[i]), height_mm=float(plan.height_mm[i]), width_mm=w_mm,
+                      points_mm=to_bed(pts), starts=starts, kind=kinds, retract=retract, area_mm2=geom.area_mm2,
+                      flow=flow if (flow < 1).any() else None)
+        layers_out.append(layer)
+        progress("slicing", (i + 1) / n_layers)
     return layers_out
 
 
