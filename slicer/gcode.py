@@ -13,6 +13,7 @@ Both carry the comments Cura, PrusaSlicer and OctoPrint viewers read: ``;LAYER_C
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path as FsPath
@@ -157,9 +158,8 @@ def _filament_area_mm2(printer) -> float:
     return math.pi * (printer.machine.filament_mm / 2) ** 2
 
 
-def job_times(job: _Job, printer, subset: np.ndarray | None = None) -> np.ndarray:
-    """Seconds per move by the planner model of ``slicer.estimate`` (of the ``subset`` of moves
-    only, planned as one job: each layer starts from a standstill, so whole layers plan alike)."""
+def _displacements(job: _Job, printer) -> np.ndarray:
+    """(N, 4) X, Y, Z, E (mm of filament) of each move, for ``estimate.move_times_s``."""
     area = _filament_area_mm2(printer)
     start = np.vstack([[0.0, 0.0, job.xyz[0, 2]], job.xyz[:-1]])
     d = np.zeros((len(job.op), 4))
@@ -170,7 +170,13 @@ def job_times(job: _Job, printer, subset: np.ndarray | None = None) -> np.ndarra
     d[job.op == RETRACT, 3] = -r
     d[job.op == UNRETRACT, :3] = 0
     d[job.op == UNRETRACT, 3] = r
-    speed = job.speed
+    return d
+
+
+def job_times(job: _Job, printer, subset: np.ndarray | None = None) -> np.ndarray:
+    """Seconds per move by the planner model of ``slicer.estimate`` (of the ``subset`` of moves
+    only, planned as one job: each layer starts from a standstill, so whole layers plan alike)."""
+    d, speed = _displacements(job, printer), job.speed
     if subset is not None:
         d, speed = d[subset], speed[subset]
     return estimate.move_times_s(d, speed, **estimate.printer_limits(printer))
@@ -179,7 +185,9 @@ def job_times(job: _Job, printer, subset: np.ndarray | None = None) -> np.ndarra
 def apply_min_layer_time(job: _Job, printer, material, min_speed_mm_s: float) -> np.ndarray:
     """Slow each layer's printing moves so the layer takes at least the material's minimum layer time
     (the layer below must cool), never below ``min_speed_mm_s``. Returns the final move times."""
-    t = job_times(job, printer)
+    d = _displacements(job, printer)  # speeds change below, displacements do not
+    limits = estimate.printer_limits(printer)
+    t = estimate.move_times_s(d, job.speed, **limits)
     t_min = material.material.min_layer_time_s
     if t_min <= 0:
         return t
@@ -198,9 +206,10 @@ def apply_min_layer_time(job: _Job, printer, material, min_speed_mm_s: float) ->
         factor[slow] = slow_time[slow] / (slow_time[slow] + (t_min - per_layer[slow]))
         sel = printing & slow[job.layer]
         job.speed[sel] = np.maximum(job.speed[sel] * factor[job.layer[sel]], floor[sel])
+        # Only the slowed layers are planned again (each starts from a standstill).
         redo = slow[job.layer]
         t = t.copy()
-        t[redo] = job_times(job, printer, redo)
+        t[redo] = estimate.move_times_s(d[redo], job.speed[redo], **limits)
     return t
 
 
@@ -279,7 +288,7 @@ def render(result, flavor: str = "usb") -> tuple[str, GcodeStats]:
     else:
         w("M107")
     w(f";LAYER_COUNT:{n_layers}")
-    out.extend(_body_lines(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_layer))
+    body = _body_text(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_layer)
     tail = [";End of Gcode", "M107"]
     if not sd:
         tail.extend(printer.gcode.end_usb)
@@ -293,19 +302,98 @@ def render(result, flavor: str = "usb") -> tuple[str, GcodeStats]:
         if size < SD_TAIL_BYTES:
             pad = SD_TAIL_BYTES - size - 2  # ';' + newline
             tail.append(";" + " " * max(pad, 0))
-    out.extend(tail)
-    text = "\n".join(out) + "\n"
+    text = "\n".join(out) + "\n" + body + "\n".join(tail) + "\n"
     stats = GcodeStats(total_s, filament_mm, volume, mass_g, text.count("\n"), n_layers, tuple(float(v) for v in layer_t))
     return text, stats
 
 
-def _body_lines(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_layer) -> list[str]:
-    """The moves as text, formatted per kind of move in bulk, with layer and type comments."""
+# Moves are written as whole columns of text rather than one f-string per move (several times
+# faster): each line is a row of big-endian 64-bit words holding its ASCII bytes, each piece of text
+# (a command, a label, a number's digits) in a fixed number of bytes with zero bytes before it where
+# it is shorter or absent; the zero bytes are dropped from the whole text at once.
+
+@functools.lru_cache(maxsize=None)
+def _digits_table(width: int, pad: bool) -> np.ndarray:
+    """ASCII of 0 … 10**width - 1 as big-endian integers, zero-padded to ``width`` digits or not."""
+    return np.array([int.from_bytes((f"{i:0{width}d}" if pad else str(i)).encode(), "big")
+                     for i in range(10 ** width)], np.uint64)
+
+
+def _text_value(text: str) -> int:
+    return int.from_bytes(text.encode(), "big")
+
+
+def _int_pieces(v: np.ndarray, present: np.ndarray) -> list:
+    """Decimal digits of each integer ``v`` >= 0 (as ``str`` writes it) where ``present``: three
+    digits a piece, the leading piece unpadded and pieces above it empty."""
+    groups = 1
+    while int(v.max(initial=0)) >= 1000 ** groups:
+        groups += 1
+    top = sum((v >= 1000 ** k).astype(np.int64) for k in range(1, groups))  # the leading group
+    pieces = []
+    for k in reversed(range(groups)):
+        g = v // 1000 ** k % 1000
+        text = np.where(k < top, _digits_table(3, True)[g], np.where(k == top, _digits_table(3, False)[g], 0))
+        pieces.append((np.where(present, text, 0).astype(np.uint64), 3))
+    return pieces
+
+
+def _number_pieces(label: str, v: np.ndarray, decimals: int, present: np.ndarray) -> list:
+    """``f"{label}{v:.{decimals}f}"`` of each value where ``present``, as pieces.
+
+    Python's formatting is correctly rounded. ``|v| * 10**decimals`` is within a rounding error of
+    the exact product, so rounding it to an integer gives the same digits unless it lies within that
+    error of a half: those few values take Python's own formatting."""
+    scaled = np.abs(v) * 10.0 ** decimals
+    q = np.rint(scaled)
+    tol = np.maximum(scaled, 1.0) * 2.0 ** -40  # far above the product's error (2**-53 relative)
+    doubtful = present & ~(np.abs(scaled - np.floor(scaled) - 0.5) > tol)  # also catches NaN
+    for i in np.flatnonzero(doubtful).tolist():
+        q[i] = int(f"{abs(float(v[i])):.{decimals}f}".replace(".", ""))
+    q = np.where(present, q, 0).astype(np.int64)
+    whole, frac = np.divmod(q, 10 ** decimals)
+    pieces = [(np.where(present, _text_value(label), 0).astype(np.uint64), len(label))]
+    negative = present & np.signbit(v)  # Python writes "-0.000" for small negatives and -0.0 too
+    if negative.any():
+        pieces.append((np.where(negative, ord("-"), 0).astype(np.uint64), 1))
+    pieces += _int_pieces(whole, present)
+    if decimals:
+        # The fraction's digits, zero-padded, in pieces of three from the right; the point leads.
+        widths = [decimals % 3] * (decimals % 3 > 0) + [3] * (decimals // 3)
+        rest = decimals
+        for i, w in enumerate(widths):
+            rest -= w
+            text = _digits_table(w, True)[frac // 10 ** rest % 10 ** w]
+            if i == 0:
+                text, w = text | np.uint64(ord(".") << 8 * w), w + 1
+            pieces.append((np.where(present, text, 0).astype(np.uint64), w))
+    return pieces
+
+
+def _lines_text(pieces) -> str:
+    """Each row's pieces one after another, the rows one after another, as one string."""
+    words, word, used = [], None, 0
+    for text, width in pieces:  # fill each 8-byte word with whole pieces
+        if used + width > 8:
+            words.append(word)
+            word, used = None, 0
+        word = text if word is None else (word << np.uint64(8 * width)) | text
+        used += width
+    words.append(word)
+    rows = np.empty((len(words[0]), len(words)), ">u8")
+    for i, word in enumerate(words):
+        rows[:, i] = word
+    return rows.tobytes().translate(None, b"\0").decode("ascii")
+
+
+def _body_text(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_layer) -> str:
+    """The moves as text, one line each (each ends in a newline), with layer and type comments.
+    The numbers are formatted as whole columns (see ``_fixed_chars``): the same text as an f-string
+    per move, several times faster."""
     printer, m = result.printer, result.material.material
     sd = flavor == "sd"
     op, xyz, lay, kind = job.op, job.xyz, job.layer, job.kind
     n = len(op)
-    lines = np.empty(n, object)
     moving = (op == TRAVEL) | (op == EXTRUDE) | (op == ZMOVE)
     # F only where the speed changes from the previous G0/G1 (a G1 E retraction resets it).
     f = np.rint(job.speed * 60.0)
@@ -316,41 +404,46 @@ def _body_lines(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_l
     if not firmware:
         after_e = np.flatnonzero((op[:-1] == RETRACT) | (op[:-1] == UNRETRACT)) + 1
         show_f[after_e] = moving[after_e]
-    fs = np.where(show_f, np.char.add(" F", f.astype(np.int64).astype(str)), "")
-    x = xyz[:, 0].tolist()
-    y = xyz[:, 1].tolist()
-    z = xyz[:, 2].tolist()
-    e = e_abs.tolist()
-    fl = fs.tolist()
-    ix = np.flatnonzero(op == EXTRUDE)
-    lines[ix] = [f"G1{fl[i]} X{x[i]:.3f} Y{y[i]:.3f} E{e[i]:.5f}" for i in ix.tolist()]
-    ix = np.flatnonzero(op == TRAVEL)
-    lines[ix] = [f"G0{fl[i]} X{x[i]:.3f} Y{y[i]:.3f}" for i in ix.tolist()]
-    ix = np.flatnonzero(op == ZMOVE)
-    lines[ix] = [(f"G0{fl[i]} Z{z[i]:.3f}" if i else f"G0{fl[i]} X{x[i]:.3f} Y{y[i]:.3f} Z{z[i]:.3f}")
-                 for i in ix.tolist()]
+    # Lines: EXTRUDE "G1 F X Y E", TRAVEL "G0 F X Y", ZMOVE "G0 F Z" (the first move "G0 F X Y Z"),
+    # RETRACT / UNRETRACT "G10" / "G11" or "G1 F<retraction> E<e ∓ length>"; F only where shown.
     rspeed = f"F{printer.retraction.speed_mm_s * 60:.0f}"
-    for o, g in ((RETRACT, "G10"), (UNRETRACT, "G11")):
-        ix = np.flatnonzero(op == o)
-        if firmware:
-            lines[ix] = g
-        else:
-            sign = -1.0 if o == RETRACT else 0.0
-            lines[ix] = [f"G1 {rspeed} E{e[i] + sign * r_len:.5f}" for i in ix.tolist()]
-    # Comments: ;TYPE: where the extrusion type changes within a layer; layer headers before a
-    # layer's first move; ;TIME_ELAPSED: after its last.
+    commands = ["G0", "G1", "G10", "G11", "G0"] if firmware else ["G0", "G1", f"G1 {rspeed}", f"G1 {rspeed}", "G0"]
+    has_xy = (op == EXTRUDE) | (op == TRAVEL)
+    has_xy[0] |= op[0] == ZMOVE
+    has_z = op == ZMOVE
+    has_e = op == EXTRUDE
+    e = e_abs
+    if not firmware:
+        sign = np.where(op == RETRACT, -1.0, 0.0)
+        retracting = (op == RETRACT) | (op == UNRETRACT)
+        e = np.where(retracting, e_abs + sign * r_len, e_abs)
+        has_e |= retracting
+    table = np.array([_text_value(c) for c in commands], np.uint64)
+    moves = _lines_text(
+        [(table[op], max(len(c) for c in commands))]
+        + _number_pieces(" F", f, 0, show_f)
+        + _number_pieces(" X", xyz[:, 0], 3, has_xy)
+        + _number_pieces(" Y", xyz[:, 1], 3, has_xy)
+        + _number_pieces(" Z", xyz[:, 2], 3, has_z)
+        + _number_pieces(" E", e, 5, has_e)
+        + [(np.full(n, ord("\n"), np.uint64), 1)])
+    # Where each line starts: after the newline that ends the one before.
+    starts = np.concatenate([[0], np.flatnonzero(np.frombuffer(moves.encode("ascii"), np.uint8) == 10) + 1])
+    # Comments, inserted where a line starts (in this order where several meet): ;TIME_ELAPSED: after
+    # a layer's last move, the layer header before its first, ;TYPE: where the extrusion type changes
+    # within a layer.
+    inserts = []
     ext = op == EXTRUDE
     ei = np.flatnonzero(ext)
     prev_kind = np.concatenate([[-2], kind[ei][:-1]])
     prev_layer = np.concatenate([[-2], lay[ei][:-1]])
     tchange = ei[(kind[ei] != prev_kind) | (lay[ei] != prev_layer)]
-    for i in tchange.tolist():
-        lines[i] = f";TYPE:{KIND_NAMES[kind[i]]}\n" + lines[i]
-    starts = np.flatnonzero(np.diff(np.concatenate([[-1], lay])) != 0)
-    ends = np.concatenate([starts[1:] - 1, [n - 1]])
+    inserts += [(i, 2, f";TYPE:{KIND_NAMES[k]}\n") for i, k in zip(tchange.tolist(), kind[tchange].tolist())]
+    layer_starts = np.flatnonzero(np.diff(np.concatenate([[-1], lay])) != 0)
+    layer_ends = np.concatenate([layer_starts[1:] - 1, [n - 1]])
     elapsed = np.cumsum(layer_t)
     by_index = {layer.index: layer for layer in result.layers}
-    for s, e_ in zip(starts.tolist(), ends.tolist()):
+    for s, e_ in zip(layer_starts.tolist(), layer_ends.tolist()):
         li = int(lay[s])
         layer = by_index[li]
         head = [f";LAYER:{li}", ";LAYER_CHANGE", f";Z:{layer.z_mm:.3f}", f";HEIGHT:{layer.height_mm:.3f}",
@@ -362,9 +455,16 @@ def _body_lines(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_l
                 head.append(f"M104 S{m.hotend_c:g}")
             if printer.machine.heated_bed and m.bed_c != m.first_layer_bed_c:
                 head.append(f"M140 S{m.bed_c:g}")
-        lines[s] = "\n".join(head) + "\n" + lines[s]
-        lines[e_] = lines[e_] + f"\n;TIME_ELAPSED:{elapsed[li]:.3f}"
-    return lines.tolist()
+        inserts.append((s, 1, "\n".join(head) + "\n"))
+        inserts.append((e_ + 1, 0, f";TIME_ELAPSED:{elapsed[li]:.3f}\n"))
+    inserts.sort(key=lambda item: item[:2])
+    pieces, done = [], 0
+    for row, _, text in inserts:
+        at = int(starts[row])
+        pieces += [moves[done:at], text]
+        done = at
+    pieces.append(moves[done:])
+    return "".join(pieces)
 
 
 def _bounds(job, ext):
