@@ -27,25 +27,25 @@ def move_times_s(d: np.ndarray, speed_mm_s: np.ndarray, *, accel_mm_s2: float, m
     n = len(d)
     if n == 0:
         return np.zeros(0)
-    xyz = np.sqrt((d[:, :3] ** 2).sum(axis=1))
-    length = np.where(xyz > 0, xyz, np.abs(d[:, 3]))
+    # One contiguous array per axis (X, Y, Z, E): much faster than columns of an (N, 4) array.
+    axes = [np.ascontiguousarray(d[:, k]) for k in range(4)]
+    xyz = np.sqrt(axes[0] ** 2 + axes[1] ** 2 + axes[2] ** 2)
+    length = np.where(xyz > 0, xyz, np.abs(axes[3]))
     moving = length > 0
     safe_len = np.where(moving, length, 1.0)
-    unit = d / safe_len[:, None]
+    unit = [a / safe_len for a in axes]
     v = np.asarray(speed_mm_s, np.float64).copy()
     for axis in range(4):
-        comp = np.abs(unit[:, axis])
+        comp = np.abs(unit[axis])
         with np.errstate(divide="ignore"):
             cap = np.where(comp > 0, max_feed_mm_s[axis] / np.maximum(comp, 1e-12), np.inf)
         v = np.minimum(v, cap)
     v = np.where(moving, v, 0.0)
-    vel = unit * v[:, None]  # per-axis velocity at nominal speed
-    zero = np.zeros((1, 4))
-    before = np.vstack([zero, vel])  # velocity of the move before each junction (junction k: k-1 → k)
-    after = np.vstack([vel, zero])
-    dv = after - before
-    jxy = np.hypot(dv[:, 0], dv[:, 1])
-    jz, je = np.abs(dv[:, 2]), np.abs(dv[:, 3])
+    # Change of each axis's velocity (at nominal speed) at junction k (move k-1 → move k), from
+    # and to rest at the ends.
+    dv = [np.diff(np.concatenate([[0.0], u * v, [0.0]])) for u in unit]
+    jxy = np.hypot(dv[0], dv[1])
+    jz, je = np.abs(dv[2]), np.abs(dv[3])
     vb = np.concatenate([[np.inf], v])
     va = np.concatenate([v, [np.inf]])
     vmax = np.minimum(vb, va)

@@ -162,7 +162,7 @@ def _displacements(job: _Job, printer) -> np.ndarray:
     """(N, 4) X, Y, Z, E (mm of filament) of each move, for ``estimate.move_times_s``."""
     area = _filament_area_mm2(printer)
     start = np.vstack([[0.0, 0.0, job.xyz[0, 2]], job.xyz[:-1]])
-    d = np.zeros((len(job.op), 4))
+    d = np.zeros((len(job.op), 4), order="F")  # column by column is how the planner reads it
     d[:, :3] = job.xyz - start
     d[:, 3] = job.vol / area
     r = printer.retraction.length_mm
@@ -312,53 +312,61 @@ def render(result, flavor: str = "usb") -> tuple[str, GcodeStats]:
 # (a command, a label, a number's digits) in a fixed number of bytes with zero bytes before it where
 # it is shorter or absent; the zero bytes are dropped from the whole text at once.
 
-@functools.lru_cache(maxsize=None)
-def _digits_table(width: int, pad: bool) -> np.ndarray:
-    """ASCII of 0 … 10**width - 1 as big-endian integers, zero-padded to ``width`` digits or not."""
-    return np.array([int.from_bytes((f"{i:0{width}d}" if pad else str(i)).encode(), "big")
-                     for i in range(10 ** width)], np.uint64)
-
-
 def _text_value(text: str) -> int:
     return int.from_bytes(text.encode(), "big")
 
 
-def _int_pieces(v: np.ndarray, present: np.ndarray) -> list:
-    """Decimal digits of each integer ``v`` >= 0 (as ``str`` writes it) where ``present``: three
-    digits a piece, the leading piece unpadded and pieces above it empty."""
+@functools.lru_cache(maxsize=None)
+def _digits_table(width: int, pad: bool) -> np.ndarray:
+    """ASCII of 0 … 10**width - 1 as big-endian integers, zero-padded to ``width`` digits or not."""
+    return np.array([_text_value(f"{i:0{width}d}" if pad else str(i)) for i in range(10 ** width)], np.uint64)
+
+
+@functools.lru_cache(maxsize=None)
+def _group_table() -> np.ndarray:
+    """Three digits of a number, indexed by value + 1000 × (0 above the number's leading group:
+    nothing, 1 its leading group: unpadded, 2 below it: zero-padded)."""
+    return np.concatenate([np.zeros(1000, np.uint64), _digits_table(3, False), _digits_table(3, True)])
+
+
+def _int_pieces(v: np.ndarray) -> list:
+    """Decimal digits of each integer ``v`` >= 0 as ``str`` writes them, three digits a piece (from
+    the right)."""
+    if int(v.max(initial=0)) < 1000:
+        return [(_digits_table(3, False)[v], 3)]
     groups = 1
-    while int(v.max(initial=0)) >= 1000 ** groups:
+    while int(v.max()) >= 1000 ** groups:
         groups += 1
-    top = sum((v >= 1000 ** k).astype(np.int64) for k in range(1, groups))  # the leading group
     pieces = []
     for k in reversed(range(groups)):
-        g = v // 1000 ** k % 1000
-        text = np.where(k < top, _digits_table(3, True)[g], np.where(k == top, _digits_table(3, False)[g], 0))
-        pieces.append((np.where(present, text, 0).astype(np.uint64), 3))
+        state = (v >= 1000 ** k).astype(np.int64) + (v >= 1000 ** (k + 1)) if k else 1 + (v >= 1000)
+        pieces.append((_group_table()[v // 1000 ** k % 1000 + 1000 * state], 3))
     return pieces
 
 
-def _number_pieces(label: str, v: np.ndarray, decimals: int, present: np.ndarray) -> list:
-    """``f"{label}{v:.{decimals}f}"`` of each value where ``present``, as pieces.
+def _number_pieces(label: str, v: np.ndarray, decimals: int) -> list:
+    """``f"{label}{v:.{decimals}f}"`` of each value, as pieces.
 
-    Python's formatting is correctly rounded. ``|v| * 10**decimals`` is within a rounding error of
-    the exact product, so rounding it to an integer gives the same digits unless it lies within that
-    error of a half: those few values take Python's own formatting."""
+    Python's formatting is correctly rounded. ``|v| * 10**decimals`` is within half a unit in the
+    last place (2**-53 relative) of the exact product, so rounding it to an integer gives the same
+    digits unless it lies that close to a half: those few values take Python's own formatting."""
     scaled = np.abs(v) * 10.0 ** decimals
     q = np.rint(scaled)
-    tol = np.maximum(scaled, 1.0) * 2.0 ** -40  # far above the product's error (2**-53 relative)
-    doubtful = present & ~(np.abs(scaled - np.floor(scaled) - 0.5) > tol)  # also catches NaN
-    for i in np.flatnonzero(doubtful).tolist():
+    tol = max(float(scaled.max(initial=0.0)), 1.0) * 2.0 ** -48
+    for i in np.flatnonzero(~(np.abs(scaled - q) < 0.5 - tol)).tolist():  # also NaN, which fails here
         q[i] = int(f"{abs(float(v[i])):.{decimals}f}".replace(".", ""))
-    q = np.where(present, q, 0).astype(np.int64)
-    whole, frac = np.divmod(q, 10 ** decimals)
-    pieces = [(np.where(present, _text_value(label), 0).astype(np.uint64), len(label))]
-    negative = present & np.signbit(v)  # Python writes "-0.000" for small negatives and -0.0 too
+    whole, frac = np.divmod(q.astype(np.int64), 10 ** decimals)
+    pieces = _int_pieces(whole)
+    # The label (and the sign: Python writes "-0.000" for small negatives and -0.0 too) leads.
+    head, width = pieces[0]
+    negative = np.signbit(v)
     if negative.any():
-        pieces.append((np.where(negative, ord("-"), 0).astype(np.uint64), 1))
-    pieces += _int_pieces(whole, present)
+        prefix, prefix_width = (_text_value(label) << 8) | np.where(negative, ord("-"), 0).astype(np.uint64), len(label) + 1
+    else:
+        prefix, prefix_width = np.uint64(_text_value(label)), len(label)
+    pieces[0] = ((prefix << np.uint64(8 * width)) | head, prefix_width + width)
     if decimals:
-        # The fraction's digits, zero-padded, in pieces of three from the right; the point leads.
+        # The point and the fraction's digits, zero-padded, in pieces of up to three.
         widths = [decimals % 3] * (decimals % 3 > 0) + [3] * (decimals // 3)
         rest = decimals
         for i, w in enumerate(widths):
@@ -366,12 +374,23 @@ def _number_pieces(label: str, v: np.ndarray, decimals: int, present: np.ndarray
             text = _digits_table(w, True)[frac // 10 ** rest % 10 ** w]
             if i == 0:
                 text, w = text | np.uint64(ord(".") << 8 * w), w + 1
-            pieces.append((np.where(present, text, 0).astype(np.uint64), w))
+            pieces.append((text, w))
     return pieces
 
 
-def _lines_text(pieces) -> str:
-    """Each row's pieces one after another, the rows one after another, as one string."""
+def _number_field(label: str, v: np.ndarray, decimals: int, present: np.ndarray) -> list:
+    """``f"{label}{v:.{decimals}f}"`` where ``present``, nothing elsewhere, as pieces."""
+    rows = np.flatnonzero(present)
+    pieces = []
+    for text, width in _number_pieces(label, v[rows], decimals):
+        full = np.zeros(len(v), np.uint64)
+        full[rows] = text
+        pieces.append((full, width))
+    return pieces
+
+
+def _lines_bytes(pieces) -> bytes:
+    """Each row's pieces one after another, the rows one after another."""
     words, word, used = [], None, 0
     for text, width in pieces:  # fill each 8-byte word with whole pieces
         if used + width > 8:
@@ -383,7 +402,7 @@ def _lines_text(pieces) -> str:
     rows = np.empty((len(words[0]), len(words)), ">u8")
     for i, word in enumerate(words):
         rows[:, i] = word
-    return rows.tobytes().translate(None, b"\0").decode("ascii")
+    return rows.tobytes().translate(None, b"\0")
 
 
 def _body_text(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_layer) -> str:
@@ -419,16 +438,17 @@ def _body_text(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_la
         e = np.where(retracting, e_abs + sign * r_len, e_abs)
         has_e |= retracting
     table = np.array([_text_value(c) for c in commands], np.uint64)
-    moves = _lines_text(
+    raw = _lines_bytes(
         [(table[op], max(len(c) for c in commands))]
-        + _number_pieces(" F", f, 0, show_f)
-        + _number_pieces(" X", xyz[:, 0], 3, has_xy)
-        + _number_pieces(" Y", xyz[:, 1], 3, has_xy)
-        + _number_pieces(" Z", xyz[:, 2], 3, has_z)
-        + _number_pieces(" E", e, 5, has_e)
+        + _number_field(" F", f, 0, show_f)
+        + _number_field(" X", xyz[:, 0], 3, has_xy)
+        + _number_field(" Y", xyz[:, 1], 3, has_xy)
+        + _number_field(" Z", xyz[:, 2], 3, has_z)
+        + _number_field(" E", e, 5, has_e)
         + [(np.full(n, ord("\n"), np.uint64), 1)])
     # Where each line starts: after the newline that ends the one before.
-    starts = np.concatenate([[0], np.flatnonzero(np.frombuffer(moves.encode("ascii"), np.uint8) == 10) + 1])
+    starts = np.concatenate([[0], np.flatnonzero(np.frombuffer(raw, np.uint8) == 10) + 1])
+    moves = raw.decode("ascii")
     # Comments, inserted where a line starts (in this order where several meet): ;TIME_ELAPSED: after
     # a layer's last move, the layer header before its first, ;TYPE: where the extrusion type changes
     # within a layer.
