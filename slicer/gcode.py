@@ -139,14 +139,20 @@ def build_job(result) -> _Job:
     # Stable order: same index keeps the order added (retract, lift, first move; lower, unretract).
     group = np.concatenate([np.full(len(a), g) for g, a in enumerate(ins_idx)])
     order = np.lexsort((group, idx))
-    idx = idx[order]
-    op = np.insert(op, idx, np.concatenate(ins_op)[order])
-    xyz = np.insert(xyz, idx, np.concatenate(ins_xyz)[order], axis=0)
-    vol = np.insert(vol, idx, 0.0)
-    speed = np.insert(speed, idx, np.concatenate(ins_v)[order])
-    layer_of = np.insert(layer_of, idx, np.concatenate(ins_layer)[order])
-    kind = np.insert(kind, idx, -1)
-    return _Job(op, xyz, vol, speed, layer_of, kind)
+    # As np.insert(array, idx[order], values) for each array, with the positions worked out once.
+    at = idx[order] + np.arange(len(idx))  # where each inserted move lands
+    kept = np.ones(n + len(idx), bool)
+    kept[at] = False
+
+    def merged(moves, inserted):
+        out = np.empty((len(kept),) + moves.shape[1:], moves.dtype)
+        out[at] = inserted
+        out[kept] = moves
+        return out
+
+    return _Job(merged(op, np.concatenate(ins_op)[order]), merged(xyz, np.concatenate(ins_xyz)[order]),
+                merged(vol, 0.0), merged(speed, np.concatenate(ins_v)[order]),
+                merged(layer_of, np.concatenate(ins_layer)[order]), merged(kind, -1))
 
 
 def _hop(result) -> float:
