@@ -67,11 +67,12 @@ def move_times_s(d: np.ndarray, speed_mm_s: np.ndarray, *, accel_mm_s2: float, m
     v1 = np.sqrt(f[1:])
     a = accel_mm_s2
     vc = v
-    da = (vc ** 2 - v0 ** 2) / (2 * a)
-    dd = (vc ** 2 - v1 ** 2) / (2 * a)
+    vc2, v02, v12 = vc ** 2, v0 ** 2, v1 ** 2  # each used twice
+    da = (vc2 - v02) / (2 * a)
+    dd = (vc2 - v12) / (2 * a)
     cruise = length - da - dd
     trapezoid = cruise >= 0
-    vp = np.sqrt(np.maximum((2 * a * length + v0 ** 2 + v1 ** 2) / 2, 0.0))
+    vp = np.sqrt(np.maximum((c + v02 + v12) / 2, 0.0))  # c = 2·a·length
     vp = np.minimum(vp, vc)
     with np.errstate(divide="ignore", invalid="ignore"):
         t_trap = (vc - v0) / a + (vc - v1) / a + np.where(vc > 0, cruise / np.maximum(vc, 1e-12), 0.0)
