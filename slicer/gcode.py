@@ -345,7 +345,9 @@ def _int_pieces(v: np.ndarray) -> list:
         groups += 1
     pieces = []
     for k in reversed(range(groups)):
-        state = (v >= 1000 ** k).astype(np.int64) + (v >= 1000 ** (k + 1)) if k else 1 + (v >= 1000)
+        padded = v >= 1000 ** (k + 1)  # below the leading group
+        empty = v < 1000 ** k if k else np.zeros(len(v), bool)  # above it (0 itself is "0")
+        state = 1 + padded.astype(np.int64) - empty
         pieces.append((_group_table()[v // 1000 ** k % 1000 + 1000 * state], 3))
     return pieces
 
@@ -357,9 +359,12 @@ def _number_pieces(label: str, v: np.ndarray, decimals: int) -> list:
     last place (2**-53 relative) of the exact product, so rounding it to an integer gives the same
     digits unless it lies that close to a half: those few values take Python's own formatting."""
     scaled = np.abs(v) * 10.0 ** decimals
+    largest = float(scaled.max(initial=0.0))
+    if not largest < 2.0 ** 53:  # no printer position or extrusion comes near; NaN neither
+        raise ValueError(f"cannot write {largest / 10 ** decimals} as G-code")
     q = np.rint(scaled)
-    tol = max(float(scaled.max(initial=0.0)), 1.0) * 2.0 ** -48
-    for i in np.flatnonzero(~(np.abs(scaled - q) < 0.5 - tol)).tolist():  # also NaN, which fails here
+    tol = max(largest, 1.0) * 2.0 ** -48  # well above the product's error
+    for i in np.flatnonzero(np.abs(scaled - q) >= 0.5 - tol).tolist():
         q[i] = int(f"{abs(float(v[i])):.{decimals}f}".replace(".", ""))
     whole, frac = np.divmod(q.astype(np.int64), 10 ** decimals)
     pieces = _int_pieces(whole)
@@ -395,10 +400,22 @@ def _number_field(label: str, v: np.ndarray, decimals: int, present: np.ndarray)
     return pieces
 
 
+def _table_pieces(texts: list[str], index: np.ndarray) -> list:
+    """``texts[index[i]]`` in row i, as pieces of up to eight bytes."""
+    width = max(len(t) for t in texts)
+    padded = [t.encode().rjust(width, b"\0") for t in texts]  # zero bytes are dropped
+    pieces = []
+    for at in range(0, width, 8):
+        table = np.array([int.from_bytes(p[at:at + 8], "big") for p in padded], np.uint64)
+        pieces.append((table[index], min(8, width - at)))
+    return pieces
+
+
 def _lines_bytes(pieces) -> bytes:
     """Each row's pieces one after another, the rows one after another."""
     words, word, used = [], None, 0
     for text, width in pieces:  # fill each 8-byte word with whole pieces
+        assert width <= 8
         if used + width > 8:
             words.append(word)
             word, used = None, 0
@@ -413,8 +430,7 @@ def _lines_bytes(pieces) -> bytes:
 
 def _body_text(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_layer) -> str:
     """The moves as text, one line each (each ends in a newline), with layer and type comments.
-    The numbers are formatted as whole columns (see ``_fixed_chars``): the same text as an f-string
-    per move, several times faster."""
+    Written in whole columns (see ``_lines_bytes``): the same text as an f-string per move."""
     printer, m = result.printer, result.material.material
     sd = flavor == "sd"
     op, xyz, lay, kind = job.op, job.xyz, job.layer, job.kind
@@ -443,9 +459,8 @@ def _body_text(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_la
         retracting = (op == RETRACT) | (op == UNRETRACT)
         e = np.where(retracting, e_abs + sign * r_len, e_abs)
         has_e |= retracting
-    table = np.array([_text_value(c) for c in commands], np.uint64)
     raw = _lines_bytes(
-        [(table[op], max(len(c) for c in commands))]
+        _table_pieces(commands, op)
         + _number_field(" F", f, 0, show_f)
         + _number_field(" X", xyz[:, 0], 3, has_xy)
         + _number_field(" Y", xyz[:, 1], 3, has_xy)
