@@ -413,16 +413,25 @@ def _table_pieces(texts: list[str], index: np.ndarray) -> list:
 
 def _lines_bytes(pieces) -> bytes:
     """Each row's pieces one after another, the rows one after another."""
-    words, word, used = [], None, 0
-    for text, width in pieces:  # fill each 8-byte word with whole pieces
+    words, word, used = [], None, 0  # the row's full 8-byte words; the one being filled
+    for text, width in pieces:
         assert width <= 8
-        if used + width > 8:
+        width = min(width, (int(text.max(initial=0)).bit_length() + 7) // 8)  # bytes in use
+        if width == 0:
+            continue
+        if used + width > 8:  # the piece's first bytes end this word, the rest start the next
+            rest = used + width - 8
+            words.append((word << np.uint64(8 * (width - rest))) | (text >> np.uint64(8 * rest)))
+            word, used = text & np.uint64((1 << 8 * rest) - 1), rest
+        else:
+            word = text if word is None else (word << np.uint64(8 * width)) | text
+            used += width
+        if used == 8:
             words.append(word)
             word, used = None, 0
-        word = text if word is None else (word << np.uint64(8 * width)) | text
-        used += width
-    words.append(word)
-    rows = np.empty((len(words[0]), len(words)), ">u8")
+    if word is not None:
+        words.append(word)
+    rows = np.empty((len(pieces[0][0]), len(words)), ">u8")
     for i, word in enumerate(words):
         rows[:, i] = word
     return rows.tobytes().translate(None, b"\0")

@@ -112,3 +112,13 @@ def test_command_columns_of_any_length():
     newline = (np.full(len(index), ord("\n"), np.uint64), 1)
     text = gcode._lines_bytes(gcode._table_pieces(texts, index) + [newline]).decode("ascii")
     assert text == "".join(texts[i] + "\n" for i in index.tolist())
+
+
+def test_pieces_of_every_width_pack_in_order():
+    rng = np.random.default_rng(3)
+    rows, widths = 200, rng.integers(1, 9, 40)
+    texts = [["".join(rng.choice(list("ab9 .-"), rng.integers(0, w + 1))) for _ in range(rows)] for w in widths]
+    pieces = [(np.array([int.from_bytes(t.encode(), "big") for t in column], np.uint64), int(w))
+              for column, w in zip(texts, widths)]
+    packed = gcode._lines_bytes(pieces).decode("ascii")
+    assert packed == "".join("".join(column[r] for column in texts) for r in range(rows))
