@@ -520,8 +520,8 @@ def _body_text(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_la
 def _bounds(job, ext):
     if not ext.any():
         return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
-    p = job.xyz[ext]
-    return tuple(p.min(axis=0)), tuple(p.max(axis=0))
+    axes = [job.xyz[:, k][ext] for k in range(3)]  # a column at a time: much faster than axis=0
+    return tuple(a.min() for a in axes), tuple(a.max() for a in axes)
 
 
 def write_gcode(result, path, flavor: str = "usb") -> GcodeStats:
