@@ -314,9 +314,10 @@ def render(result, flavor: str = "usb") -> tuple[str, GcodeStats]:
 
 
 # Moves are written as whole columns of text rather than one f-string per move (several times
-# faster): each line is a row of big-endian 64-bit words holding its ASCII bytes, each piece of text
-# (a command, a label, a number's digits) in a fixed number of bytes with zero bytes before it where
-# it is shorter or absent; the zero bytes are dropped from the whole text at once.
+# faster): each line is a row of big-endian 64-bit words holding its ASCII bytes. Each piece of text
+# (a command, a label with a number's leading digits, more digits) is an integer of up to eight
+# bytes, one per row, with zero bytes before its text where it is shorter or absent; G-code has no
+# zero bytes, so they are all dropped from the whole text at once.
 
 def _text_value(text: str) -> int:
     return int.from_bytes(text.encode(), "big")
@@ -372,7 +373,8 @@ def _number_pieces(label: str, v: np.ndarray, decimals: int) -> list:
     head, width = pieces[0]
     negative = np.signbit(v)
     if negative.any():
-        prefix, prefix_width = (_text_value(label) << 8) | np.where(negative, ord("-"), 0).astype(np.uint64), len(label) + 1
+        sign = np.where(negative, ord("-"), 0).astype(np.uint64)
+        prefix, prefix_width = (_text_value(label) << 8) | sign, len(label) + 1
     else:
         prefix, prefix_width = np.uint64(_text_value(label)), len(label)
     pieces[0] = ((prefix << np.uint64(8 * width)) | head, prefix_width + width)
