@@ -13,6 +13,7 @@ Both carry the comments Cura, PrusaSlicer and OctoPrint viewers read: ``;LAYER_C
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path as FsPath
@@ -138,14 +139,20 @@ def build_job(result) -> _Job:
     # Stable order: same index keeps the order added (retract, lift, first move; lower, unretract).
     group = np.concatenate([np.full(len(a), g) for g, a in enumerate(ins_idx)])
     order = np.lexsort((group, idx))
-    idx = idx[order]
-    op = np.insert(op, idx, np.concatenate(ins_op)[order])
-    xyz = np.insert(xyz, idx, np.concatenate(ins_xyz)[order], axis=0)
-    vol = np.insert(vol, idx, 0.0)
-    speed = np.insert(speed, idx, np.concatenate(ins_v)[order])
-    layer_of = np.insert(layer_of, idx, np.concatenate(ins_layer)[order])
-    kind = np.insert(kind, idx, -1)
-    return _Job(op, xyz, vol, speed, layer_of, kind)
+    # As np.insert(array, idx[order], values) for each array, with the positions worked out once.
+    at = idx[order] + np.arange(len(idx))  # where each inserted move lands
+    kept = np.ones(n + len(idx), bool)
+    kept[at] = False
+
+    def merged(moves, inserted):
+        out = np.empty((len(kept),) + moves.shape[1:], moves.dtype)
+        out[at] = inserted
+        out[kept] = moves
+        return out
+
+    return _Job(merged(op, np.concatenate(ins_op)[order]), merged(xyz, np.concatenate(ins_xyz)[order]),
+                merged(vol, 0.0), merged(speed, np.concatenate(ins_v)[order]),
+                merged(layer_of, np.concatenate(ins_layer)[order]), merged(kind, -1))
 
 
 def _hop(result) -> float:
@@ -157,12 +164,11 @@ def _filament_area_mm2(printer) -> float:
     return math.pi * (printer.machine.filament_mm / 2) ** 2
 
 
-def job_times(job: _Job, printer, subset: np.ndarray | None = None) -> np.ndarray:
-    """Seconds per move by the planner model of ``slicer.estimate`` (of the ``subset`` of moves
-    only, planned as one job: each layer starts from a standstill, so whole layers plan alike)."""
+def _displacements(job: _Job, printer) -> np.ndarray:
+    """(N, 4) X, Y, Z, E (mm of filament) of each move, for ``estimate.move_times_s``."""
     area = _filament_area_mm2(printer)
     start = np.vstack([[0.0, 0.0, job.xyz[0, 2]], job.xyz[:-1]])
-    d = np.zeros((len(job.op), 4))
+    d = np.zeros((len(job.op), 4), order="F")  # column by column is how the planner reads it
     d[:, :3] = job.xyz - start
     d[:, 3] = job.vol / area
     r = printer.retraction.length_mm
@@ -170,7 +176,13 @@ def job_times(job: _Job, printer, subset: np.ndarray | None = None) -> np.ndarra
     d[job.op == RETRACT, 3] = -r
     d[job.op == UNRETRACT, :3] = 0
     d[job.op == UNRETRACT, 3] = r
-    speed = job.speed
+    return d
+
+
+def job_times(job: _Job, printer, subset: np.ndarray | None = None) -> np.ndarray:
+    """Seconds per move by the planner model of ``slicer.estimate`` (of the ``subset`` of moves
+    only, planned as one job: each layer starts from a standstill, so whole layers plan alike)."""
+    d, speed = _displacements(job, printer), job.speed
     if subset is not None:
         d, speed = d[subset], speed[subset]
     return estimate.move_times_s(d, speed, **estimate.printer_limits(printer))
@@ -179,7 +191,9 @@ def job_times(job: _Job, printer, subset: np.ndarray | None = None) -> np.ndarra
 def apply_min_layer_time(job: _Job, printer, material, min_speed_mm_s: float) -> np.ndarray:
     """Slow each layer's printing moves so the layer takes at least the material's minimum layer time
     (the layer below must cool), never below ``min_speed_mm_s``. Returns the final move times."""
-    t = job_times(job, printer)
+    d = _displacements(job, printer)  # speeds change below, displacements do not
+    limits = estimate.printer_limits(printer)
+    t = estimate.move_times_s(d, job.speed, **limits)
     t_min = material.material.min_layer_time_s
     if t_min <= 0:
         return t
@@ -198,9 +212,10 @@ def apply_min_layer_time(job: _Job, printer, material, min_speed_mm_s: float) ->
         factor[slow] = slow_time[slow] / (slow_time[slow] + (t_min - per_layer[slow]))
         sel = printing & slow[job.layer]
         job.speed[sel] = np.maximum(job.speed[sel] * factor[job.layer[sel]], floor[sel])
+        # Only the slowed layers are planned again (each starts from a standstill).
         redo = slow[job.layer]
         t = t.copy()
-        t[redo] = job_times(job, printer, redo)
+        t[redo] = estimate.move_times_s(d[redo], job.speed[redo], **limits)
     return t
 
 
@@ -279,7 +294,7 @@ def render(result, flavor: str = "usb") -> tuple[str, GcodeStats]:
     else:
         w("M107")
     w(f";LAYER_COUNT:{n_layers}")
-    out.extend(_body_lines(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_layer))
+    body = _body_text(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_layer)
     tail = [";End of Gcode", "M107"]
     if not sd:
         tail.extend(printer.gcode.end_usb)
@@ -293,19 +308,144 @@ def render(result, flavor: str = "usb") -> tuple[str, GcodeStats]:
         if size < SD_TAIL_BYTES:
             pad = SD_TAIL_BYTES - size - 2  # ';' + newline
             tail.append(";" + " " * max(pad, 0))
-    out.extend(tail)
-    text = "\n".join(out) + "\n"
+    text = "\n".join(out) + "\n" + body + "\n".join(tail) + "\n"
     stats = GcodeStats(total_s, filament_mm, volume, mass_g, text.count("\n"), n_layers, tuple(float(v) for v in layer_t))
     return text, stats
 
 
-def _body_lines(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_layer) -> list[str]:
-    """The moves as text, formatted per kind of move in bulk, with layer and type comments."""
+# Moves are written as whole columns of text rather than one f-string per move (several times
+# faster): each line is a row of big-endian 64-bit words holding its ASCII bytes. Each piece of text
+# (a command, a label with a number's leading digits, more digits) is an integer of up to eight
+# bytes, one per row, with zero bytes before its text where it is shorter or absent; G-code has no
+# zero bytes, so they are all dropped from the whole text at once.
+
+def _text_value(text: str) -> int:
+    return int.from_bytes(text.encode(), "big")
+
+
+@functools.lru_cache(maxsize=None)
+def _digits_table(width: int, pad: bool) -> np.ndarray:
+    """ASCII of 0 … 10**width - 1 as big-endian integers, zero-padded to ``width`` digits or not."""
+    return np.array([_text_value(f"{i:0{width}d}" if pad else str(i)) for i in range(10 ** width)], np.uint64)
+
+
+@functools.lru_cache(maxsize=None)
+def _group_table() -> np.ndarray:
+    """Three digits of a number, indexed by value + 1000 × (0 above the number's leading group:
+    nothing, 1 its leading group: unpadded, 2 below it: zero-padded)."""
+    return np.concatenate([np.zeros(1000, np.uint64), _digits_table(3, False), _digits_table(3, True)])
+
+
+def _int_pieces(v: np.ndarray) -> list:
+    """Decimal digits of each integer ``v`` >= 0 as ``str`` writes them, three digits a piece (from
+    the right)."""
+    if int(v.max(initial=0)) < 1000:
+        return [(_digits_table(3, False)[v], 3)]
+    groups = 1
+    while int(v.max()) >= 1000 ** groups:
+        groups += 1
+    pieces = []
+    for k in reversed(range(groups)):
+        padded = v >= 1000 ** (k + 1)  # below the leading group
+        empty = v < 1000 ** k if k else np.zeros(len(v), bool)  # above it (0 itself is "0")
+        state = 1 + padded.astype(np.int64) - empty
+        pieces.append((_group_table()[v // 1000 ** k % 1000 + 1000 * state], 3))
+    return pieces
+
+
+def _number_pieces(label: str, v: np.ndarray, decimals: int) -> list:
+    """``f"{label}{v:.{decimals}f}"`` of each value, as pieces.
+
+    Python's formatting is correctly rounded. ``|v| * 10**decimals`` is within half a unit in the
+    last place (2**-53 relative) of the exact product, so rounding it to an integer gives the same
+    digits unless it lies that close to a half: those few values take Python's own formatting."""
+    scaled = np.abs(v) * 10.0 ** decimals
+    largest = float(scaled.max(initial=0.0))
+    if not largest < 2.0 ** 53:  # no printer position or extrusion comes near; NaN neither
+        raise ValueError(f"cannot write {largest / 10 ** decimals} as G-code")
+    q = np.rint(scaled)
+    tol = max(largest, 1.0) * 2.0 ** -48  # well above the product's error
+    for i in np.flatnonzero(np.abs(scaled - q) >= 0.5 - tol).tolist():
+        q[i] = int(f"{abs(float(v[i])):.{decimals}f}".replace(".", ""))
+    whole, frac = np.divmod(q.astype(np.int64), 10 ** decimals)
+    pieces = _int_pieces(whole)
+    # The label (and the sign: Python writes "-0.000" for small negatives and -0.0 too) leads.
+    head, width = pieces[0]
+    negative = np.signbit(v)
+    if negative.any():
+        sign = np.where(negative, ord("-"), 0).astype(np.uint64)
+        prefix, prefix_width = (_text_value(label) << 8) | sign, len(label) + 1
+    else:
+        prefix, prefix_width = np.uint64(_text_value(label)), len(label)
+    pieces[0] = ((prefix << np.uint64(8 * width)) | head, prefix_width + width)
+    if decimals:
+        # The point and the fraction's digits, zero-padded, in pieces of up to three.
+        widths = [decimals % 3] * (decimals % 3 > 0) + [3] * (decimals // 3)
+        rest = decimals
+        for i, w in enumerate(widths):
+            rest -= w
+            text = _digits_table(w, True)[frac // 10 ** rest % 10 ** w]
+            if i == 0:
+                text, w = text | np.uint64(ord(".") << 8 * w), w + 1
+            pieces.append((text, w))
+    return pieces
+
+
+def _number_field(label: str, v: np.ndarray, decimals: int, present: np.ndarray) -> list:
+    """``f"{label}{v:.{decimals}f}"`` where ``present``, nothing elsewhere, as pieces."""
+    rows = np.flatnonzero(present)
+    pieces = []
+    for text, width in _number_pieces(label, v[rows], decimals):
+        full = np.zeros(len(v), np.uint64)
+        full[rows] = text
+        pieces.append((full, width))
+    return pieces
+
+
+def _table_pieces(texts: list[str], index: np.ndarray) -> list:
+    """``texts[index[i]]`` in row i, as pieces of up to eight bytes."""
+    width = max(len(t) for t in texts)
+    padded = [t.encode().rjust(width, b"\0") for t in texts]  # zero bytes are dropped
+    pieces = []
+    for at in range(0, width, 8):
+        table = np.array([int.from_bytes(p[at:at + 8], "big") for p in padded], np.uint64)
+        pieces.append((table[index], min(8, width - at)))
+    return pieces
+
+
+def _lines_bytes(pieces) -> bytes:
+    """Each row's pieces one after another, the rows one after another."""
+    words, word, used = [], None, 0  # the row's full 8-byte words; the one being filled
+    for text, width in pieces:
+        assert width <= 8
+        width = min(width, (int(text.max(initial=0)).bit_length() + 7) // 8)  # bytes in use
+        if width == 0:
+            continue
+        if used + width > 8:  # the piece's first bytes end this word, the rest start the next
+            rest = used + width - 8
+            words.append((word << np.uint64(8 * (width - rest))) | (text >> np.uint64(8 * rest)))
+            word, used = text & np.uint64((1 << 8 * rest) - 1), rest
+        else:
+            word = text if word is None else (word << np.uint64(8 * width)) | text
+            used += width
+        if used == 8:
+            words.append(word)
+            word, used = None, 0
+    if word is not None:
+        words.append(word)
+    rows = np.empty((len(pieces[0][0]), len(words)), ">u8")
+    for i, word in enumerate(words):
+        rows[:, i] = word
+    return rows.tobytes().translate(None, b"\0")
+
+
+def _body_text(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_layer) -> str:
+    """The moves as text, one line each (each ends in a newline), with layer and type comments.
+    Written in whole columns (see ``_lines_bytes``): the same text as an f-string per move."""
     printer, m = result.printer, result.material.material
     sd = flavor == "sd"
     op, xyz, lay, kind = job.op, job.xyz, job.layer, job.kind
     n = len(op)
-    lines = np.empty(n, object)
     moving = (op == TRAVEL) | (op == EXTRUDE) | (op == ZMOVE)
     # F only where the speed changes from the previous G0/G1 (a G1 E retraction resets it).
     f = np.rint(job.speed * 60.0)
@@ -316,41 +456,46 @@ def _body_lines(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_l
     if not firmware:
         after_e = np.flatnonzero((op[:-1] == RETRACT) | (op[:-1] == UNRETRACT)) + 1
         show_f[after_e] = moving[after_e]
-    fs = np.where(show_f, np.char.add(" F", f.astype(np.int64).astype(str)), "")
-    x = xyz[:, 0].tolist()
-    y = xyz[:, 1].tolist()
-    z = xyz[:, 2].tolist()
-    e = e_abs.tolist()
-    fl = fs.tolist()
-    ix = np.flatnonzero(op == EXTRUDE)
-    lines[ix] = [f"G1{fl[i]} X{x[i]:.3f} Y{y[i]:.3f} E{e[i]:.5f}" for i in ix.tolist()]
-    ix = np.flatnonzero(op == TRAVEL)
-    lines[ix] = [f"G0{fl[i]} X{x[i]:.3f} Y{y[i]:.3f}" for i in ix.tolist()]
-    ix = np.flatnonzero(op == ZMOVE)
-    lines[ix] = [(f"G0{fl[i]} Z{z[i]:.3f}" if i else f"G0{fl[i]} X{x[i]:.3f} Y{y[i]:.3f} Z{z[i]:.3f}")
-                 for i in ix.tolist()]
+    # Lines: EXTRUDE "G1 F X Y E", TRAVEL "G0 F X Y", ZMOVE "G0 F Z" (the first move "G0 F X Y Z"),
+    # RETRACT / UNRETRACT "G10" / "G11" or "G1 F<retraction> E<e ∓ length>"; F only where shown.
     rspeed = f"F{printer.retraction.speed_mm_s * 60:.0f}"
-    for o, g in ((RETRACT, "G10"), (UNRETRACT, "G11")):
-        ix = np.flatnonzero(op == o)
-        if firmware:
-            lines[ix] = g
-        else:
-            sign = -1.0 if o == RETRACT else 0.0
-            lines[ix] = [f"G1 {rspeed} E{e[i] + sign * r_len:.5f}" for i in ix.tolist()]
-    # Comments: ;TYPE: where the extrusion type changes within a layer; layer headers before a
-    # layer's first move; ;TIME_ELAPSED: after its last.
+    commands = ["G0", "G1", "G10", "G11", "G0"] if firmware else ["G0", "G1", f"G1 {rspeed}", f"G1 {rspeed}", "G0"]
+    has_xy = (op == EXTRUDE) | (op == TRAVEL)
+    has_xy[0] |= op[0] == ZMOVE
+    has_z = op == ZMOVE
+    has_e = op == EXTRUDE
+    e = e_abs
+    if not firmware:
+        sign = np.where(op == RETRACT, -1.0, 0.0)
+        retracting = (op == RETRACT) | (op == UNRETRACT)
+        e = np.where(retracting, e_abs + sign * r_len, e_abs)
+        has_e |= retracting
+    raw = _lines_bytes(
+        _table_pieces(commands, op)
+        + _number_field(" F", f, 0, show_f)
+        + _number_field(" X", xyz[:, 0], 3, has_xy)
+        + _number_field(" Y", xyz[:, 1], 3, has_xy)
+        + _number_field(" Z", xyz[:, 2], 3, has_z)
+        + _number_field(" E", e, 5, has_e)
+        + [(np.full(n, ord("\n"), np.uint64), 1)])
+    # Where each line starts: after the newline that ends the one before.
+    starts = np.concatenate([[0], np.flatnonzero(np.frombuffer(raw, np.uint8) == 10) + 1])
+    moves = raw.decode("ascii")
+    # Comments, inserted where a line starts (in this order where several meet): ;TIME_ELAPSED: after
+    # a layer's last move, the layer header before its first, ;TYPE: where the extrusion type changes
+    # within a layer.
+    inserts = []
     ext = op == EXTRUDE
     ei = np.flatnonzero(ext)
     prev_kind = np.concatenate([[-2], kind[ei][:-1]])
     prev_layer = np.concatenate([[-2], lay[ei][:-1]])
     tchange = ei[(kind[ei] != prev_kind) | (lay[ei] != prev_layer)]
-    for i in tchange.tolist():
-        lines[i] = f";TYPE:{KIND_NAMES[kind[i]]}\n" + lines[i]
-    starts = np.flatnonzero(np.diff(np.concatenate([[-1], lay])) != 0)
-    ends = np.concatenate([starts[1:] - 1, [n - 1]])
+    inserts += [(i, 2, f";TYPE:{KIND_NAMES[k]}\n") for i, k in zip(tchange.tolist(), kind[tchange].tolist())]
+    layer_starts = np.flatnonzero(np.diff(np.concatenate([[-1], lay])) != 0)
+    layer_ends = np.concatenate([layer_starts[1:] - 1, [n - 1]])
     elapsed = np.cumsum(layer_t)
     by_index = {layer.index: layer for layer in result.layers}
-    for s, e_ in zip(starts.tolist(), ends.tolist()):
+    for s, e_ in zip(layer_starts.tolist(), layer_ends.tolist()):
         li = int(lay[s])
         layer = by_index[li]
         head = [f";LAYER:{li}", ";LAYER_CHANGE", f";Z:{layer.z_mm:.3f}", f";HEIGHT:{layer.height_mm:.3f}",
@@ -362,16 +507,23 @@ def _body_lines(job, result, flavor, e_abs, layer_t, firmware, r_len, fan, fan_l
                 head.append(f"M104 S{m.hotend_c:g}")
             if printer.machine.heated_bed and m.bed_c != m.first_layer_bed_c:
                 head.append(f"M140 S{m.bed_c:g}")
-        lines[s] = "\n".join(head) + "\n" + lines[s]
-        lines[e_] = lines[e_] + f"\n;TIME_ELAPSED:{elapsed[li]:.3f}"
-    return lines.tolist()
+        inserts.append((s, 1, "\n".join(head) + "\n"))
+        inserts.append((e_ + 1, 0, f";TIME_ELAPSED:{elapsed[li]:.3f}\n"))
+    inserts.sort(key=lambda item: item[:2])
+    pieces, done = [], 0
+    for row, _, text in inserts:
+        at = int(starts[row])
+        pieces += [moves[done:at], text]
+        done = at
+    pieces.append(moves[done:])
+    return "".join(pieces)
 
 
 def _bounds(job, ext):
     if not ext.any():
         return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
-    p = job.xyz[ext]
-    return tuple(p.min(axis=0)), tuple(p.max(axis=0))
+    axes = [job.xyz[:, k][ext] for k in range(3)]  # a column at a time: much faster than axis=0
+    return tuple(a.min() for a in axes), tuple(a.max() for a in axes)
 
 
 def write_gcode(result, path, flavor: str = "usb") -> GcodeStats:
