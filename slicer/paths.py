@@ -158,8 +158,8 @@ def _scan_runs(fields, levels_ok, d, n, spacing_px, step_px, bbox, phase_px=0.0)
     ok[:, 0] = False
     ok[:, -1] = False
     dif = np.diff(ok.view(np.int8), axis=1)
-    sl, sj = np.nonzero(dif == 1)  # sample sj false, sj+1 true
-    el, ej = np.nonzero(dif == -1)  # sample ej true, ej+1 false
+    sl, sj = _nonzero_2d(dif == 1)  # sample sj false, sj+1 true
+    el, ej = _nonzero_2d(dif == -1)  # sample ej true, ej+1 false
     if len(sl) == 0:
         e = np.zeros((0, 2))
         return e, e, np.zeros(0, np.intp), e
@@ -173,6 +173,11 @@ def _scan_runs(fields, levels_ok, d, n, spacing_px, step_px, bbox, phase_px=0.0)
     jm = (sj + 1 + ej) // 2
     mid = us[jm][:, None] * d[None, :] + vv[:, None] * n[None, :]
     return a, b, sl, mid
+
+
+def _nonzero_2d(a: np.ndarray):
+    """``np.nonzero`` of a 2-D array (rows, cols in row-major order), several times faster."""
+    return np.divmod(np.flatnonzero(a), a.shape[1])
 
 
 def _crossing(samples, li, j):
@@ -364,7 +369,7 @@ def _thin_parts(gap: np.ndarray, lab: np.ndarray, n: int, min_area_px: float):
     they are thinned together in an atlas: each part's bounding box (with a blank border, so parts
     never touch) placed on shelves, tallest first. A part's skeleton depends only on its own pixels,
     so this is the same as thinning each part alone."""
-    ys, xs = np.nonzero(gap)
+    ys, xs = _nonzero_2d(gap)
     part = lab[ys, xs]
     area = np.bincount(part, minlength=n)
     keep = area >= min_area_px
@@ -398,7 +403,7 @@ def _thin_parts(gap: np.ndarray, lab: np.ndarray, n: int, min_area_px: float):
     atlas[ay, ax] = 255
     owner = np.zeros(atlas.shape, np.int32)
     owner[ay, ax] = k + 1
-    ty, tx = np.nonzero(cv2.ximgproc.thinning(atlas))
+    ty, tx = _nonzero_2d(cv2.ximgproc.thinning(atlas))
     k = owner[ty, tx] - 1
     return ty - 1 - oy[k] + y0[k], tx - 1 - ox[k] + x0[k]
 
