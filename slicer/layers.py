@@ -179,7 +179,8 @@ def rasterize(solid: Solid, res_mm: float | None = None) -> Raster:
     tr = (r - r0)[:, None]
     t = np.asarray(solid.top_mm, np.float64)
     rows_i = t[r0] * (1 - tr) + t[r0 + 1] * tr
-    h = rows_i[:, c0] * (1 - tc) + rows_i[:, c0 + 1] * tc
+    bilinear = (rows_i[:, c0] * (1 - tc) + rows_i[:, c0 + 1] * tc).astype(np.float32)
+    h = bilinear
     xx = x[None, :]
     yy = y[:, None]
     if solid.frame is not None and solid.frame.width_mm > 0:
@@ -189,7 +190,7 @@ def rasterize(solid: Solid, res_mm: float | None = None) -> Raster:
         h = np.where((xx - hole.center_x_mm) ** 2 + (yy - hole.center_y_mm) ** 2 < hole.radius_mm ** 2, OUTSIDE, h)
     padded = np.full((n_rows + 2, n_cols + 2), OUTSIDE, np.float32)
     padded[1:-1, 1:-1] = h
-    surface = np.pad((rows_i[:, c0] * (1 - tc) + rows_i[:, c0 + 1] * tc).astype(np.float32), 1, mode="edge")
+    surface = np.pad(bilinear, 1, mode="edge")
     return Raster(padded, float(res), solid.width_mm, solid.depth_mm, surface, solid.frame, tuple(solid.holes))
 
 
