@@ -330,15 +330,7 @@ def judge(gcode_path: Path, solid, heights: np.ndarray, maps: dict | None = None
         print(f"  warning: {gcode_path.name}: part centred at {centre[0]:.2f}, {centre[1]:.2f}, not 111.5, 111.5")
     shifted = readback.Moves(mv.x0 - off[0], mv.y0 - off[1], mv.x1 - off[0], mv.y1 - off[1], mv.z, mv.e, mv.kind,
                              mv.travel_mm, mv.min_xyz, mv.max_xyz, mv.retractions)
-    # Layer boundaries of a perfect print: first layer, then LAYER_MM steps.
-    top = float(np.nanmax(heights))
-    bounds = [FIRST_MM]
-    while bounds[-1] + LAYER_MM / 2 <= top + 1e-9:
-        bounds.append(bounds[-1] + LAYER_MM)
-    bounds = np.round(np.array(bounds), 6)
-    mids = bounds - np.diff(np.concatenate([[0.0], bounds])) / 2
-    k_ideal = np.searchsorted(mids, heights, side="right") - 1
-    ideal = np.where(k_ideal >= 0, bounds[np.clip(k_ideal, 0, len(bounds) - 1)], 0.0)
+    bounds, _, k_ideal, ideal = ideal_layers(heights)
     printed = np.zeros(heights.shape)
     top_filled = np.zeros(heights.shape, bool)
     zs = np.round(mv.z, 4)
@@ -358,6 +350,52 @@ def judge(gcode_path: Path, solid, heights: np.ndarray, maps: dict | None = None
     unfilled = 1.0 - np.count_nonzero(top_filled & on) / np.count_nonzero(on)
     return dict(lines=lines, short=short, moves=len(length), volume_mm3=volume, mae_mm=mae, floor_mm=floor,
                 unfilled=unfilled)
+
+
+def ideal_layers(heights: np.ndarray):
+    """Layer boundaries of a perfect print (first layer, then LAYER_MM steps), their mid-heights,
+    each point's top layer (-1: none) and the height a perfect print gives it."""
+    top = float(np.nanmax(heights))
+    bounds = [FIRST_MM]
+    while bounds[-1] + LAYER_MM / 2 <= top + 1e-9:
+        bounds.append(bounds[-1] + LAYER_MM)
+    bounds = np.round(np.array(bounds), 6)
+    mids = bounds - np.diff(np.concatenate([[0.0], bounds])) / 2
+    k_ideal = np.searchsorted(mids, heights, side="right") - 1
+    ideal = np.where(k_ideal >= 0, bounds[np.clip(k_ideal, 0, len(bounds) - 1)], 0.0)
+    return bounds, mids, k_ideal, ideal
+
+
+def road_bound(heights: np.ndarray, cover_parts: float | None = None) -> dict:
+    """What a print made of roads as wide as the judge draws them can reach on this relief: each
+    layer printed as its cross-section opened by a disc of half the road width (every point a road
+    can reach without spilling out of the cross-section). With ``cover_parts``, the parts a road
+    cannot reach that are at least that share of a road's disc also get a road along their middle
+    (spilling beside them). Judged like ``judge``: top-surface error / floor and unfilled share."""
+    bounds, mids, k_ideal, ideal = ideal_layers(heights)
+    on = np.isfinite(heights)
+    hh = np.where(on, heights, -1.0)
+    radius_px = (LINE_MM + GRID_MM) / 2 / GRID_MM
+    printed = np.zeros(heights.shape)
+    filled = np.zeros(heights.shape, bool)
+    for k, (b, m) in enumerate(zip(bounds, mids)):
+        region = (hh >= m).view(np.uint8)
+        if not region.any():
+            break
+        centres = cv2.distanceTransform(region, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) >= radius_px
+        cover = cv2.distanceTransform((~centres).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) <= radius_px
+        if cover_parts is not None:
+            rest = (region.view(bool) & ~cover).view(np.uint8)
+            n, lab, stats, _ = cv2.connectedComponentsWithStats(rest, connectivity=8)
+            big = np.zeros(n, bool)
+            big[1:] = stats[1:, cv2.CC_STAT_AREA] >= cover_parts * math.pi * radius_px ** 2
+            middle = cv2.ximgproc.thinning(big[lab].view(np.uint8) * np.uint8(255)) > 0
+            cover |= cv2.distanceTransform((~middle).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) <= radius_px
+        printed = np.where(cover, b, printed)  # layers go up: a higher layer's cover is on top
+        filled |= cover & (k_ideal == k)
+    floor = float(np.abs(ideal - heights)[on].mean())
+    return dict(mae_mm=float(np.abs(printed - heights)[on].mean()), floor_mm=floor,
+                unfilled=1.0 - np.count_nonzero(filled & on) / np.count_nonzero(on))
 
 
 def judging_heights(solid) -> np.ndarray:
@@ -382,6 +420,8 @@ def main(argv) -> int:
     ap.add_argument("--relief", action="append", help="only reliefs whose name contains this")
     ap.add_argument("--cura-resources", default=os.environ.get("FAB_CURA_RESOURCES", "/usr/share/cura/resources"))
     ap.add_argument("--keep", help="keep the G-code and STL files (and the peers' timings) in this folder")
+    ap.add_argument("--bounds", action="store_true",
+                    help="also what prints of roads this wide reach when they cover the narrow parts too (slow)")
     ap.add_argument("--reuse-peers", action="store_true",
                     help="with --keep: take the peers' G-code and timings from an earlier run there (marked)")
     args = ap.parse_args(argv)
@@ -445,6 +485,7 @@ def main(argv) -> int:
                   f"{j['mae_mm']:8.4f} {j['floor_mm']:7.4f} {100 * j['unfilled']:7.2f}%"
                   + ("  (reused from an earlier run)" if reused else ""), flush=True)
         _ratios(name, rows)
+        _bounds(name, heights, args.bounds)
     if not args.keep:
         shutil.rmtree(work, ignore_errors=True)
     return 0
@@ -455,6 +496,15 @@ def _hms(s):
         return "?"
     h, rem = divmod(int(round(s)), 3600)
     return f"{h}h{rem // 60:02d}"
+
+
+def _bounds(name, heights, more: bool) -> None:
+    parts = []
+    for share in [None] + ([0.5, 0.1] if more else []):
+        b = road_bound(heights, share)
+        what = "spills nowhere" if share is None else f"also covers the parts of ≥ {share:g} road disc it cannot reach"
+        parts.append(f"{what}: top MAE {b['mae_mm'] / b['floor_mm']:.3f}× floor, unfilled {100 * b['unfilled']:.2f} %")
+    print(f"  → {name}: a print of roads {LINE_MM + GRID_MM:g} mm wide (as judged) that " + "; ".join(parts), flush=True)
 
 
 def _ratios(name, rows):

@@ -216,8 +216,11 @@ def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float
     walls = []
     for k in range(n_walls):
         level = (k + 0.5) * w_px
+        # The outer wall is placed on the exact edge (it forms the printed surface); an inner wall
+        # to the distance field's half pixel, which costs 0.1 % more unfilled top skin on detailed
+        # reliefs and saves a fifth of a layer's work.
         loops = L.iso_contours_px(dist, level, max_dev_px=max_dev_px, min_seg_px=min_seg_px,
-                                  surface=(raster, z_mid_mm),
+                                  surface=(raster, z_mid_mm) if k == 0 else None,
                                   merge_dev_px=(OUTER_MERGE if k == 0 else INNER_MERGE) * max_dev_px)
         walls.append(list(zip(loops, _labels_of_loops(labels, dist, loops))))
     ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
@@ -445,7 +448,7 @@ def _trace_skeleton(skel: np.ndarray) -> list[np.ndarray]:
 
 
 def _centre_between_edges(lines: list[np.ndarray], raster: L.Raster, z_mid_mm: float, reach_px: float,
-                          steps: int = 15) -> list[np.ndarray]:
+                          steps: int = 8) -> list[np.ndarray]:
     """Move each vertex across its polyline to midway between the cross-section's edges, where both
     lie within ``reach_px`` (a thin feature); elsewhere (next to a wall) it stays put."""
     sizes = np.fromiter((len(ln) for ln in lines), np.intp, len(lines))
