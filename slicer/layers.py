@@ -190,7 +190,8 @@ def rasterize(solid: Solid, res_mm: float | None = None) -> Raster:
         h = np.where((xx - hole.center_x_mm) ** 2 + (yy - hole.center_y_mm) ** 2 < hole.radius_mm ** 2, OUTSIDE, h)
     padded = np.full((n_rows + 2, n_cols + 2), OUTSIDE, np.float32)
     padded[1:-1, 1:-1] = h
-    surface = np.pad(bilinear, 1, mode="edge")
+    # C order: OpenCV copies any other layout on every call (the column gather above leaves it in F order).
+    surface = np.ascontiguousarray(np.pad(bilinear, 1, mode="edge"))
     return Raster(padded, float(res), solid.width_mm, solid.depth_mm, surface, solid.frame, tuple(solid.holes))
 
 
