@@ -126,6 +126,13 @@ def sample(image: np.ndarray, px: np.ndarray, py: np.ndarray, border=cv2.BORDER_
 _REMAP_MAX = 32767
 
 
+def split_sizes(a: np.ndarray, sizes) -> list[np.ndarray]:
+    """``a`` cut into consecutive pieces of ``sizes`` rows (views), as ``np.split`` at the running
+    sums but without its per-piece overhead (thousands of loops a layer)."""
+    ends = np.cumsum(sizes).tolist()
+    return [a[e - n:e] for e, n in zip(ends, np.asarray(sizes).tolist())]
+
+
 def raster_resolution_mm(solid: Solid, target_mm: float = 0.1) -> float:
     """The finest whole fraction of the node pitch that is still at least ``target_mm`` coarse.
 
@@ -272,7 +279,7 @@ def iso_contours_px(field: np.ndarray, level: float, *, max_dev_px: float, min_s
     refined, normal = _newton_onto_level(field, pts, level)
     if surface is not None:
         refined = _onto_surface_edge(refined, normal, level, *surface, sizes=lengths)
-    return simplify_loops(np.split(refined, np.cumsum(lengths)[:-1]), max_dev_px, min_seg_px, merge_dev_px)
+    return simplify_loops(split_sizes(refined, lengths), max_dev_px, min_seg_px, merge_dev_px)
 
 
 def simplify_loops(loops: list[np.ndarray], max_dev_px: float, min_seg_px: float,
@@ -301,7 +308,7 @@ def simplify_loops(loops: list[np.ndarray], max_dev_px: float, min_seg_px: float
     merge = MERGE_DEV * max_dev_px if merge_dev_px is None else merge_dev_px
     idx, sizes = _merge_short(trace, trace_sizes, idx, sizes, min_seg_px, merge)
     pts = _fit_segments(trace, trace_sizes, idx, sizes, max_dev_px)
-    parts = np.split(pts.astype(np.float32), np.cumsum(sizes)[:-1])
+    parts = split_sizes(pts.astype(np.float32), sizes)
     out = []
     for part, dab in zip(parts, dabs):
         if dab:
@@ -332,7 +339,7 @@ def _vertex_indices(loops: list[np.ndarray], approx: list[np.ndarray]) -> list[n
     at[order] = run_first
     pos = at[n_t:]
     pos = pos[np.lexsort((pos, np.repeat(np.arange(len(approx)), sizes_a)))]
-    return np.split(pos, np.cumsum(sizes_a)[:-1])
+    return split_sizes(pos, sizes_a)
 
 
 def _cyclic_neighbours(sizes: np.ndarray):

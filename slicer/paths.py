@@ -431,7 +431,7 @@ def _trace_skeleton(skel: np.ndarray) -> list[np.ndarray]:
     c = which[kept]
     jump = np.abs(np.diff(p, axis=0)).max(axis=1) > 1
     cut = np.flatnonzero(jump | (np.diff(c) != 0)) + 1
-    pieces = np.split(p, cut)
+    pieces = L.split_sizes(p, np.diff(np.concatenate([[0], cut, [len(p)]])))
     owner = c[np.concatenate([[0], cut])]
     out = []
     j = 0
@@ -490,7 +490,7 @@ def _centre_between_edges(lines: list[np.ndarray], raster: L.Raster, z_mid_mm: f
     hi = first + seen // 2
     median = 0.5 * (ranked[np.minimum(lo, len(p) - 1)] + ranked[np.minimum(hi, len(p) - 1)])
     widths = np.where((seen > 0) & (2 * seen >= sizes), median, np.nan).tolist()
-    return np.split(q, np.cumsum(sizes)[:-1]), widths
+    return L.split_sizes(q, sizes), widths
 
 
 def _labels_of_loops(labels, dist, loops) -> list[int]:
