@@ -616,6 +616,8 @@ def _tour(anchors: np.ndarray, pos: np.ndarray, band_px: float) -> np.ndarray:
     serpentine over bands ``band_px`` tall (rows alternately left to right and back), which keeps
     travel short at n log n cost when a layer has thousands of small pieces."""
     m = len(anchors)
+    if m == 1:
+        return np.zeros(1, np.intp)
     if m <= GREEDY_MAX:
         done = np.zeros(m, bool)
         order = np.empty(m, np.intp)
@@ -644,9 +646,10 @@ def _emit_loops(loops, pos, chunks, sizes, kinds):
         group = [lp for k, lp in loops if k == kind]
         if not group:
             continue
-        centres = np.array([lp.mean(axis=0) for lp in group], np.float64)
         kind_i = KINDS.index(kind)
-        for i in _tour(centres, pos, BAND_PX):
+        # Most islands have one loop of a kind: its tour needs no centres.
+        tour = [0] if len(group) == 1 else _tour(np.array([lp.mean(axis=0) for lp in group], np.float64), pos, BAND_PX)
+        for i in tour:
             lp = group[i].astype(np.float64)
             j = int(np.argmin(np.hypot(*(lp - pos).T)))
             lp = np.concatenate([lp[j:], lp[:j + 1]])
