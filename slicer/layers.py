@@ -253,7 +253,7 @@ def inside_distance_px(mask: np.ndarray) -> np.ndarray:
 
 
 def iso_contours_px(field: np.ndarray, level: float, *, max_dev_px: float, min_seg_px: float,
-                    min_perimeter_px: float = 0.0, surface: tuple | None = None,
+                    min_perimeter_px: float = 0.0, surface: tuple | None = None, thorough: bool = True,
                     merge_dev_px: float | None = None) -> list[np.ndarray]:
     """Closed iso-lines ``field == level`` (field > level inside) as (N, 2) float32 pixel points.
 
@@ -264,7 +264,8 @@ def iso_contours_px(field: np.ndarray, level: float, *, max_dev_px: float, min_s
     ``surface`` = (raster, z): ``field`` is a distance from the edge of the cross-section at z, and
     each point is moved so that it lies exactly ``level`` from where ``raster.level_field_mm`` crosses
     zero along the field's gradient: the pixel-centre distance transform knows the edge only to half
-    a pixel, the height field and the footprint know it to a fraction of one.
+    a pixel, the height field and the footprint know it to a fraction of one. ``thorough``: see
+    ``_onto_surface_edge``.
     """
     binary = (field >= level).view(np.uint8)
     contours, _ = cv2.findContours(binary, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
@@ -278,7 +279,7 @@ def iso_contours_px(field: np.ndarray, level: float, *, max_dev_px: float, min_s
     pts = np.concatenate(keep).reshape(-1, 2)
     refined, normal = _newton_onto_level(field, pts, level)
     if surface is not None:
-        refined = _onto_surface_edge(refined, normal, level, *surface, sizes=lengths)
+        refined = _onto_surface_edge(refined, normal, level, *surface, sizes=lengths, thorough=thorough)
     return simplify_loops(split_sizes(refined, lengths), max_dev_px, min_seg_px, merge_dev_px)
 
 
@@ -499,7 +500,8 @@ def _first_exit(p: np.ndarray, ray: np.ndarray, start: np.ndarray, offs: np.ndar
 
 
 def _onto_surface_edge(pts: np.ndarray, normal: np.ndarray, level: float, raster: "Raster", z: float,
-                       sizes: np.ndarray | None = None, reach_px: float = 1.5, steps: int = 7) -> np.ndarray:
+                       sizes: np.ndarray | None = None, thorough: bool = True, reach_px: float = 1.5,
+                       steps: int = 7) -> np.ndarray:
     """Move each point along its normal so it is ``level`` px from the cross-section's edge.
 
     The distance to the edge is the shortest of three rays (along the outward normal and 45° to
@@ -508,7 +510,8 @@ def _onto_surface_edge(pts: np.ndarray, normal: np.ndarray, level: float, raster
     where the inward normals on either side converge; where the contour turns little (its normal
     within ~15° over a few points) or its normals diverge, the side rays cannot be shorter, so only
     points at a converging turn sample them. ``sizes``: the points form loops of these lengths
-    (default: one loop).
+    (default: one loop). Not ``thorough``: the normal ray alone, within a pixel of the point (a
+    point that finds no edge there stays where it is).
     """
     n = len(pts)
     if n == 0:
@@ -524,6 +527,7 @@ def _onto_surface_edge(pts: np.ndarray, normal: np.ndarray, level: float, raster
     chord = pts[before].astype(np.float64) - pts[after]
     spread = nb - na
     turn &= 2 * np.einsum("ij,ij->i", chord, spread) + np.einsum("ij,ij->i", spread, spread) < 0
+    turn &= thorough
     side = np.flatnonzero(turn)
     rays, owners, lv = [normal], [np.arange(n)], [np.full(n, level)]
     for angle in (math.pi / 4, -math.pi / 4):
@@ -542,7 +546,7 @@ def _onto_surface_edge(pts: np.ndarray, normal: np.ndarray, level: float, raster
     base = pts[owner].astype(np.float64)
     t_edge = _first_exit(base, ray, start, offs[near], raster, z)
     again = np.flatnonzero(~np.isfinite(t_edge))
-    if len(again):
+    if len(again) and thorough:
         t_edge[again] = _first_exit(base[again], ray[again], start[again], offs, raster, z)
     best = np.full(n, np.inf)
     np.minimum.at(best, owner, t_edge)  # any ray is at least the distance

@@ -216,11 +216,11 @@ def region_geometry(raster: L.Raster, z_mid_mm: float, n_walls: int, w_px: float
     walls = []
     for k in range(n_walls):
         level = (k + 0.5) * w_px
-        # The outer wall is placed on the exact edge (it forms the printed surface); an inner wall
-        # to the distance field's half pixel, which costs 0.1 % more unfilled top skin on detailed
-        # reliefs and saves a fifth of a layer's work.
+        # The outer wall forms the printed surface: its edge is searched thoroughly. An inner wall's
+        # is searched along its normal within a pixel only: on the detailed reliefs that leaves
+        # < 0.1 % more top skin unfilled than the thorough search, at a small share of its cost.
         loops = L.iso_contours_px(dist, level, max_dev_px=max_dev_px, min_seg_px=min_seg_px,
-                                  surface=(raster, z_mid_mm) if k == 0 else None,
+                                  surface=(raster, z_mid_mm), thorough=k == 0,
                                   merge_dev_px=(OUTER_MERGE if k == 0 else INNER_MERGE) * max_dev_px)
         walls.append(list(zip(loops, _labels_of_loops(labels, dist, loops))))
     ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
