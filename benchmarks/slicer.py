@@ -14,7 +14,12 @@ Marlin flavour. Every G-code file is then read back and judged the same way:
   the footprint, next to the floor a perfect print with these layers would reach (each point at the
   layer boundary nearest its height);
 - unfilled top skin: share of the footprint where the layer that should form the top surface has
-  no road.
+  no road;
+- next to them, per relief, what a print of roads as wide as the judge draws them reaches when each
+  layer covers exactly the points a road can reach without leaving the cross-section (no spill):
+  the parts of a relief narrower than a road can only be left unfilled or be covered by spilling onto
+  the terrace beside them. ``--bounds`` adds prints that also cover those parts with roads along
+  their middle (slow: a thinning per layer on the judging grid).
 
 Peers (Debian packages; nothing is downloaded here): `apt-get install -y --no-install-recommends
 cura-engine prusa-slicer`; CuraEngine needs Cura's machine definitions from the Debian `cura` package:
@@ -23,7 +28,8 @@ cura-engine prusa-slicer`; CuraEngine needs Cura's machine definitions from the 
 command line reads only the definitions' literal defaults, so the definition chain's `value`
 formulas are evaluated here (as the Cura GUI does) and every resolved setting is passed with -s.
 
-Options: --quick (the 200-px reliefs only), --only fab|cura|prusa (repeatable), --keep DIR.
+Options: --quick (the 200-px reliefs only), --only fab|cura|prusa (repeatable), --relief TEXT
+(repeatable), --bounds, --keep DIR.
 The machine is shared: timings are noisy; ratios come from one run.
 """
 
