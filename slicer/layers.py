@@ -42,7 +42,8 @@ class Raster:
         """A continuous field whose zero level is the edge of the cross-section at ``z_mm`` (positive
         inside), at pixel coordinates: the surface minus z, raised by the frame, cut by the footprint's
         edges and holes, each exact (the footprint and frame analytically), so edges can be placed
-        to a fraction of a pixel wherever they come from."""
+        to a fraction of a pixel wherever they come from. 2-D coordinates are rays: each row's
+        samples lie on a straight line, so its first and last sample bound it."""
         g = sample(self.surface_mm, px, py) - np.float32(z_mm)
         if np.ndim(px) == 2 and np.shape(px)[1] > 1 and not self.holes:
             # Each row is a ray (samples along a straight line). Rays far from the footprint's edge

@@ -149,7 +149,7 @@ def _scan_runs(fields, levels_ok, d, n, spacing_px, step_px, bbox, phase_px=0.0)
         e = np.zeros((0, 2))
         return e, e, np.zeros(0, np.intp), e
     # Sample (k, j) lies at us[j]·d + vs[k]·n: an affine map of the image, which OpenCV samples
-    # without per-sample coordinate maps (to 1/1024 px).
+    # without per-sample coordinate maps.
     to_image = np.array([[step_px * d[0], spacing_px * n[0], us[0] * d[0] + vs[0] * n[0]],
                          [step_px * d[1], spacing_px * n[1], us[0] * d[1] + vs[0] * n[1]]])
     samples = [cv2.warpAffine(f, to_image, (len(us), len(vs)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
@@ -648,7 +648,7 @@ def _emit_loops(loops, pos, chunks, sizes, kinds):
             continue
         kind_i = KINDS.index(kind)
         # Most islands have one loop of a kind: its tour needs no centres.
-        tour = [0] if len(group) == 1 else _tour(np.array([lp.mean(axis=0) for lp in group], np.float64), pos, BAND_PX)
+        tour = [0] if len(group) == 1 else _tour(np.array([lp.mean(axis=0) for lp in group]), pos, BAND_PX)
         for i in tour:
             lp = group[i].astype(np.float64)
             j = int(np.argmin(np.hypot(*(lp - pos).T)))
