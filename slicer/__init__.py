@@ -138,7 +138,7 @@ def slice_solid(solid: Solid, printer, material, settings: SliceSettings = Slice
         key = (i % 2, all_skin, covered) if flat and (all_skin or covered) else None
         if key is not None and key in fill_cache:
             return geom, fill_cache[key]
-        skin_field = None if (all_skin or covered) else h - np.float32(z_above)
+        skin_field = None if (all_skin or covered) else (h, z_above)
         runs = P.fill_runs(geom, skin_field, all_skin=all_skin, n_walls=settings.walls, w_px=w_px,
                            infill_spacing_px=infill_spacing_px, angle_rad=angle, step_px=step_px)
         if key is not None:

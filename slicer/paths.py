@@ -133,9 +133,10 @@ class Layer:
 def _scan_runs(fields, levels_ok, d, n, spacing_px, step_px, bbox, phase_px=0.0):
     """Sample straight parallel lines across ``bbox`` and return runs where ``levels_ok`` holds.
 
-    ``fields``: images sampled bilinearly along the lines; ``levels_ok(samples) -> (bool mask,
-    list of (field index, sign) for interpolating run ends)``. Lines have direction ``d`` and lie at
-    normal offsets v = phase + k·spacing. Returns (a (M,2), b (M,2), line index (M,), mid (M,2)).
+    ``fields``: (image, sign, offset) each, the field sign·(image + offset) sampled bilinearly
+    along the lines (the sum taken on the samples, not the whole image: there are fewer);
+    ``levels_ok(samples) -> bool mask``. Lines have direction ``d`` and lie at normal offsets
+    v = phase + k·spacing. Returns (a (M,2), b (M,2), line index (M,), mid (M,2)).
     """
     x0, y0, x1, y1 = bbox
     corners = np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]], np.float64)
@@ -152,8 +153,14 @@ def _scan_runs(fields, levels_ok, d, n, spacing_px, step_px, bbox, phase_px=0.0)
     # without per-sample coordinate maps.
     to_image = np.array([[step_px * d[0], spacing_px * n[0], us[0] * d[0] + vs[0] * n[0]],
                          [step_px * d[1], spacing_px * n[1], us[0] * d[1] + vs[0] * n[1]]])
-    samples = [cv2.warpAffine(f, to_image, (len(us), len(vs)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=-1e9) for f in fields]
+    samples = []
+    for image, sign, offset in fields:
+        s = cv2.warpAffine(image, to_image, (len(us), len(vs)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=-1e9 * sign - offset)  # off the image: -1e9
+        s += np.float32(offset)
+        if sign < 0:
+            np.negative(s, out=s)
+        samples.append(s)
     ok = levels_ok(samples)
     ok[:, 0] = False
     ok[:, -1] = False
@@ -516,14 +523,15 @@ def fill_runs(geom: _Geometry, skin_field: np.ndarray | None, *, all_skin: bool,
               infill_spacing_px: float, angle_rad: float, step_px: float):
     """Skin runs (spacing one line width) and infill runs (spacing width / density) of one layer.
 
-    Returns two tuples (a, b, label) of run ends in px, in boustrophedon order. ``skin_field`` is the
-    height minus the mid-height of the layer N above (>= 0: covered within N layers, so infill; None:
-    all of this layer is covered); ``all_skin`` for solid bottom/top layers.
+    Returns two tuples (a, b, label) of run ends in px, in boustrophedon order. ``skin_field`` =
+    (height_mm image, z_above_mm): where the height reaches the mid-height of the layer N above, the
+    layer is covered within N layers, so infill, elsewhere skin; None: all of this layer is covered;
+    ``all_skin`` for solid bottom/top layers.
     """
     empty = (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.intp))
     if geom.bbox is None:
         return empty, empty
-    inner = geom.dist_px - np.float32(n_walls * w_px)
+    inner = (geom.dist_px, 1, -n_walls * w_px)
     d = np.array([math.cos(angle_rad), math.sin(angle_rad)])
     n = np.array([-d[1], d[0]])
 
@@ -548,8 +556,9 @@ def fill_runs(geom: _Geometry, skin_field: np.ndarray | None, *, all_skin: bool,
     elif skin_field is None:
         skin, fill = empty, runs([inner], lambda s: s[0] > 0, infill_spacing_px, fill_min)
     else:
-        skin = runs([inner, -skin_field], lambda s: (s[0] > 0) & (s[1] > 0), w_px, skin_min)
-        fill = runs([inner, skin_field], lambda s: (s[0] > 0) & (s[1] >= 0), infill_spacing_px, fill_min)
+        height, z_above = skin_field
+        skin = runs([inner, (height, -1, -z_above)], lambda s: (s[0] > 0) & (s[1] > 0), w_px, skin_min)
+        fill = runs([inner, (height, 1, -z_above)], lambda s: (s[0] > 0) & (s[1] >= 0), infill_spacing_px, fill_min)
     return skin, fill
 
 
