@@ -451,8 +451,9 @@ def main(argv) -> int:
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="fab-bench-slicer-"))
     work.mkdir(parents=True, exist_ok=True)
     print("(timings on a shared 2-core machine are noisy)")
-    header = f"{'relief':34} {'slicer':8} {'wall s':>8} {'MiB':>6} {'lines':>8} {'<0.5mm':>16} {'est.':>8} {'vol mm3':>9} {'top MAE':>8} {'floor':>7} {'unfilled':>8}"
-    print(header)
+    # Every slicer runs before anything is judged: judging holds grids of gigabytes, and a slicer
+    # timed beside that churn (or right after it) is timed on a different machine.
+    sliced = []
     for name, relief in reliefs(args.quick).items():
         if args.relief and not any(s in name for s in args.relief):
             continue
@@ -461,11 +462,10 @@ def main(argv) -> int:
         cv2.imwrite(str(png), np.rint(np.clip(relief, 0, 1) * 65535).astype(np.uint16))
         back = cv2.imread(str(png), cv2.IMREAD_UNCHANGED).astype(np.float32) / 65535.0
         solid = make_solid(back, printer, width_mm=WIDTH_MM, relief_mm=RELIEF_MM, base_mm=BASE_MM)
-        heights = judging_heights(solid)
         stl = work / f"{tag}.stl"
         if {"cura", "prusa"} & set(which):
             grid_mesh(solid).to_trimesh().export(str(stl))
-        rows = {}
+        runs = {}
         for slicer_name in which:
             out = work / f"{tag}.{slicer_name}.gcode"
             record = work / f"{tag}.{slicer_name}.json"
@@ -484,6 +484,15 @@ def main(argv) -> int:
                 continue
             if args.keep:
                 record.write_text(json.dumps([wall, mem, est]))
+            print(f"  sliced {name} with {slicer_name} in {wall:.2f} s", flush=True)
+            runs[slicer_name] = (out, wall, mem, est, reused)
+        sliced.append((name, solid, runs))
+    header = f"{'relief':34} {'slicer':8} {'wall s':>8} {'MiB':>6} {'lines':>8} {'<0.5mm':>16} {'est.':>8} {'vol mm3':>9} {'top MAE':>8} {'floor':>7} {'unfilled':>8}"
+    print(header)
+    for name, solid, runs in sliced:
+        heights = judging_heights(solid)
+        rows = {}
+        for slicer_name, (out, wall, mem, est, reused) in runs.items():
             j = judge(out, solid, heights)
             rows[slicer_name] = dict(wall=wall, mem=mem, est=est, **j)
             print(f"{name:34} {slicer_name:8} {wall:8.2f} {mem:6.0f} {j['lines']:8d} "
