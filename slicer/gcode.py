@@ -179,13 +179,9 @@ def _displacements(job: _Job, printer) -> np.ndarray:
     return d
 
 
-def job_times(job: _Job, printer, subset: np.ndarray | None = None) -> np.ndarray:
-    """Seconds per move by the planner model of ``slicer.estimate`` (of the ``subset`` of moves
-    only, planned as one job: each layer starts from a standstill, so whole layers plan alike)."""
-    d, speed = _displacements(job, printer), job.speed
-    if subset is not None:
-        d, speed = d[subset], speed[subset]
-    return estimate.move_times_s(d, speed, **estimate.printer_limits(printer))
+def job_times(job: _Job, printer) -> np.ndarray:
+    """Seconds per move by the planner model of ``slicer.estimate``."""
+    return estimate.move_times_s(_displacements(job, printer), job.speed, **estimate.printer_limits(printer))
 
 
 def apply_min_layer_time(job: _Job, printer, material, min_speed_mm_s: float) -> np.ndarray:

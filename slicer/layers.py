@@ -500,6 +500,23 @@ def _first_exit(p: np.ndarray, ray: np.ndarray, start: np.ndarray, offs: np.ndar
     return np.where(has, t[rows, j] + frac * (offs[1] - offs[0]), np.inf)
 
 
+def _converging_turns(pts: np.ndarray, normal: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """Indices of the points (in loops of ``sizes``) where the contour turns by more than ~15° over
+    a few points and the inward normals on either side converge."""
+    n = len(pts)
+    loop = np.repeat(np.arange(len(sizes)), sizes)
+    first = (np.cumsum(sizes) - sizes)[loop]
+    i = np.arange(n)
+    before = first + np.mod(i - first - 2, sizes[loop])
+    after = first + np.mod(i - first + 2, sizes[loop])
+    nb, na = normal[before], normal[after]
+    turn = np.minimum(np.einsum("ij,ij->i", normal, nb), np.einsum("ij,ij->i", normal, na)) < 0.966
+    chord = pts[before].astype(np.float64) - pts[after]
+    spread = nb - na
+    turn &= 2 * np.einsum("ij,ij->i", chord, spread) + np.einsum("ij,ij->i", spread, spread) < 0
+    return np.flatnonzero(turn)
+
+
 def _onto_surface_edge(pts: np.ndarray, normal: np.ndarray, level: float, raster: "Raster", z: float,
                        sizes: np.ndarray | None = None, thorough: bool = True, reach_px: float = 1.5,
                        steps: int = 7) -> np.ndarray:
@@ -517,19 +534,10 @@ def _onto_surface_edge(pts: np.ndarray, normal: np.ndarray, level: float, raster
     n = len(pts)
     if n == 0:
         return pts
-    sizes = np.array([n]) if sizes is None else np.asarray(sizes)
-    loop = np.repeat(np.arange(len(sizes)), sizes)
-    first = (np.cumsum(sizes) - sizes)[loop]
-    i = np.arange(n)
-    before = first + np.mod(i - first - 2, sizes[loop])
-    after = first + np.mod(i - first + 2, sizes[loop])
-    nb, na = normal[before], normal[after]
-    turn = np.minimum(np.einsum("ij,ij->i", normal, nb), np.einsum("ij,ij->i", normal, na)) < 0.966
-    chord = pts[before].astype(np.float64) - pts[after]
-    spread = nb - na
-    turn &= 2 * np.einsum("ij,ij->i", chord, spread) + np.einsum("ij,ij->i", spread, spread) < 0
-    turn &= thorough
-    side = np.flatnonzero(turn)
+    if thorough:
+        side = _converging_turns(pts, normal, np.array([n]) if sizes is None else np.asarray(sizes))
+    else:
+        side = np.zeros(0, np.intp)
     rays, owners, lv = [normal], [np.arange(n)], [np.full(n, level)]
     for angle in (math.pi / 4, -math.pi / 4):
         c, s_ = math.cos(angle), math.sin(angle)

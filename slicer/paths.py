@@ -581,7 +581,7 @@ def order_layer(geom: _Geometry, skin, fill, start_px: np.ndarray):
         order = np.argsort(lab, kind="stable")
         ls = lab[order]
         cuts = np.flatnonzero(np.diff(ls)) + 1
-        for sel in np.split(order, cuts):
+        for sel in L.split_sizes(order, np.diff(np.concatenate([[0], cuts, [len(order)]]))):
             by_island.setdefault(int(lab[sel[0]]), [[], [], [], []])[slot].append((kind, a[sel], b[sel]))
     islands = list(by_island.values())
     anchors = np.array([(loops[0][1].mean(axis=0) if loops else sk[0][1][0] if sk else fi[0][1][0] if fi
