@@ -139,8 +139,9 @@ def _closed_solid(solid: Solid, top, max_error_mm: float, what: str) -> Mesh:
         inner = manifold3d.Manifold.cube([solid.width_mm - 2 * f.width_mm, solid.depth_mm - 2 * f.width_mm, f.top_mm + 2])
         body = body + (outer - inner.translate([f.width_mm, f.width_mm, -1]))
     for hole in solid.holes:
+        # segments positionally: the keyword is circular_segments before manifold3d 4, quality from 4 on
         cylinder = manifold3d.Manifold.cylinder(
-            solid.height_mm + 2, hole.radius_mm, circular_segments=circle_segments(hole.radius_mm, max_error_mm))
+            solid.height_mm + 2, hole.radius_mm, -1.0, circle_segments(hole.radius_mm, max_error_mm))
         body = body - cylinder.translate([hole.center_x_mm, hole.center_y_mm, -1])
     return checked_mesh(body, what)
 
@@ -156,7 +157,10 @@ def _manifold(vertices: np.ndarray, triangles: np.ndarray, pitch_mm: float, what
     import manifold3d
 
     vertices, triangles = _z_order(vertices, triangles, pitch_mm)
-    m = manifold3d.Manifold(manifold3d.Mesh64(vert_properties=vertices, tri_verts=triangles))
+    try:  # manifold3d 4 raises on a broken mesh; 2 and 3 return it with an error status
+        m = manifold3d.Manifold(manifold3d.Mesh64(vert_properties=vertices, tri_verts=triangles))
+    except getattr(manifold3d, "ManifoldError", ()) as e:
+        raise RuntimeError(f"{what} is not a closed 2-manifold: manifold3d says {e.code.name}") from None
     if m.status() != manifold3d.Error.NoError:
         raise RuntimeError(f"{what} is not a closed 2-manifold: manifold3d says {m.status().name}")
     return m
