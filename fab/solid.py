@@ -120,7 +120,7 @@ def make_solid(
     _check_positive("margin_mm", margin_mm, allow_zero=True)
     if frame_width_mm < 0 or frame_height_mm < 0 or (frame_width_mm > 0) != (frame_height_mm > 0):
         raise FabError("--frame-mm", f"frame {frame_width_mm:g},{frame_height_mm:g} mm: give a positive width and height (W,H), or neither")
-    _check_positive("hole_diameter_mm", hole_diameter_mm, allow_zero=True)
+    _check_positive("hole_mm", hole_diameter_mm, allow_zero=True)
     layer_mm = _checked_layer(printer, layer_mm)
     machine = printer.machine
     pitch_min_mm = machine.nozzle_mm / 2 if pitch_mm is None else pitch_mm

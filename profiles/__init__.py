@@ -11,6 +11,7 @@ and a bad file is a ``FabError`` naming the file, the key and the allowed range.
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from pathlib import Path
 from typing import Any, get_args, get_origin
@@ -77,6 +78,8 @@ def _conform(value: Any, t) -> Any:
     """``value`` as type ``t`` (lists become tuples), or ValueError."""
     if t is float or t is int:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or (t is int and not isinstance(value, int)):
+            raise ValueError
+        if not math.isfinite(value):  # TOML reads nan and inf as floats
             raise ValueError
         return t(value)
     if t is str or t is bool:
@@ -231,16 +234,22 @@ def load_printer(name_or_path="ultimaker2", overrides: dict | None = None):
     """
     path = _resolve(name_or_path, PRINTERS_DIR, "printer")
     profile = _build(Printer, _read_inherited(path, PRINTERS_DIR, "printer"), str(path), overrides)
-    _check_printer(profile)
+    _check_printer(profile, overrides or {})
     return profile
 
 
-def _check_printer(p) -> None:
+def _check_printer(p, overrides: dict) -> None:
+    def culprit(*keys):  # the --set the operator typed, if it set one of the keys, else the file
+        given = [k for k in keys if k in overrides]
+        return " ".join(f"--set {k}={overrides[k]}" for k in given) + f" (over {p.path})" if given else p.path
+
     layers = p.layers
     if not layers.min_mm <= layers.default_mm <= layers.max_mm:
-        raise FabError(p.path, f"key 'layers.default_mm' = {layers.default_mm}: must be from layers.min_mm ({layers.min_mm}) to layers.max_mm ({layers.max_mm})")
+        raise FabError(culprit("layers.default_mm", "layers.min_mm", "layers.max_mm"),
+                       f"key 'layers.default_mm' = {layers.default_mm}: must be from layers.min_mm ({layers.min_mm}) to layers.max_mm ({layers.max_mm})")
     if p.machine.nozzle_mm not in p.machine.nozzle_options_mm:
-        raise FabError(p.path, f"key 'machine.nozzle_mm' = {p.machine.nozzle_mm}: must be one of machine.nozzle_options_mm {list(p.machine.nozzle_options_mm)}")
+        raise FabError(culprit("machine.nozzle_mm", "machine.nozzle_options_mm"),
+                       f"key 'machine.nozzle_mm' = {p.machine.nozzle_mm}: must be one of machine.nozzle_options_mm {list(p.machine.nozzle_options_mm)}")
 
 
 def load_material(name_or_path="pla", overrides: dict | None = None):

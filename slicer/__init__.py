@@ -60,12 +60,12 @@ class SliceResult:
 def resolved(settings: SliceSettings, printer) -> dict:
     """Settings with the profile's values filled in where the settings say None."""
     nozzle = printer.machine.nozzle_mm
-    layer = settings.layer_mm or printer.layers.default_mm
-    first = settings.first_layer_mm or max(printer.layers.first_mm, layer)
-    for name, value in (("layer height", layer), ("first layer height", first)):
+    layer = settings.layer_mm if settings.layer_mm is not None else printer.layers.default_mm
+    first = settings.first_layer_mm if settings.first_layer_mm is not None else max(printer.layers.first_mm, layer)
+    for option, name, value in (("--layer-mm", "layer height", layer), ("--first-layer-mm", "first layer height", first)):
         if not printer.layers.min_mm - 1e-9 <= value <= printer.layers.max_mm + 1e-9:
-            raise FabError("--layer-mm", f"{name} {value} mm is outside this printer's range "
-                           f"{printer.layers.min_mm}–{printer.layers.max_mm} mm")
+            raise FabError(option, f"{name} {value:g} mm is outside this printer's range "
+                           f"{printer.layers.min_mm:g}–{printer.layers.max_mm:g} mm")
     base_layer = None
     if settings.variable_layers:
         base_layer = settings.base_layer_mm or min(2 * layer, printer.layers.max_mm, 0.75 * nozzle)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from fab.commands.numbers import integer
 from fab.errors import FabError
 
 DEPTH_SUFFIXES = {".png", ".tif", ".tiff"}
@@ -23,7 +24,7 @@ def register(sub) -> None:
     )
     p.add_argument("inputs", nargs="+", metavar="INPUTS", help="photos, or a folder of photos")
     p.add_argument("-o", "--out", required=True, metavar="DEPTH.png", help="16-bit depth map to write")
-    p.add_argument("--max-side-px", type=int, default=1600, help="work at most at this long side (default: %(default)s)")
+    p.add_argument("--max-side-px", type=integer(64, 20000, unit="px"), default=1600, help="work at most at this long side (default: %(default)s)")
     p.set_defaults(func=run)
 
 
@@ -35,8 +36,6 @@ def run(args) -> int:
     out = Path(args.out)
     if out.suffix.lower() not in DEPTH_SUFFIXES:
         raise FabError(out, "the depth map is written as 16-bit PNG or TIFF: name it DEPTH.png")
-    if args.max_side_px < 64:
-        raise FabError("--max-side-px", f"{args.max_side_px} px is too small to match photos: use 600 or more")
     # A bar on a terminal; nothing when piped, so a failure stays one line on stderr.
     progress = TextProgress() if sys.stderr.isatty() else no_progress
     try:

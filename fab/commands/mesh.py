@@ -11,6 +11,7 @@ from pathlib import Path
 
 from fab.commands import profiles as profile_options
 from fab.commands import solid_options
+from fab.commands.numbers import real
 from fab.errors import FabError
 
 
@@ -21,8 +22,8 @@ def register(sub) -> None:
                    help="mesh file, .stl (binary), .3mf or .obj; repeat for several formats")
     profile_options.add_arguments(p, material=False)
     solid_options.add_arguments(p)
-    p.add_argument("--layer-mm", type=float, help="layer height the print will use, for the warnings (default: the profile's)")
-    p.add_argument("--max-error-mm", type=float,
+    p.add_argument("--layer-mm", type=real(0, 10, unit="mm", above=True), help="layer height the print will use, for the warnings (default: the profile's)")
+    p.add_argument("--max-error-mm", type=real(0, 100, unit="mm", above=True),
                    help="largest vertical deviation of the mesh from the relief (default: half the profile's thinnest layer)")
     p.add_argument("--preview", metavar="FILE.png", help="preview image (default: beside the first output, NAME.preview.png)")
     p.set_defaults(func=run)

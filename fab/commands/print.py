@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+from fab.commands.numbers import real
 from fab.errors import FabError
 
 
@@ -21,7 +22,7 @@ def register(sub) -> None:
     where.add_argument("--port", help="serial port or pyserial URL, e.g. /dev/ttyACM0")
     where.add_argument("--simulate", action="store_true", help="start a simulated printer and print to it")
     p.add_argument("--profile", default="ultimaker2", help="printer profile (default: %(default)s)")
-    p.add_argument("--time-scale", type=float, default=20.0,
+    p.add_argument("--time-scale", type=real(0, 10000, above=True), default=20.0,
                    help="with --simulate: how much faster than real time the printer moves and heats (default: %(default)s)")
     p.add_argument("--log", help="write the session's serial traffic to this file")
     p.set_defaults(func=run)

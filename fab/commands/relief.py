@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from fab.commands.numbers import real
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -20,7 +22,7 @@ def register(sub) -> None:
     p.add_argument("--params", metavar="FILE", help="relief parameters (TOML, e.g. a params.toml written by fab)")
     focus = p.add_mutually_exclusive_group()
     focus.add_argument("--focus", metavar="X,Y", help="focus on the depth of this image point (pixels)")
-    focus.add_argument("--focal-depth", type=float, metavar="V", help="focal depth, 0 = farthest .. 1 = nearest")
+    focus.add_argument("--focal-depth", type=real(0, 1), metavar="V", help="focal depth, 0 = farthest .. 1 = nearest")
     p.add_argument("--depth-is-distance", action="store_true", help="the depth map holds distances (larger = farther)")
     p.set_defaults(func=run)
 

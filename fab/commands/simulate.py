@@ -8,25 +8,24 @@ from __future__ import annotations
 import sys
 import time
 
+from fab.commands.numbers import real
+
 
 def register(sub) -> None:
     p = sub.add_parser("simulate", help="run a simulated printer on a pseudo-terminal (prints its path)")
     p.add_argument("--profile", default="ultimaker2", help="printer profile (default: %(default)s)")
     p.add_argument("--dialect", choices=["um2", "marlin2"], help="firmware dialect (default: the profile's)")
-    p.add_argument("--time-scale", type=float, default=1.0,
+    p.add_argument("--time-scale", type=real(0, 10000, above=True), default=1.0,
                    help="how much faster than real time moves and heating run (default: %(default)s)")
-    p.add_argument("--corrupt-rate", type=float, default=0.0, help="fault: corrupted bytes per byte sent to the printer")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until Ctrl-C)")
+    p.add_argument("--corrupt-rate", type=real(0, 1), default=0.0, help="fault: corrupted bytes per byte sent to the printer")
+    p.add_argument("--duration", type=real(0, 1e6, unit="s", above=True), default=None, help="stop after this many seconds (default: run until Ctrl-C)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     import profiles
-    from fab.errors import FabError
     from printer.simulator import Faults, Simulator
 
-    if args.time_scale <= 0:
-        raise FabError("--time-scale", "must be greater than 0")
     profile = profiles.load_printer(args.profile)
     sim = Simulator(profile, dialect=args.dialect, time_scale=args.time_scale,
                     faults=Faults(corrupt_byte_rate=args.corrupt_rate))

@@ -15,6 +15,7 @@ from fab.errors import FabError
 def register(sub) -> None:
     from fab.commands import profiles as profile_opts
     from fab.commands import solid_options
+    from fab.commands.numbers import integer, real
 
     p = sub.add_parser("slice", help="slice a relief into G-code for the SD card (sd) or USB (usb)",
                        description="Slice a relief map straight from its heightfield into G-code.")
@@ -26,17 +27,17 @@ def register(sub) -> None:
     profile_opts.add_arguments(p)
     solid_options.add_arguments(p)
     s = p.add_argument_group("slicing")
-    s.add_argument("--layer-mm", type=float, help="layer height (default: the profile's)")
-    s.add_argument("--first-layer-mm", type=float, help="first layer height (default: the profile's)")
+    s.add_argument("--layer-mm", type=real(0, 10, unit="mm", above=True), help="layer height (default: the profile's)")
+    s.add_argument("--first-layer-mm", type=real(0, 10, unit="mm", above=True), help="first layer height (default: the profile's)")
     s.add_argument("--variable-layers", action="store_true", help="thick layers in the flat base, thin ones in the relief")
-    s.add_argument("--walls", type=int, default=2, help="walls per layer (default: %(default)s)")
-    s.add_argument("--infill", type=float, default=20.0, metavar="PERCENT", help="infill density (default: %(default)s)")
-    s.add_argument("--top-mm", type=float, default=0.8, help="solid skin under every exposed top (default: %(default)s)")
-    s.add_argument("--bottom-mm", type=float, default=0.8, help="solid bottom (default: %(default)s)")
+    s.add_argument("--walls", type=integer(0, 100), default=2, help="walls per layer (default: %(default)s)")
+    s.add_argument("--infill", type=real(0, 100, unit="%", above=True), default=20.0, metavar="PERCENT", help="infill density (default: %(default)s)")
+    s.add_argument("--top-mm", type=real(0, 100, unit="mm"), default=0.8, help="solid skin under every exposed top (default: %(default)s)")
+    s.add_argument("--bottom-mm", type=real(0, 100, unit="mm"), default=0.8, help="solid bottom (default: %(default)s)")
     s.add_argument("--adhesion", choices=["skirt", "brim", "none"], default="skirt", help="(default: %(default)s)")
-    s.add_argument("--z-hop-mm", type=float, help="lift on retracted travels (default: the profile's)")
-    s.add_argument("--max-deviation-mm", type=float, help="contour simplification tolerance (default: nozzle/10)")
-    s.add_argument("--min-segment-mm", type=float, default=0.5, help="shortest contour segment worth a move (default: %(default)s)")
+    s.add_argument("--z-hop-mm", type=real(0, 50, unit="mm"), help="lift on retracted travels (default: the profile's)")
+    s.add_argument("--max-deviation-mm", type=real(0, 10, unit="mm", above=True), help="contour simplification tolerance (default: nozzle/10)")
+    s.add_argument("--min-segment-mm", type=real(0, 100, unit="mm"), default=0.5, help="shortest contour segment worth a move (default: %(default)s)")
     s.add_argument("--preview", metavar="DIR", help="also write toolpath and as-printed PNG previews into DIR")
     p.set_defaults(func=run)
 
