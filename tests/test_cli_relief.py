@@ -78,7 +78,7 @@ def bad_cases(d):
         "mismatched aspect": ([photo, "--depth", d / "wide.png"], "wide.png"),
         "unknown parameter": ([photo, "--depth", depth, "--params", d / "bad.toml"], "'window'"),
         "focus outside": ([photo, "--depth", depth, "--focus", "500,2"], "--focus"),
-        "focal depth out of range": ([photo, "--depth", depth, "--focal-depth", "3"], "focal_depth"),
+        "focal depth out of range": ([photo, "--depth", depth, "--focal-depth", "3"], "--focal-depth"),
     }
 
 

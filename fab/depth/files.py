@@ -20,12 +20,14 @@ from fab.depth.model import Depth
 from fab.errors import FabError
 
 ASPECT_TOLERANCE = 0.01
+# Below this the relief maps' windows (CLAHE tiles, blurs of a few pixels) have nothing to work on.
+MIN_SIDE_PX = 16
 
 
-def read_image_gray(path) -> np.ndarray:
-    """The photo as float32 luminance in [0, 1]."""
+def read_image_gray(path, max_pixels: int | None = None) -> np.ndarray:
+    """The photo as float32 luminance in [0, 1] (shrunk to at most ``max_pixels``)."""
     path = Path(path)
-    raw = _imread(path, what="image")
+    raw = _imread(path, what="image", max_pixels=max_pixels)
     if raw.ndim == 3:
         if raw.shape[2] == 4:
             raw = cv2.cvtColor(raw, cv2.COLOR_BGRA2BGR)
@@ -36,12 +38,13 @@ def read_image_gray(path) -> np.ndarray:
     return _to_unit(raw, path)
 
 
-def read_depth(path, depth_is_distance: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """Raw depth (float32, larger = nearer, invalid pixels NaN) and its valid mask."""
+def read_depth(path, depth_is_distance: bool = False, max_pixels: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Raw depth (float32, larger = nearer, invalid pixels NaN) and its valid mask (at most
+    ``max_pixels``: a larger map is read reduced)."""
     path = Path(path)
     if path.suffix.lower() == ".npy":
         try:
-            raw = np.load(path, allow_pickle=False)
+            raw = np.load(path, allow_pickle=False, mmap_mode="r")
         except FileNotFoundError:
             raise FabError(path, "no such file") from None
         except (OSError, ValueError) as err:
@@ -49,8 +52,12 @@ def read_depth(path, depth_is_distance: bool = False) -> tuple[np.ndarray, np.nd
         raw = np.squeeze(raw)
         if raw.ndim != 2 or raw.size == 0 or not (np.issubdtype(raw.dtype, np.number) or raw.dtype == bool):
             raise FabError(path, f"is not a 2-D numeric depth map (shape {raw.shape}, {raw.dtype})")
+        if max_pixels and raw.size > max_pixels:  # every k-th sample of the mapped file, never all of it
+            k = int(np.ceil((raw.size / max_pixels) ** 0.5))
+            raw = raw[::k, ::k]
+        raw = np.array(raw)
     else:
-        raw = _imread(path, what="depth map")
+        raw = _imread(path, what="depth map", max_pixels=max_pixels)
         if raw.ndim == 3:
             raw = raw[..., 0]  # a depth map stored in a colour image: channels repeat the value
     integer = np.issubdtype(raw.dtype, np.integer) or raw.dtype == bool
@@ -108,10 +115,14 @@ def resample_to(depth: np.ndarray, valid: np.ndarray, shape, depth_path, image_p
     return resized.astype(np.float32), mask
 
 
-def load_image_and_depth(image_path, depth_path, depth_is_distance: bool = False) -> Depth:
-    """Read, fill and align a photo and its depth map (``FabError`` naming the file on bad input)."""
-    image = read_image_gray(image_path)
-    raw, valid = read_depth(depth_path, depth_is_distance)
+def load_image_and_depth(image_path, depth_path, depth_is_distance: bool = False,
+                         max_pixels: int | None = None) -> Depth:
+    """Read, fill and align a photo and its depth map (``FabError`` naming the file on bad input),
+    both at most ``max_pixels``; a photo too small to make a relief of is refused."""
+    image = read_image_gray(image_path, max_pixels)
+    check_size(image.shape, image_path)
+    raw, valid = read_depth(depth_path, depth_is_distance, max_pixels)
+    check_size(raw.shape, depth_path)
     filled = fill_invalid(raw, valid)
     filled, valid = resample_to(filled, valid, image.shape, depth_path, image_path)
     return Depth(
@@ -121,6 +132,13 @@ def load_image_and_depth(image_path, depth_path, depth_is_distance: bool = False
         confidence=np.ones_like(image),
         source=f"{Path(image_path).name} + {Path(depth_path).name}",
     )
+
+
+def check_size(shape, path) -> None:
+    """A picture smaller than ``MIN_SIDE_PX`` on a side has too few pixels for a relief."""
+    rows, cols = shape[:2]
+    if min(rows, cols) < MIN_SIDE_PX:
+        raise FabError(path, f"is {cols}×{rows} px: too small to make a relief of (at least {MIN_SIDE_PX} px a side)")
 
 
 def sample_depth() -> Depth:
@@ -140,21 +158,10 @@ def sample_depth() -> Depth:
     )
 
 
-def _imread(path: Path, what: str) -> np.ndarray:
-    if not path.exists():
-        raise FabError(path, "no such file")
-    if path.is_dir():
-        raise FabError(path, f"is a folder, not {what} file")
-    try:
-        if path.stat().st_size == 0:
-            raise FabError(path, f"is empty, not {'an' if what == 'image' else 'a'} {what}")
-    except OSError as err:
-        raise FabError(path, f"cannot be read ({err.strerror})") from None
-    data = np.fromfile(str(path), dtype=np.uint8)
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
-    if image is None or image.size == 0:
-        raise FabError(path, f"cannot be read as {'an' if what == 'image' else 'a'} {what} (not a format OpenCV reads, or damaged)")
-    return image
+def _imread(path: Path, what: str, max_pixels: int | None = None) -> np.ndarray:
+    from fab import images
+
+    return images.read(path, cv2.IMREAD_UNCHANGED, what, max_pixels)
 
 
 def _to_unit(raw: np.ndarray, path: Path) -> np.ndarray:

@@ -72,10 +72,12 @@ def _normalised(image: np.ndarray) -> np.ndarray:
 
 
 def _decode_image(blob: bytes, path, what: str, flags=cv2.IMREAD_UNCHANGED) -> np.ndarray:
-    image = cv2.imdecode(np.frombuffer(blob, np.uint8), flags) if blob else None
-    if image is None:
-        raise FabError(path, f"{what} is not a readable PNG or JPEG image: the file is corrupted")
-    return image
+    from fab import images
+
+    try:
+        return images.decode(np.frombuffer(blob, np.uint8), path, flags, what)
+    except FabError:
+        raise FabError(path, f"{what} is not a readable PNG or JPEG image: the file is corrupted") from None
 
 
 def _b64(text: str, path, what: str) -> bytes:

@@ -59,12 +59,9 @@ def read_photo(path) -> np.ndarray:
                 return np.asarray(ImageOps.exif_transpose(im).convert("RGB"))[..., ::-1].copy()
         except Exception as err:
             raise FabError(path, f"not a readable HEIC photo ({err})") from None
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        if not Path(path).exists():
-            raise FabError(path, "no such file")
-        raise FabError(path, "not a readable photo (JPEG, PNG, TIFF, BMP or WebP expected)")
-    return image
+    from fab import images  # a truncated or damaged photo is refused here, naming it
+
+    return images.read(path, cv2.IMREAD_COLOR, "photo (JPEG, PNG, TIFF, BMP or WebP)")
 
 
 def downscale(image: np.ndarray, max_side_px: int) -> np.ndarray:

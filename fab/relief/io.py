@@ -78,9 +78,9 @@ def read_relief_map(path) -> np.ndarray:
         except (OSError, ValueError) as err:
             raise FabError(path, f"cannot be read as a .npy relief map ({err})") from None
     else:
-        image = cv2.imdecode(np.fromfile(str(path), dtype=np.uint8), cv2.IMREAD_UNCHANGED)
-        if image is None or image.size == 0:
-            raise FabError(path, "cannot be read as a relief map image (8/16-bit PNG, float TIFF or .npy)")
+        from fab import images
+
+        image = images.read(path, cv2.IMREAD_UNCHANGED, "relief map (8/16-bit PNG, float TIFF or .npy)")
     alpha = None
     if image.ndim == 3:
         if image.shape[2] == 4:
