@@ -1,4 +1,4 @@
-"""`python -m benchmarks relief [--quick]`: time of each relief map and in total, peak memory, and
+"""`python -m benchmarks relief [--quick] [--command-memory]`: time of each relief map and in total, peak memory, and
 the speed-up over the literal reference, at 512×384 (the paper's Table 2 size), 676×556, 1024×768
 and 4032×3024, on the Motorcycle sample resized to each size, default parameters.
 
@@ -9,6 +9,9 @@ literal reference is timed on a random sample of pixels (its cost is per pixel) 
 whole image; it is an estimate and says so. Above 640 px wide the fast DOF puts its blurred layers
 on a coarser grid and above σ = 1.2 px the selective Gaussian runs on a shrunk image, while the
 reference stays literal at full resolution.
+
+Then (always without --quick; with --quick only if --command-memory is given) the peak memory of the
+whole `fab relief` command on files at 12 MP and 50 MP (``command_memory``).
 """
 
 from __future__ import annotations
@@ -42,7 +45,54 @@ def main(argv) -> int:
             print(f"{width}×{height}: failed: {result.stderr.strip().splitlines()[-1:]}")
             return 1
         _report(json.loads(result.stdout.strip().splitlines()[-1]))
+    if "--command-memory" in argv or not quick:
+        return command_memory()
     return 0
+
+
+COMMAND_SIZES = [(4000, 3000), (8660, 5773)]  # 12 MP (a phone photo) and 50 MP, width × height
+COMMAND_MEMORY_MIB = 2048.0
+
+
+def command_memory() -> int:
+    """Peak memory of the whole `fab relief IMAGE --depth DEPTH` command (reading the files, the
+    maps, writing them) on a JPEG photo and a 16-bit PNG depth map at 12 MP and 50 MP, each in its
+    own process; above ``fab.commands.relief.MAX_PIXELS`` the relief is made at that size."""
+    import resource
+    import tempfile
+    from pathlib import Path
+
+    import cv2
+    import numpy as np
+
+    from fab.commands.relief import MAX_PIXELS
+    from fab.depth.files import sample_depth
+
+    print(f"\nthe fab relief command on files (peak memory target ≤ {COMMAND_MEMORY_MIB:.0f} MiB; "
+          f"worked at most at {MAX_PIXELS / 1e6:.0f} MP)")
+    sample = sample_depth()
+    worst = 0.0
+    with tempfile.TemporaryDirectory() as tmp:
+        for width, height in COMMAND_SIZES:
+            photo, depth = Path(tmp) / f"p{width}.jpg", Path(tmp) / f"d{width}.png"
+            cv2.imwrite(str(photo), cv2.resize((sample.image_gray * 255).astype(np.uint8), (width, height)))
+            d = cv2.resize(sample.depth, (width, height))
+            cv2.imwrite(str(depth), (d / d.max() * 65535).astype(np.uint16))
+            del d
+            code = ("import resource, sys; from fab.cli import main; rc = main(sys.argv[1:]); "
+                    "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0); raise SystemExit(rc)")
+            t0 = time.perf_counter()
+            result = subprocess.run([sys.executable, "-c", code, "relief", str(photo), "--depth", str(depth),
+                                     "-o", str(Path(tmp) / f"out{width}")], capture_output=True, text=True)
+            seconds = time.perf_counter() - t0
+            if result.returncode != 0:
+                print(f"  {width}×{height}: failed: {result.stderr.strip().splitlines()[-1:]}")
+                return 1
+            peak = float(result.stdout.strip().splitlines()[-1])
+            worst = max(worst, peak)
+            print(f"  {width}×{height} ({width * height / 1e6:.0f} MP): peak {peak:.0f} MiB, {seconds:.1f} s — "
+                  f"{'meets' if peak <= COMMAND_MEMORY_MIB else 'MISSES'} ({peak / COMMAND_MEMORY_MIB:.2f} of the target)")
+    return 0 if worst <= COMMAND_MEMORY_MIB else 1
 
 
 def _report(r) -> None:

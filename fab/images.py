@@ -10,6 +10,7 @@ in memory at once.
 from __future__ import annotations
 
 import contextlib
+import mmap
 import os
 import struct
 import sys
@@ -32,8 +33,9 @@ _REDUCED = {2: (cv2.IMREAD_REDUCED_GRAYSCALE_2, cv2.IMREAD_REDUCED_COLOR_2),
 
 
 def read(path, flags: int = cv2.IMREAD_UNCHANGED, what: str = "image", max_pixels: int | None = None) -> np.ndarray:
-    """The decoded image of ``path`` (OpenCV ``flags``); with ``max_pixels``, decoded at the
-    smallest power-of-two reduction that keeps it at most 4× over, then shrunk to fit."""
+    """The decoded image of ``path`` (OpenCV ``flags``); one of more than ``max_pixels`` pixels is
+    decoded reduced (by 2, 4 or 8, not below ``max_pixels``; grey unless colour was asked for) and
+    then shrunk to fit. The file is decoded from disk, never held whole in memory."""
     path = Path(path)
     article = "an" if what[0] in "aeiou" else "a"
     if not path.exists():
@@ -41,39 +43,49 @@ def read(path, flags: int = cv2.IMREAD_UNCHANGED, what: str = "image", max_pixel
     if path.is_dir():
         raise FabError(path, f"is a folder, not {article} {what} file")
     try:
-        data = np.fromfile(str(path), dtype=np.uint8)
+        with open(path, "rb") as f:
+            head, complete = f.read(65536), True
+            with contextlib.suppress(ValueError, OSError):  # ValueError: an empty file cannot be mapped
+                with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
+                    complete = _jpeg_complete(data)
     except OSError as err:
         raise FabError(path, f"cannot be read ({err.strerror})") from None
-    if data.size == 0:
+    if not head:
         raise FabError(path, f"is empty (0 bytes), not {article} {what}")
-    return decode(data, path, flags, what, max_pixels)
+    return _decoded(lambda fl: cv2.imread(str(path), fl), head, complete, path, flags, what, max_pixels)
 
 
 def decode(data, path, flags: int = cv2.IMREAD_UNCHANGED, what: str = "image", max_pixels: int | None = None) -> np.ndarray:
     """``read`` for bytes already in memory (``path`` names them in errors)."""
     data = np.frombuffer(data, np.uint8) if isinstance(data, (bytes, bytearray, memoryview)) else data
-    article = "an" if what[0] in "aeiou" else "a"
     if data.size == 0:
-        raise FabError(path, f"is empty (0 bytes), not {article} {what}")
-    size = pixel_size(bytes(data[:65536]))
+        raise FabError(path, f"is empty (0 bytes), not {'an' if what[0] in 'aeiou' else 'a'} {what}")
+    head = bytes(data[:65536])
+    return _decoded(lambda fl: cv2.imdecode(data, fl), head, _jpeg_complete(data), path, flags, what, max_pixels)
+
+
+def _decoded(decode_with, head: bytes, complete: bool, path, flags: int, what: str, max_pixels) -> np.ndarray:
+    article = "an" if what[0] in "aeiou" else "a"
+    size = pixel_size(head)
     if size and size[0] * size[1] > MAX_DECODED_PIXELS:
         raise FabError(path, f"is {size[0]}×{size[1]} px ({size[0] * size[1] / 1e6:.0f} MP): fab reads images of "
                              f"at most {MAX_DECODED_PIXELS / 1e6:.0f} MP")
     if max_pixels and size and size[0] * size[1] > max_pixels:
-        # reduced decoding: grey (at any bit depth) unless colour was asked for
-        for factor in (2, 4, 8):
-            if size[0] * size[1] / factor ** 2 <= 4 * max_pixels:
-                break
+        # the coarsest reduction that still leaves at least max_pixels, the rest by resizing
+        factor = max(f for f in (1, 2, 4, 8) if f == 1 or size[0] * size[1] / f ** 2 >= max_pixels)
         colour = flags == cv2.IMREAD_COLOR
-        flags = _REDUCED[factor][colour] | (0 if colour else cv2.IMREAD_ANYDEPTH)
+        if factor > 1:
+            flags = _REDUCED[factor][colour] | (0 if colour else cv2.IMREAD_ANYDEPTH)
+        elif not colour:
+            flags = cv2.IMREAD_GRAYSCALE | cv2.IMREAD_ANYDEPTH
     with _codec_messages() as said:
         try:
-            image = cv2.imdecode(data, flags)
+            image = decode_with(flags)
         except cv2.error:
             image = None
     damage = next((line for line in said() if any(word in line.lower() for word in DAMAGE)), None)
-    if damage is None and image is not None and not _jpeg_complete(data):
-        damage = "Premature end of JPEG file"  # OpenCV decoding from memory fills in grey without a word
+    if damage is None and image is not None and not complete:
+        damage = "Premature end of JPEG file"  # OpenCV may fill the rest in grey without a word
     if image is None or image.size == 0 or damage:
         why = f" ({damage.strip().rstrip('.')})" if damage else ""
         raise FabError(path, f"cannot be read as {article} {what}: truncated or damaged, or not a format OpenCV reads{why}")
@@ -82,6 +94,15 @@ def decode(data, path, flags: int = cv2.IMREAD_UNCHANGED, what: str = "image", m
         new = (max(1, int(image.shape[1] * scale)), max(1, int(image.shape[0] * scale)))
         image = cv2.resize(image, new, interpolation=cv2.INTER_AREA)
     return image
+
+
+def file_pixel_size(path) -> tuple[int, int] | None:
+    """(width, height) of a PNG or JPEG file from its header; None for other files."""
+    try:
+        with open(path, "rb") as f:
+            return pixel_size(f.read(65536))
+    except OSError:
+        return None
 
 
 def pixel_size(head: bytes) -> tuple[int, int] | None:
@@ -127,7 +148,8 @@ def _jpeg_complete(data) -> bool:
     scan = next((i for marker, i in _segments(data) if marker == 0xDA), None)
     if scan is None:
         return False
-    return bytes(data[scan:]).find(b"\xff\xd9") >= 0
+    haystack = data if isinstance(data, mmap.mmap) else bytes(data)
+    return haystack.find(b"\xff\xd9", scan) >= 0
 
 
 @contextlib.contextmanager

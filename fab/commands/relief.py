@@ -7,6 +7,10 @@ from pathlib import Path
 
 from fab.commands.numbers import real
 
+# The relief maps take about 85 bytes a pixel at their peak (1.0 GB at 12 MP): a larger photo is
+# worked at this size so that no input takes more than 2 GiB.
+MAX_PIXELS = 16_000_000
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -87,4 +91,19 @@ def _load(args, progress):
         return load_inputs(args.photos, progress if sys.stderr.isatty() else no_progress)
     if not (args.image and args.depth):
         raise FabError("fab relief", "give IMAGE --depth DEPTH (or --photos INPUTS...)")
-    return load_image_and_depth(args.image, args.depth, depth_is_distance=args.depth_is_distance)
+    _note_if_capped(args.image)
+    return load_image_and_depth(args.image, args.depth, depth_is_distance=args.depth_is_distance,
+                                max_pixels=MAX_PIXELS)
+
+
+def _note_if_capped(image) -> None:
+    import sys
+
+    from fab.images import file_pixel_size
+
+    size = file_pixel_size(image)
+    if size and size[0] * size[1] > MAX_PIXELS:
+        scale = (MAX_PIXELS / (size[0] * size[1])) ** 0.5
+        print(f"fab: note: {image} is {size[0]}×{size[1]} px ({size[0] * size[1] / 1e6:.0f} MP); the relief is made at "
+              f"{int(size[0] * scale)}×{int(size[1] * scale)} px (at most {MAX_PIXELS / 1e6:.0f} MP, to stay within 2 GiB)",
+              file=sys.stderr)
