@@ -9,6 +9,7 @@ import argparse
 import importlib
 import logging
 import os
+import signal
 import sys
 import traceback
 
@@ -49,11 +50,16 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    # (the TUI's event loop keeps its own handlers)
+    previous = _terminate_as_interrupt() if args.command != "tui" else None
     try:
         return int(args.func(args) or 0)
     except FabError as err:
         print(f"fab: error: {err}", file=sys.stderr)
         return 2
+    except Terminated:
+        print("fab: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("fab: interrupted", file=sys.stderr)
         return 130
@@ -68,3 +74,22 @@ def main(argv=None) -> int:
             file=sys.stderr,
         )
         return 1
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the program is, so that it unwinds as on Ctrl-C: partial outputs are
+    removed (fab.outputs), a print in progress is stopped safely."""
+
+
+def _terminate_as_interrupt():
+    """Make SIGTERM raise ``Terminated``; the previous handler (None off the main thread)."""
+    def raise_terminated(signum, frame):
+        raise Terminated()
+
+    try:
+        return signal.signal(signal.SIGTERM, raise_terminated)
+    except ValueError:  # not the main thread: leave the signal alone
+        return None

@@ -22,21 +22,34 @@ class OutputSet:
     >>> with OutputSet(out_dir) as out:
     ...     cv2.imwrite(str(out.path("D_final.png")), image)
     ...     out.path("params.toml").write_text(text)
-    # both files appear only if the block finished without an exception
+    # both files appear only if the block finished without an exception (Ctrl-C and SIGTERM
+    # included); the folder is made when the first file is about to be written, and a folder it
+    # made is removed again if nothing was published in it
     """
 
     def __init__(self, directory):
         self.directory = Path(directory)
         self._pending: list[tuple[Path, Path]] = []
+        self._made: list[Path] = []  # folders this set created, deepest last
 
     def path(self, name: str) -> Path:
         final = self.directory / name
+        self._make_folder(final.parent)
         tmp = partial_path(final)
         self._pending.append((tmp, final))
         return tmp
 
+    def _make_folder(self, folder: Path) -> None:
+        missing = [p for p in [folder, *folder.parents] if not p.exists()]
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            from fab.errors import FabError
+
+            raise FabError(folder, f"cannot create the output folder ({err.strerror})") from None
+        self._made.extend(reversed(missing))
+
     def __enter__(self) -> "OutputSet":
-        self.directory.mkdir(parents=True, exist_ok=True)
         return self
 
     def __exit__(self, exc_type, exc, tb) -> bool:
@@ -54,6 +67,11 @@ class OutputSet:
     def _discard(self) -> None:
         for tmp, _ in self._pending:
             tmp.unlink(missing_ok=True)
+        for folder in reversed(self._made):
+            try:
+                folder.rmdir()  # only if empty: never what someone else put there
+            except OSError:
+                pass
 
     @property
     def finals(self) -> list[Path]:

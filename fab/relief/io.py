@@ -50,12 +50,7 @@ def write_relief_outputs(depth: Depth, maps: ReliefMaps, params: ReliefParams, o
             ("D_final, shaded", shaded),
         ]
     )
-    out_dir = Path(out_dir)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise FabError(out_dir, f"cannot create the output folder ({err.strerror})") from None
-    with OutputSet(out_dir) as out:
+    with OutputSet(Path(out_dir)) as out:
         _imwrite(out.path("D_orig.png"), to_png16(maps.orig))
         _imwrite(out.path("D_base.png"), to_png16(maps.base, params.d_max))
         _imwrite(out.path("D_detail.png"), to_png16(maps.detail, detail_scale))
