@@ -1,4 +1,5 @@
-"""Printer and material profiles: TOML data in this package, loaded and validated by one loader.
+"""Printer and material profiles: TOML data in this package and in the operator's own folder
+(``user_dir``, looked at first), loaded and validated by one loader.
 
 >>> p = load_printer("ultimaker2")
 >>> p.machine.width_mm, p.link.baud
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import tomllib
 from pathlib import Path
 from typing import Any, get_args, get_origin
@@ -183,9 +185,28 @@ def _read_toml(path: Path) -> dict:
         raise FabError(path, f"cannot read: {err.strerror}") from None
 
 
-def _read_inherited(path: Path, directory: Path, kind: str, seen=()) -> dict:
+def user_dir(kind: str) -> Path:
+    """The operator's own profiles of ``kind`` ("printer" or "material"):
+    ``$XDG_CONFIG_HOME/fab/profiles/printers/`` (``~/.config`` when XDG_CONFIG_HOME is unset)."""
+    base = os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config"
+    return Path(base) / "fab" / "profiles" / f"{kind}s"
+
+
+def package_dir(kind: str) -> Path:
+    return PRINTERS_DIR if kind == "printer" else MATERIALS_DIR
+
+
+def _search_dirs(kind: str, beside: Path | None = None) -> list[Path]:
+    """Where a profile named without a path is looked for, first match wins: the user folder, the
+    folder of the file that names it (for ``inherits``), then the package."""
+    dirs = [user_dir(kind)] + ([beside] if beside is not None else []) + [package_dir(kind)]
+    return list(dict.fromkeys(d.resolve() if d.exists() else d for d in dirs))
+
+
+def _read_inherited(path: Path, kind: str, seen=()) -> dict:
     """The file's tables laid over those of the profile its ``inherits`` key names (a variant of a
-    machine says only what differs). The child's value of a key replaces the parent's whole."""
+    machine says only what differs), looked up in the user folder, beside the file, then in the
+    package. The child's value of a key replaces the parent's whole."""
     data = _read_toml(path)
     head = data.get(kind)
     parent = head.get("inherits") if isinstance(head, dict) else None
@@ -193,16 +214,14 @@ def _read_inherited(path: Path, directory: Path, kind: str, seen=()) -> dict:
         return data
     if not isinstance(parent, str):
         raise FabError(path, f"key '{kind}.inherits' = {parent!r}: must be the name of another {kind} profile")
-    seen = seen + (str(path),)
-    if str(parent) in seen or Path(str(path)).stem == parent:
-        raise FabError(path, f"key '{kind}.inherits' = {parent!r}: profiles inherit from each other in a loop")
+    seen = seen + (str(Path(path).resolve()),)
     try:
-        parent_path = _resolve(parent, directory, kind)
+        parent_path = _resolve(parent, kind, beside=Path(path).resolve().parent, skip=seen)
     except FabError as err:
         raise FabError(path, f"key '{kind}.inherits' = {parent!r}: {err.problem}") from None
-    if str(parent_path) in seen:
+    if str(parent_path.resolve()) in seen:
         raise FabError(path, f"key '{kind}.inherits' = {parent!r}: profiles inherit from each other in a loop")
-    merged = _read_inherited(parent_path, directory, kind, seen)
+    merged = _read_inherited(parent_path, kind, seen)
     for section, table in data.items():
         if isinstance(table, dict) and isinstance(merged.get(section), dict):
             merged[section] = {**merged[section], **table}
@@ -212,28 +231,43 @@ def _read_inherited(path: Path, directory: Path, kind: str, seen=()) -> dict:
     return merged
 
 
-def _resolve(name_or_path, directory: Path, kind: str) -> Path:
+def _resolve(name_or_path, kind: str, beside: Path | None = None, skip=()) -> Path:
+    """The file of a profile given by path, or by name in the search folders. ``skip``: files
+    already on an ``inherits`` chain (a user's ultimaker2.toml may inherit the shipped one)."""
     candidate = Path(str(name_or_path))
     if candidate.suffix == ".toml" or candidate.parent != Path("."):
         return candidate
-    path = directory / f"{name_or_path}.toml"
-    if not path.exists():
-        known = ", ".join(_names(directory)) or "none"
-        raise FabError(name_or_path, f"no {kind} profile of that name (known: {known})")
-    return path
+    found = [d / f"{name_or_path}.toml" for d in _search_dirs(kind, beside) if (d / f"{name_or_path}.toml").is_file()]
+    for path in found:
+        if str(path.resolve()) not in skip:
+            return path
+    if found:
+        return found[0]  # only the file itself: the caller reports the loop
+    known = ", ".join(_all_names(kind)) or "none"
+    raise FabError(name_or_path, f"no {kind} profile of that name (known: {known})")
 
 
 def _names(directory: Path) -> list[str]:
     return sorted(p.stem for p in directory.glob("*.toml"))
 
 
+def _all_names(kind: str) -> list[str]:
+    return sorted(set(_names(user_dir(kind))) | set(_names(package_dir(kind))))
+
+
+def source_of(name: str, kind: str) -> Path:
+    """The file a profile name stands for (the user's own first)."""
+    return _resolve(name, kind)
+
+
 def load_printer(name_or_path="ultimaker2", overrides: dict | None = None):
-    """A printer profile by name (``profiles/printers/NAME.toml``) or by path.
+    """A printer profile by name (``NAME.toml`` in ``user_dir("printer")``, else in
+    ``profiles/printers/``) or by path.
 
     ``overrides`` maps ``"section.key"`` to a value, checked like the file's own values.
     """
-    path = _resolve(name_or_path, PRINTERS_DIR, "printer")
-    profile = _build(Printer, _read_inherited(path, PRINTERS_DIR, "printer"), str(path), overrides)
+    path = _resolve(name_or_path, "printer")
+    profile = _build(Printer, _read_inherited(path, "printer"), str(path), overrides)
     _check_printer(profile, overrides or {})
     return profile
 
@@ -253,9 +287,9 @@ def _check_printer(p, overrides: dict) -> None:
 
 
 def load_material(name_or_path="pla", overrides: dict | None = None):
-    """A material profile by name (``profiles/materials/NAME.toml``) or by path."""
-    path = _resolve(name_or_path, MATERIALS_DIR, "material")
-    return _build(Material, _read_inherited(path, MATERIALS_DIR, "material"), str(path), overrides)
+    """A material profile by name (the user's ``NAME.toml`` first, else ``profiles/materials/``) or by path."""
+    path = _resolve(name_or_path, "material")
+    return _build(Material, _read_inherited(path, "material"), str(path), overrides)
 
 
 def check_material(printer, material) -> None:
@@ -270,8 +304,8 @@ def check_material(printer, material) -> None:
 
 
 def printer_names() -> list[str]:
-    return _names(PRINTERS_DIR)
+    return _all_names("printer")
 
 
 def material_names() -> list[str]:
-    return _names(MATERIALS_DIR)
+    return _all_names("material")

@@ -39,3 +39,9 @@ def assert_one_line_error(result, *fragments):
     assert "Traceback" not in result.stderr
     for fragment in fragments:
         assert fragment in lines[0], (fragment, lines[0])
+
+
+@pytest.fixture(autouse=True)
+def _own_profile_folder(tmp_path_factory, monkeypatch):
+    """Each test sees an empty user profile folder, never the machine's own (subprocesses too)."""
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path_factory.mktemp("xdg")))

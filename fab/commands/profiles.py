@@ -43,12 +43,15 @@ def register(sub) -> None:
     p.add_argument("name", nargs="?", help="a printer or material to show in full (with any --set applied)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a value of the profile shown")
+    p.add_argument("--copy", metavar="NAME", help="start a profile of your own: copy the shipped NAME into your profile folder")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     import profiles
 
+    if args.copy:
+        return _copy(args.copy)
     if args.name:
         printer_overrides, material_overrides = profiles.parse_overrides(args.set)
         if _is_material(args.name):
@@ -67,16 +70,45 @@ def run(args) -> int:
                      f"nozzle {nozzles} mm", f"{m.filament_mm:g} mm filament",
                      f"layers {p.layers.min_mm:g}–{p.layers.max_mm:g} mm",
                      "heated bed" if m.heated_bed else "no heated bed",
-                     f"{p.link.baud} baud {p.link.dialect}"))
+                     f"{p.link.baud} baud {p.link.dialect}", _source(name, "printer")))
     _table(rows)
     print("materials (--material NAME):")
     rows = []
     for name in profiles.material_names():
         m = profiles.load_material(name).material
         rows.append((name, m.display_name, f"hot end {m.hotend_c:g} °C", f"bed {m.bed_c:g} °C",
-                     f"fan {m.fan_percent:g} %", f"{m.density_g_cm3:g} g/cm³"))
+                     f"fan {m.fan_percent:g} %", f"{m.density_g_cm3:g} g/cm³", _source(name, "material")))
     _table(rows)
     print("override any value with --set SECTION.KEY=VALUE; `fab profiles NAME` shows every key")
+    print(f"your own profiles: {profiles.user_dir('printer')}/, {profiles.user_dir('material')}/ "
+          "(looked at first; `fab profiles --copy NAME` starts one from a shipped profile)")
+    return 0
+
+
+def _source(name: str, kind: str) -> str:
+    """Where the profile of that name comes from: "yours: PATH" or "shipped"."""
+    import profiles
+
+    path = profiles.source_of(name, kind)
+    return "shipped" if path.parent.resolve() == profiles.package_dir(kind).resolve() else f"yours: {path}"
+
+
+def _copy(name: str) -> int:
+    """The shipped profile NAME copied into the user folder, to be edited there."""
+    import profiles
+    from fab.outputs import write_atomic
+
+    kind = "material" if (profiles.package_dir("material") / f"{name}.toml").is_file() else "printer"
+    shipped = profiles.package_dir(kind) / f"{name}.toml"
+    if not shipped.is_file():
+        known = ", ".join(profiles._names(profiles.package_dir("printer")) + profiles._names(profiles.package_dir("material")))
+        raise FabError("--copy", f"{name!r}: no shipped profile of that name (shipped: {known})")
+    target = profiles.user_dir(kind) / shipped.name
+    if target.exists():
+        raise FabError(target, "already exists: edit it, or remove it to copy the shipped one afresh")
+    write_atomic(target, shipped.read_bytes())
+    print(f"{target}: a copy of the shipped {kind} {name!r}; edit it, and `--profile {name}` uses it"
+          if kind == "printer" else f"{target}: a copy of the shipped {kind} {name!r}; edit it, and `--material {name}` uses it")
     return 0
 
 
