@@ -181,6 +181,8 @@ def _read_toml(path: Path) -> dict:
         raise FabError(path, "no such profile file") from None
     except tomllib.TOMLDecodeError as err:
         raise FabError(path, f"not valid TOML: {err}") from None
+    except UnicodeDecodeError:
+        raise FabError(path, "not valid TOML: not UTF-8 text") from None
     except OSError as err:
         raise FabError(path, f"cannot read: {err.strerror}") from None
 
