@@ -123,7 +123,7 @@ def _is_material(name: str) -> bool:
         try:
             with open(name, "rb") as f:
                 return "material" in tomllib.load(f)
-        except (OSError, tomllib.TOMLDecodeError):
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
             return False  # the printer loader reports the file's problem
     raise FabError(name, "no printer or material profile of that name (`fab profiles` lists them)")
 
