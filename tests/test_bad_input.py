@@ -132,9 +132,13 @@ def test_a_truncated_photo_in_a_sequence_is_refused_naming_it(files):
     assert not (files / "d.png").exists()
 
 
-def test_codec_warnings_never_show_and_truncated_png_is_refused(files):
-    result = run_fab("relief", files / "cut.png", "--depth", files / "depth.png", "-o", files / "r-out")
-    assert_one_line_error(result, "cut.png")
+@pytest.mark.parametrize("command", ["depth", "relief"])
+def test_codec_warnings_never_show_and_truncated_png_is_refused(files, command):
+    if command == "depth":  # libpng says "PNG input buffer is incomplete" on its own line
+        result = run_fab("depth", files / "cut.png", files / "right.jpg", "-o", files / "d.png", timeout=120)
+    else:
+        result = run_fab("relief", files / "cut.png", "--depth", files / "depth.png", "-o", files / "r-out")
+    assert_one_line_error(result, "cut.png", "truncated")
     assert "libpng" not in result.stderr.split("fab: error:")[0]
 
 
