@@ -336,3 +336,13 @@ def test_random_broken_files_give_a_result_or_one_line(files, capfd, tmp_path, w
     rc, err = _fab_in_process(capfd, *BROKEN[where](files, tmp_path, broken))
     if rc != 0:
         _assert_one_error_line(rc, err)
+
+
+def test_a_phone_depth_photo_too_small_for_a_relief_is_refused_by_depth(tmp_path):
+    from tests.phone_files import gdepth_jpeg
+
+    tiny = tmp_path / "tiny.jpg"
+    tiny.write_bytes(gdepth_jpeg(np.full((4, 4, 3), 128, np.uint8), np.full((4, 4), 2.0))[0])
+    result = run_fab("depth", tiny, "-o", tmp_path / "d.png")
+    assert_one_line_error(result, "tiny.jpg", "too small")
+    assert not (tmp_path / "d.png").exists()

@@ -43,6 +43,9 @@ def run(args) -> int:
     finally:
         if isinstance(progress, TextProgress):
             progress.close()
+    from fab.depth.files import check_size
+
+    check_size(depth.depth.shape, args.inputs[0])  # too small for a relief: say so here, not at the next step
     written = write_depth(depth, out)
     h, w = depth.depth.shape
     print(f"depth of {depth.source}: {w}×{h} px, {100 * depth.valid_mask.mean():.1f} % measured")
