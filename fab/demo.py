@@ -101,7 +101,8 @@ def print_stage(maps, out_dir: Path, progress: Progress = no_progress, *, width_
     from printer import gcode as pgcode
     from printer import preflight
     from printer.simulator import Simulator
-    from printer.stream import PrintJob, Progress as JobProgress
+    from printer.job import JobProgress
+    from printer.stream import PrintJob
     from slicer import gcode
 
     printer = profiles.load_printer("ultimaker2")

@@ -37,8 +37,10 @@ What it does (facts in shared/reference/marlin-protocol.md):
   M109/M190 in both dialects), M114 positions, ``wait``, ``//action:`` host actions.
 - ``start`` (the printer was reset): everything in flight is void, nothing more is sent until
   ``begin()`` is called again; a ``PrinterReset`` event says so.
-- ``Error:Printer halted``, thermal errors and other ``Error:`` lines that are not about line
-  numbers or checksums: ``PrinterHalted`` and nothing more is sent.
+- ``Error:`` lines that say the firmware stopped itself (``HALTING_ERRORS``: halted, kill(),
+  stopped due to errors, thermal runaway, MINTEMP/MAXTEMP, heating failed): ``PrinterHalted`` and
+  nothing more is sent. Any other ``Error:`` is a ``Message`` and the print goes on; a ``Resend:``
+  right after one is obeyed, whatever its wording.
 - Unknown lines become ``Message`` events, undecodable ones ``Garbage``; nothing raises.
 - No reply for ``timeout_s`` while lines are in flight: sends a numbered ``M105`` probe (every Marlin
   answers it; a printer still waiting for a lost line answers with a Resend instead); the lines in
@@ -112,6 +114,13 @@ class Garbage:
 
 
 @dataclass(frozen=True)
+class Received:
+    """One line as it came off the wire (``echo_lines=True``: for the caller's traffic log)."""
+
+    text: str
+
+
+@dataclass(frozen=True)
 class PrinterReset:
     """The printer sent ``start``: it rebooted. Lines in flight are lost, the job must resume."""
 
@@ -159,8 +168,12 @@ _RESEND = re.compile(r"^(?:resend|rs)[:\s]\s*N?:?\s*(-?\d+)", re.I)
 _TEMP = re.compile(r"(?<![A-Za-z@])(T0?|B):\s*(-?\d+(?:\.\d+)?)(?:\s*/\s*(-?\d+(?:\.\d+)?))?")
 _POSITION = re.compile(r"X:\s*(-?[\d.]+)\s*Y:\s*(-?[\d.]+)\s*Z:\s*(-?[\d.]+)\s*E:\s*(-?[\d.]+)")
 _ADV_OK = re.compile(r"\b([NPB])(-?\d+)")
-# Errors that are about the link itself: a Resend follows (or, for the last, nothing at all).
-_LINK_ERRORS = ("last line", "checksum", "line number", "rx buf overflow")
+# Errors after which the firmware has stopped itself (Marlin 1.0 as on the UM2, Marlin 2,
+# Prusa-Firmware): the job cannot go on. Any other ``Error:`` is shown and the print goes on; one
+# followed at once by a ``Resend:`` is about a line, whatever its wording (other firmware and
+# emulators word them differently: ``Error: Missing checksum``, ``Error: expected line 99 got 100``).
+HALTING_ERRORS = ("halted", "kill()", "stopped due to errors", "system stopped", "thermal runaway",
+                  "mintemp", "maxtemp", "heating failed")
 
 
 @dataclass
@@ -170,6 +183,30 @@ class _InFlight:
     tag: Any
     nbytes: int
     is_m105: bool
+
+
+@dataclass
+class _Rewind:
+    """A Resend being obeyed: the lines that were in flight behind line ``line_number`` each cause a
+    repeat of it, to be ignored, and nothing is sent until ``hold_until_s`` (their drain time)."""
+
+    line_number: int
+    repeats_left: int
+    hold_until_s: float
+
+
+@dataclass
+class _Recovery:
+    """What the link is in the middle of. Replaced whole by ``Protocol._settle``, the one way back to
+    a quiet link (a new session, the printer's reset, a reply timeout)."""
+
+    error_seen: bool = False  # the line just before was an Error: a Resend now is a real request
+    probe_due: bool = False  # a line was lost without a word: probe (or retransmit) now, past the window
+    rewind: Optional[_Rewind] = None
+    stale_resends: int = 0  # requests in a row for lines long gone: at 3, the printer lost track
+    oks_not_ours: int = 0  # oks still to come for lines that lost their N (Marlin 2 ran them unnumbered)
+    halt_text: Optional[str] = None  # UM2 "Error:0": its next line says what halted it
+    recent_resends: deque = field(default_factory=deque)  # next new line at each resend: the fallback
 
 
 @dataclass
@@ -199,6 +236,7 @@ class Protocol:
         fallback_resends: int = 8,
         fallback_window_lines: int = 200,
         resend_ok: Optional[bool] = None,
+        echo_lines: bool = False,
     ):
         self.rx_usable_bytes = max(rx_buffer_bytes - 1, 16)  # AVR ring: one byte stays empty
         self.max_lines = max(1, min(command_slots, max_in_flight or command_slots))
@@ -208,6 +246,7 @@ class Protocol:
         self.history_lines = history_lines
         self.fallback_resends = fallback_resends
         self.fallback_window_lines = fallback_window_lines
+        self.echo_lines = echo_lines  # a Received event before each line's own events
         self.stats = _Stats()
 
         self.state = "idle"  # idle (before begin) | ready | reset | halted | lost
@@ -223,18 +262,10 @@ class Protocol:
         self._urgent = bytearray()
         self._rx = bytearray()
         self._last_was_resend = False
-        self._resend_n: Optional[int] = None  # the rewind in progress
-        self._ignore_left = 0
-        self._hold_until_s = 0.0
         self._last_heard_s: Optional[float] = None
         self._timeouts = 0
-        self._recent_resends: deque = deque()
-        self._force_probe = False
-        self._halt_text: Optional[str] = None
+        self._recovery = _Recovery()
         self._now_s = 0.0
-        self._stale_resends = 0
-        self._after_error = False
-        self._oks_not_ours = 0
 
     # -- what the caller asks ------------------------------------------------------------------
 
@@ -246,12 +277,9 @@ class Protocol:
         self._m105_out.clear()
         self._in_flight_bytes = 0
         self._resend_from = None
-        self._resend_n = None
-        self._ignore_left = 0
-        self._hold_until_s = 0.0
+        self._settle(new_session=True)
         self._timeouts = 0
         self._last_was_resend = False
-        self._force_probe = False
         self._last_heard_s = now_s
         self._urgent += frame(0, "M110 N0")
         # M110's own ok: counted like a line so the window stays honest
@@ -275,6 +303,10 @@ class Protocol:
     @property
     def queued(self) -> int:
         return len(self._pending)
+
+    def is_queued(self, command: str) -> bool:
+        """``command`` waits in the queue, not sent yet."""
+        return any(c == command for c, _ in self._pending)
 
     @property
     def in_flight(self) -> int:
@@ -310,13 +342,13 @@ class Protocol:
         if self.state != "ready":
             return bytes(out)
         force = False
-        if self._force_probe:
-            self._force_probe = False
+        if self._recovery.probe_due:
+            self._recovery.probe_due = False
             if self._resend_from is None:
                 out += self._send_new("M105", None)  # a probe goes whatever the window says
             else:  # a rewind pending is its own probe: its line goes next, past the slot count
                 force = True  # (bytes the buffer holds wait in it; only bytes beyond it are lost)
-        if now_s < self._hold_until_s:
+        if now_s < self._hold_until_s():
             return bytes(out)
         while True:
             if self._resend_from is not None:
@@ -349,16 +381,17 @@ class Protocol:
         times = []
         if self._in_flight and self._last_heard_s is not None:
             times.append(self._last_heard_s + self.timeout_s)
-        if self._hold_until_s:
-            times.append(self._hold_until_s)
+        if self._hold_until_s():
+            times.append(self._hold_until_s())
         return min(times) if times else None
 
     def tick(self, now_s: float) -> list:
         self._now_s = now_s
         if self.state != "ready":
             return []
-        if self._hold_until_s and now_s >= self._hold_until_s:
-            self._hold_until_s = 0.0
+        rewind = self._recovery.rewind
+        if rewind is not None and rewind.hold_until_s and now_s >= rewind.hold_until_s:
+            rewind.hold_until_s = 0.0
         if not self._in_flight or self._last_heard_s is None:
             self._last_heard_s = now_s
             return []
@@ -392,11 +425,7 @@ class Protocol:
             self._in_flight.clear()
             self._m105_out.clear()
             self._in_flight_bytes = 0
-        self._resend_n = None
-        self._ignore_left = 0
-        self._hold_until_s = 0.0
-        self._oks_not_ours = 0
-        self._force_probe = True
+        self._settle(probe_due=True)
         return [Timeout(self._timeouts, quiet_s)]
 
     # -- what the printer said -----------------------------------------------------------------
@@ -415,6 +444,8 @@ class Protocol:
                 break
             raw = bytes(self._rx[:i])
             del self._rx[: i + 1]
+            if self.echo_lines:
+                events.append(Received(raw.rstrip(b"\r").decode("ascii", "backslashreplace")))
             try:
                 self._line(raw, now_s, events)
             except Exception as err:  # never let one odd line break the link; say what it was
@@ -425,6 +456,7 @@ class Protocol:
         raw = raw.strip(b"\r\x00 \t")
         if not raw:
             return
+        error_seen, self._recovery.error_seen = self._recovery.error_seen, False  # "at once" only
         try:
             text = raw.decode("ascii")
         except UnicodeDecodeError:
@@ -455,14 +487,14 @@ class Protocol:
             return
         m = _RESEND.match(text)
         if m:
-            self._resend(int(m.group(1)), now_s, events)
+            self._resend(int(m.group(1)), error_seen, now_s, events)
             self._last_was_resend = True
             return
         if low.startswith("error:"):
             self._error(text[6:].strip(), events)
             return
-        if self._halt_text is not None:  # the line after UM2's "Error:0" says what happened
-            events.append(self._halt(f"{self._halt_text}{text}"))
+        if self._recovery.halt_text is not None:  # the line after UM2's "Error:0" says what happened
+            events.append(self._halt(f"{self._recovery.halt_text}{text}"))
             return
         if low.startswith("printer stopped due to errors") or "kill() called" in low:
             events.append(self._halt(text))
@@ -472,7 +504,7 @@ class Protocol:
             return
         if low == "wait":
             if self._in_flight and not any(f.is_m105 for f in self._in_flight):
-                self._force_probe = True  # printer idle yet we think lines are pending: resync
+                self._recovery.probe_due = True  # printer idle yet we think lines are pending: resync
             return
         if low.startswith("//action:"):
             events.append(HostAction(text[9:].strip()))
@@ -485,8 +517,8 @@ class Protocol:
             # One of our lines arrived with its N corrupted (or is the tail of one the flush cut):
             # Marlin 2 took it for an unnumbered command. The ok after this echo is not a line's,
             # and the line itself is lost without a word: probe now rather than at the timeout.
-            self._oks_not_ours += 1
-            self._force_probe = True
+            self._recovery.oks_not_ours += 1
+            self._recovery.probe_due = True
         events.append(Message(text))
 
     def _ok(self, text: str, after_resend: bool, events: list) -> None:
@@ -495,8 +527,8 @@ class Protocol:
             self._consumed_resend_ok = True
             return  # the ok UM2 and Marlin 2.1 send after every Resend: not a line's ok
         self._consumed_resend_ok = False
-        if not rest and self._oks_not_ours:
-            self._oks_not_ours -= 1
+        if not rest and self._recovery.oks_not_ours:
+            self._recovery.oks_not_ours -= 1
             return
         if rest:
             self._temperatures(rest, events)
@@ -523,27 +555,23 @@ class Protocol:
         if entry.tag is not None or entry.line_number > 0:
             events.append(Acked(entry.line_number, entry.command, entry.tag))
 
-    def _resend(self, n: int, now_s: float, events: list) -> None:
+    def _resend(self, n: int, error_seen: bool, now_s: float, events: list) -> None:
+        rec = self._recovery
         if self.state != "ready":
             events.append(ResendRequested(n, True, "not printing"))
             return
         if n < self._next_n - 64:
             # A sane printer only ever asks for a line within the window just sent: it lost track
             # (a reset whose `start` was garbled). Rewinding that far would print old lines again.
-            self._stale_resends += 1
-            events.append(ResendRequested(n, True, "far behind the lines in flight"))
-            if self._stale_resends >= 3:
-                self._reset(events)
+            self._stale_resend(n, "far behind the lines in flight", events)
             return
-        self._stale_resends = 0
+        rec.stale_resends = 0
         if n >= self._next_n:
             # The printer has every line up to n-1, i.e. all we ever sent: nothing to resend (a
             # spurious request). Beyond that (it expects a line we never sent: the M110 was lost)
             # renumber it to our next line, which cannot make it run anything twice.
             self._resend_from = None
-            self._resend_n = None
-            self._ignore_left = 0
-            self._hold_until_s = 0.0
+            rec.rewind = None
             self.stats.ignored_resends += 1
             if n > self._next_n:
                 self._renumber(self._next_n)
@@ -552,65 +580,67 @@ class Protocol:
                 events.append(ResendRequested(n, True, "asks for the next new line: nothing to resend"))
             return
         if n not in self._history:
-            self._stale_resends += 1
-            events.append(ResendRequested(n, True, "a line no longer in the history"))
-            if self._stale_resends >= 3:
-                self._reset(events)
+            self._stale_resend(n, "a line no longer in the history", events)
             return
-        after_error, self._after_error = self._after_error, False
-        if not after_error:
+        if not error_seen:
             # Marlin rejects a line with an Error: line first; a bare request is a duplicate or a
             # glitch. Obeying each would feed a storm; if a line really is missing, the next one
             # is rejected with an error (or the reply timeout probes), and that is handled.
             self.stats.ignored_resends += 1
             events.append(ResendRequested(n, True, "no error before it: a duplicate"))
             return
-        if n == self._resend_n and self._ignore_left > 0 and self._resend_from == n:
+        if rec.rewind is not None and rec.rewind.line_number == n and self._resend_from == n:
             # Only while line n has not gone out again: after that, an error about n is about
             # the retransmission (the count of lines behind can be off by an ok that was not ours).
-            self._ignore_left -= 1
+            rec.rewind.repeats_left -= 1
+            if rec.rewind.repeats_left == 0:
+                rec.rewind = None  # every line behind the bad one is accounted for
             self.stats.ignored_resends += 1
-            if self._ignore_left == 0:
-                self._hold_until_s = 0.0  # every line behind the bad one is accounted for
             events.append(ResendRequested(n, True, "repeat caused by lines already in flight"))
             return
         self.stats.resends += 1
         behind = [f for f in self._in_flight if f.line_number > n]
         self._drop_in_flight_from(n)
-        self._resend_n = n
-        self._ignore_left = len(behind)
         self._resend_from = n
+        rec.rewind = None
         if behind:
             drain_s = 0.01 + (2.0 * sum(f.nbytes for f in behind) / self.bytes_per_s if self.bytes_per_s else 0.0)
-            self._hold_until_s = now_s + drain_s
+            rec.rewind = _Rewind(n, len(behind), now_s + drain_s)
         events.append(ResendRequested(n, False, "line rejected by the printer"))
-        self._recent_resends.append(self._next_n)
-        while self._recent_resends and self._recent_resends[0] < self._next_n - self.fallback_window_lines:
-            self._recent_resends.popleft()
-        if not self.single_line and len(self._recent_resends) >= self.fallback_resends:
+        recent = rec.recent_resends
+        recent.append(self._next_n)
+        while recent and recent[0] < self._next_n - self.fallback_window_lines:
+            recent.popleft()
+        if not self.single_line and len(recent) >= self.fallback_resends:
             self.max_lines = 1
             events.append(
                 FallbackToSingleLine(
-                    f"{len(self._recent_resends)} resends in {self.fallback_window_lines} lines: "
+                    f"{len(recent)} resends in {self.fallback_window_lines} lines: "
                     "sending one line at a time from now on"
                 )
             )
 
+    def _stale_resend(self, n: int, reason: str, events: list) -> None:
+        self._recovery.stale_resends += 1
+        events.append(ResendRequested(n, True, reason))
+        if self._recovery.stale_resends >= 3:
+            self._reset(events)
+
     def _error(self, text: str, events: list) -> None:
         low = text.lower()
-        if any(k in low for k in _LINK_ERRORS):
-            self._after_error = True
-            if "no line number" in low:  # UM2: a line that lost its N, dropped with no Resend: probe
-                self._force_probe = True
-            events.append(Message(f"Error:{text}"))
-            return
         if text.isdigit():  # UM2: "Error:0" then ": Extruder switched off. MAXTEMP triggered !"
-            self._halt_text = f"Error:{text}"
+            self._recovery.halt_text = f"Error:{text}"
             return
-        events.append(self._halt(f"Error:{text}"))
+        if any(k in low for k in HALTING_ERRORS):
+            events.append(self._halt(f"Error:{text}"))
+            return
+        self._recovery.error_seen = True
+        if "no line number" in low:  # UM2: a line that lost its N, dropped with no Resend: probe
+            self._recovery.probe_due = True
+        events.append(Message(f"Error:{text}"))
 
     def _halt(self, text: str) -> PrinterHalted:
-        self._halt_text = None
+        self._recovery.halt_text = None
         self.state = "halted"
         self._pending.clear()
         self._resend_from = None
@@ -622,12 +652,18 @@ class Protocol:
         self._m105_out.clear()
         self._in_flight_bytes = 0
         self._resend_from = None
-        self._resend_n = None
-        self._hold_until_s = 0.0
-        self._force_probe = False
-        self._halt_text = None
-        self._oks_not_ours = 0
+        self._settle()
         events.append(PrinterReset())
+
+    def _settle(self, probe_due: bool = False, new_session: bool = False) -> None:
+        """The one reset of every recovery flag. The record of recent resends (which decides the
+        fallback to one line in flight) outlives a timeout or a reset, not a new session."""
+        recent = deque() if new_session else self._recovery.recent_resends
+        self._recovery = _Recovery(probe_due=probe_due, recent_resends=recent)
+
+    def _hold_until_s(self) -> float:
+        rewind = self._recovery.rewind
+        return rewind.hold_until_s if rewind is not None else 0.0
 
     def _temperatures(self, text: str, events: list) -> bool:
         found = _TEMP.findall(text)

@@ -223,10 +223,11 @@ class Firmware:
                 times.append(now_s + 0.02)
             elif kind == "dwell":
                 times.append(self.blocked[1])
-        for t in (self._next_report_s, self._next_busy_s, self._next_autoreport_s):
+        busy_s = self._next_busy_s if self.blocked is not None and not self.um2 else None  # only Marlin 2, blocked
+        for t in (self._next_report_s, busy_s, self._next_autoreport_s):
             if t is not None:
                 times.append(t)
-        if self.ring:
+        if self.ring and self.blocked is None:
             times.append(now_s)
         return min(times)
 
@@ -505,6 +506,18 @@ class Firmware:
 
     pending_fault: Optional[str] = None
 
+    def fire_fault(self, now_s: float, boot_s: float) -> Optional[str]:
+        """Fire the once-only fault flagged after the last command. Returns "disconnect", which only
+        the transport can do (the cable is pulled), or None."""
+        name, self.pending_fault = self.pending_fault, None
+        if name == "reset":
+            self.reset(now_s, boot_s)
+        elif name == "kill":
+            self._kill()
+        elif name == "thermal":
+            self.thermal_runaway()
+        return name if name == "disconnect" else None
+
     def _kill(self) -> None:
         self._say("Error:Printer halted. kill() called!")
         self.killed = True
@@ -743,18 +756,7 @@ class Simulator:
 
     def _faults(self, now: float) -> bool:
         """Fire a once-only fault the firmware flagged; True if the pty was replaced."""
-        fw = self.firmware
-        name = fw.pending_fault
-        if name is None:
-            return False
-        fw.pending_fault = None
-        if name == "reset":
-            fw.reset(now, self.boot_s)
-        elif name == "kill":
-            fw._kill()
-        elif name == "thermal":
-            fw.thermal_runaway()
-        elif name == "disconnect":
+        if self.firmware.fire_fault(now, self.boot_s) == "disconnect":
             # The cable is pulled: the port vanishes; a new one appears (reset on the next open).
             self.disconnects += 1
             old = self._master

@@ -23,14 +23,16 @@ def register(sub) -> None:
     p.add_argument("--profile", default="ultimaker2", help="printer profile (default: %(default)s)")
     p.add_argument("--time-scale", type=float, default=20.0,
                    help="with --simulate: how much faster than real time the printer moves and heats (default: %(default)s)")
-    p.add_argument("--log", help="write the session's serial traffic to this file")
+    p.add_argument("--log", help="write the session's serial traffic to this file as it goes")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     import profiles
     from printer import gcode, preflight
-    from printer.stream import PrintJob, Progress, StateChanged, TemperatureUpdate
+    from printer.job import JobProgress, StateChanged
+    from printer.protocol import Temperatures
+    from printer.stream import PrintJob
 
     profile = profiles.load_printer(args.profile)
     path = Path(args.file)
@@ -44,6 +46,7 @@ def run(args) -> int:
     if not job.lines:
         raise FabError(path, "no G-code commands in the file")
     preflight.require_ok(job, profile, path)
+    log_file = _open_log(args.log) if args.log else None
 
     sim = None
     port = args.port
@@ -57,22 +60,22 @@ def run(args) -> int:
     bar = _Bar(sys.stderr)
 
     def on_event(event):
-        if isinstance(event, Progress):
+        if isinstance(event, JobProgress):
             bar.progress = event
             bar.draw()
-        elif isinstance(event, TemperatureUpdate):
+        elif isinstance(event, Temperatures):
             bar.temps = event
             bar.draw()
         elif isinstance(event, StateChanged) and event.state in ("printing", "pausing", "paused", "cancelling"):
             bar.message(f"{event.state}{': ' + event.reason if event.reason else ''}")  # the end says itself
 
-    pj = PrintJob(port, profile, job, on_event=on_event)
+    pj = PrintJob(port, profile, job, on_event=on_event, log_file=log_file)
     pj.start()
     interrupts = 0
     while True:
         try:
             state = pj.wait(0.2)
-            if pj._finished.is_set():
+            if pj.finished:
                 break
         except KeyboardInterrupt:
             interrupts += 1
@@ -82,10 +85,8 @@ def run(args) -> int:
             else:
                 pj.emergency_stop()
     bar.close()
-    if args.log:
-        with open(args.log, "w", encoding="utf-8") as f:
-            for t_s, direction, text in pj.traffic:
-                f.write(f"{t_s:.4f} {direction} {text}\n")
+    if log_file is not None:
+        log_file.close()
     if sim is not None:
         time.sleep(0.05)
         sim.stop()
@@ -97,6 +98,14 @@ def run(args) -> int:
     if state == "reset" and pj.resume_layer is not None:
         raise FabError(where, f"{pj.reason} (the job stopped at line {pj.acked_index + 1} of {pj.total})")
     raise FabError(where, f"print {state}: {pj.reason}")
+
+
+def _open_log(path: str):
+    """The session log, written line by line as the print goes (a killed print still leaves it)."""
+    try:
+        return open(path, "w", encoding="utf-8", buffering=1)
+    except OSError as err:
+        raise FabError(path, f"cannot write the log: {err.strerror}") from None
 
 
 class _Bar:

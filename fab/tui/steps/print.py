@@ -116,7 +116,7 @@ class PrintStep(Step):
     def _post(self, event) -> None:
         """From the job's thread. Progress comes with every acknowledged line (thousands a second on
         a fast link): only the newest is kept and drawn ten times a second; the rest go at once."""
-        if type(event).__name__ == "Progress":
+        if type(event).__name__ == "JobProgress":
             self._pending_progress = event
         else:
             self.post_message(PrinterEvent(event))
@@ -238,10 +238,10 @@ class PrintStep(Step):
     def handle_event(self, event) -> None:
         """One event of printer.stream, shown where it belongs."""
         kind = type(event).__name__
-        if kind == "Progress":
+        if kind == "JobProgress":
             self.progress_fraction = event.percent / 100.0
             self.show_progress(self.progress_fraction, event.layer, event.layer_count, event.eta_s)
-        elif kind == "TemperatureUpdate":
+        elif kind == "Temperatures":
             self.show_temperatures(event.hotend_c, event.hotend_target_c, event.bed_c, event.bed_target_c)
         elif kind == "PrinterMessage":
             self._write(event.text)

@@ -1,0 +1,491 @@
+"""A print job as a state machine without I/O, threads or a clock of its own (like the protocol it
+drives, ``printer.protocol``).
+
+    control = JobControl(gcode.read_job(lines), profile)
+    events = control.open("/dev/ttyACM0", now_s)         # the port is open: wait for `start`
+    wire.write(control.data_to_send(now_s))               # job lines, polls, retransmissions
+    events += control.receive_data(wire.read(), now_s)    # what the printer said
+    events += control.command(Pause(park=True), now_s)    # Pause, Resume, Cancel, EmergencyStop, Manual
+    events += control.tick(now_s)                         # the boot wait, the emergency stop's grace
+    events += control.port_lost("unplugged", now_s)       # the transport failed
+
+It feeds the file's lines to its ``Protocol`` a few at a time, polls temperatures, turns protocol
+events into job events and queues the park, cancel and resume sequences (``printer.sequences``).
+Events out: ``StateChanged``, ``JobProgress``, ``Temperatures``, ``PrinterMessage`` and
+``TrafficLine`` (for the session's log, not for the operator).
+
+Every state and every way between them is one row of ``TRANSITIONS``; an input that a state has no
+row for is ignored in it (a pause while paused, a line typed while connecting).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+from printer import gcode, sequences
+from printer.protocol import (Acked, Busy, FallbackToSingleLine, Garbage, HostAction, LinkLost, Message, Position,
+                              PrinterHalted, PrinterReset, Protocol, Received, ResendRequested, Temperatures,
+                              Timeout)
+
+ACTIVE = ("printing", "pausing", "paused", "cancelling")  # lines go to the printer
+TERMINAL = ("done", "cancelled", "stopped", "halted", "reset", "disconnected", "failed")
+RESUMABLE = ("reset", "disconnected", "failed", "halted")  # these offer a layer to resume from
+ESTOP_GRACE_S = 2.0  # M112 is repeated this long until the printer says it halted
+ESTOP_REPEAT_S = 0.25
+FEED_AHEAD_LINES = 4  # job lines queued in the protocol beyond what is on the wire
+
+# -- events out -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class JobProgress:
+    """Job lines the printer acknowledged; percent by the file's own time estimates (``;TIME:`` and
+    ``;TIME_ELAPSED:``) where it has them, else by bytes."""
+
+    line: int
+    total: int
+    layer: int
+    layer_count: int
+    percent: float
+    eta_s: Optional[float]
+
+
+@dataclass(frozen=True)
+class PrinterMessage:
+    text: str
+
+
+@dataclass(frozen=True)
+class StateChanged:
+    state: str
+    reason: str = ""
+    resume_line: Optional[int] = None
+    resume_layer: Optional[int] = None
+
+
+@dataclass(frozen=True)
+class TrafficLine:
+    """For the session's log: ``"<-"`` a line received, ``"··"`` what the host made of it."""
+
+    direction: str
+    text: str
+
+
+# -- commands in ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Pause:
+    park: bool = True  # retract, lift and move clear; else only stop feeding
+
+
+@dataclass(frozen=True)
+class Resume:
+    pass
+
+
+@dataclass(frozen=True)
+class Cancel:
+    pass
+
+
+@dataclass(frozen=True)
+class EmergencyStop:
+    """M112 has gone out already (the transport writes it at once). ``board_reset``: whether the
+    transport reset the board through DTR (the UM2 firmware has no M112), None if it was not asked."""
+
+    board_reset: Optional[bool] = None
+
+
+@dataclass(frozen=True)
+class Manual:
+    line: str  # the operator's own line, queued in order with the job
+
+
+_INPUT_OF = {Pause: "pause", Resume: "resume", Cancel: "cancel", EmergencyStop: "estop", Manual: "manual"}
+
+# -- the table --------------------------------------------------------------------------------------
+
+# (state, input) -> (next state, action). The action (a JobControl method, given the time and the
+# input's argument) does the work and returns the reason shown with the new state.
+TRANSITIONS = {
+    ("new", "open"): ("connecting", "_connect"),
+    ("connecting", "printer reset"): ("printing", "_begin"),  # its `start` after the port opened
+    ("connecting", "boot wait over"): ("printing", "_begin"),  # boards that do not reset on open
+    ("connecting", "cancel"): ("cancelled", "_before_start"),
+    ("connecting", "estop"): ("stopped", "_before_start"),
+    ("connecting", "port lost"): ("disconnected", "_say"),
+    ("connecting", "error"): ("failed", "_say"),
+
+    ("printing", "all acknowledged"): ("done", "_finished"),
+    ("printing", "pause"): ("pausing", "_pause"),
+    ("printing", "cancel"): ("cancelling", "_cancel"),
+    ("printing", "estop"): ("stopping", "_estop"),
+    ("printing", "manual"): ("printing", "_manual"),
+
+    ("pausing", "all acknowledged"): ("paused", "_paused"),  # the pause's M400: the head stopped
+    ("pausing", "resume"): ("printing", "_resume"),
+    ("pausing", "cancel"): ("cancelling", "_cancel"),
+    ("pausing", "estop"): ("stopping", "_estop"),
+    ("pausing", "manual"): ("pausing", "_manual"),
+
+    ("paused", "resume"): ("printing", "_resume"),
+    ("paused", "cancel"): ("cancelling", "_cancel"),
+    ("paused", "estop"): ("stopping", "_estop"),
+    ("paused", "manual"): ("paused", "_manual"),
+
+    ("cancelling", "all acknowledged"): ("cancelled", "_cancelled"),
+    ("cancelling", "estop"): ("stopping", "_estop"),
+    ("cancelling", "manual"): ("cancelling", "_manual"),
+
+    ("stopping", "printer halted"): ("stopped", "_stop_confirmed"),
+    ("stopping", "printer reset"): ("stopped", "_stop_confirmed"),  # the UM2's board reset
+    ("stopping", "grace over"): ("stopped", "_stop_unconfirmed"),
+    ("stopping", "manual"): ("stopping", "_manual"),
+}
+for _state in ACTIVE:
+    TRANSITIONS[(_state, "printer reset")] = ("reset", "_printer_reset")
+    TRANSITIONS[(_state, "printer halted")] = ("halted", "_printer_halted")
+for _state in ACTIVE + ("stopping",):
+    TRANSITIONS[(_state, "link lost")] = ("failed", "_say")
+    TRANSITIONS[(_state, "port lost")] = ("disconnected", "_say")
+    TRANSITIONS[(_state, "error")] = ("failed", "_say")
+for _state in TERMINAL:
+    TRANSITIONS[(_state, "open")] = ("connecting", "_connect")  # resume from a line, or again
+del _state
+
+
+class JobControl:
+    """See the module docstring. Times are seconds on the caller's monotonic clock."""
+
+    def __init__(self, file: gcode.Job, profile, *, timeout_s: float = 5.0, max_timeouts: int = 12,
+                 boot_wait_s: float = 3.0, poll_s: float = 2.0, max_in_flight: Optional[int] = None,
+                 park_lift_mm: float = 10.0):
+        self.file = file
+        self.profile = profile
+        self.timeout_s = timeout_s
+        self.max_timeouts = max_timeouts
+        self.boot_wait_s = boot_wait_s
+        self.poll_s = poll_s
+        self.max_in_flight = max_in_flight
+        self.park_lift_mm = park_lift_mm
+        # Lines the printer may hold without having executed them (its command slots and planner
+        # blocks): a resume starts at the layer where the oldest of those lies.
+        self.unexecuted_margin_lines = profile.link.command_slots + profile.link.planner_blocks
+        self.state = "new"
+        self.reason = ""
+        self.resume_line: Optional[int] = None
+        self.resume_layer: Optional[int] = None
+        self.temperatures = Temperatures(None, None, None, None)
+        self.acked_index = -1  # highest job line the printer acknowledged
+        self.protocol: Optional[Protocol] = None
+        self.started_s: Optional[float] = None
+        self._next = 0  # next job line to hand to the protocol
+        self._final_sync_queued = False
+        self._prelude: list = []  # commands before the file goes on (after a reset)
+        self._parked_state: Optional[gcode.MachineState] = None
+        self._boot_deadline_s = 0.0
+        self._next_poll_s = 0.0
+        self._estop_deadline_s = 0.0
+        self._estop_next_s = 0.0
+
+    @property
+    def total(self) -> int:
+        return len(self.file.lines)
+
+    @property
+    def wants_board_reset(self) -> bool:
+        """An emergency stop now needs the board reset by the transport (the UM2 has no M112)."""
+        return self.profile.link.dialect == "um2" and self.state in ACTIVE
+
+    def next_deadline_s(self) -> Optional[float]:
+        """When ``tick`` or ``data_to_send`` next has something to do by itself (None: only on input)."""
+        times = [self.protocol.next_deadline_s()] if self.protocol is not None else []
+        if self.state == "connecting":
+            times.append(self._boot_deadline_s)
+        if self.state in ACTIVE + ("stopping",):
+            times.append(self._next_poll_s)
+        if self.state == "stopping":
+            times += [self._estop_next_s, self._estop_deadline_s]
+        times = [t for t in times if t is not None]
+        return min(times) if times else None
+
+    # -- inputs ------------------------------------------------------------------------------------------
+
+    def open(self, port: str, now_s: float, from_line: int = 0) -> list:
+        """The transport is opening ``port``: a new session that streams from job line ``from_line``."""
+        return self._fire("open", now_s, (port, from_line))
+
+    def resume_from(self, line: Optional[int] = None, layer: Optional[int] = None) -> int:
+        """Plan the way back for the next ``open``: re-home XY, restore temperatures, Z, E, modes and
+        position as the file has them at job line ``line`` (0-based) or at the start of ``layer``
+        (default: the resume point offered). Returns the line to open from."""
+        if line is None:
+            line = self.file.layer_start(layer) if layer is not None else (self.resume_line or 0)
+        st = gcode.state_after(jl.command for jl in self.file.lines[:line])
+        self._prelude = sequences.resume_after_reset(st, self.profile, self.park_lift_mm)
+        return line
+
+    def command(self, command, now_s: float) -> list:
+        return self._fire(_INPUT_OF[type(command)], now_s, command)
+
+    def port_lost(self, reason: str, now_s: float) -> list:
+        return self._fire("port lost", now_s, reason)
+
+    def fail(self, reason: str, now_s: float) -> list:
+        return self._fire("error", now_s, reason)
+
+    def tick(self, now_s: float) -> list:
+        if self.state == "connecting" and now_s >= self._boot_deadline_s:
+            return self._fire("boot wait over", now_s)
+        if self.state == "stopping" and now_s >= self._estop_deadline_s:
+            return self._fire("grace over", now_s)
+        if self.state == "stopping" and now_s >= self._estop_next_s:
+            # Marlin reads M112 only when it reads serial at all (not while its queue is full)
+            self._estop_next_s = now_s + ESTOP_REPEAT_S
+            self.protocol.send_immediately("M112")
+        return []
+
+    def data_to_send(self, now_s: float) -> bytes:
+        if self.state == "printing":
+            self._feed()
+        if self.state in ACTIVE + ("stopping",) and now_s >= self._next_poll_s:
+            self._next_poll_s = now_s + self.poll_s
+            if not self.protocol.is_queued("M105"):
+                self.protocol.queue("M105", None)
+        return self.protocol.data_to_send(now_s) if self.protocol is not None else b""
+
+    def receive_data(self, data: bytes, now_s: float) -> list:
+        if self.protocol is None or self.state in TERMINAL:
+            return []
+        out: list = []
+        for event in self.protocol.receive_data(data, now_s) + self.protocol.tick(now_s):
+            out += self._on_protocol_event(event, now_s)
+            if self.state in TERMINAL:
+                return out
+        if self.protocol.idle and not (self.state == "printing" and self._next < self.total):
+            out += self._fire("all acknowledged", now_s)
+        return out
+
+    # -- the machinery -----------------------------------------------------------------------------------
+
+    def _fire(self, what: str, now_s: float, arg=None) -> list:
+        row = TRANSITIONS.get((self.state, what))
+        if row is None:
+            return []
+        state, action = row
+        reason = getattr(self, action)(now_s, arg)
+        if state == self.state:
+            return []
+        self.state, self.reason = state, reason or ""
+        if state in RESUMABLE:
+            self.resume_line, self.resume_layer = self._resume_point()
+        else:
+            self.resume_line = self.resume_layer = None
+        return [StateChanged(state, self.reason, self.resume_line, self.resume_layer)]
+
+    def _on_protocol_event(self, ev, now_s: float) -> list:
+        if self.state == "connecting" and not isinstance(ev, (Received, PrinterReset)):
+            return []  # the boot banner: only its `start` matters
+        return getattr(self, _ON_EVENT[type(ev)])(ev, now_s)
+
+    def _on_received(self, ev: Received, now_s) -> list:
+        return [TrafficLine("<-", ev.text)]
+
+    def _on_acked(self, ev: Acked, now_s) -> list:
+        if not (isinstance(ev.tag, int) and ev.tag > self.acked_index):
+            return []  # the protocol's own lines, the job's sequences, a late ok
+        self.acked_index = ev.tag
+        return [self._progress(now_s)]
+
+    def _on_temperatures(self, ev: Temperatures, now_s) -> list:
+        self.temperatures = _merged(self.temperatures, ev)
+        return [self.temperatures]
+
+    def _on_reset(self, ev: PrinterReset, now_s) -> list:
+        return self._fire("printer reset", now_s)
+
+    def _on_halted(self, ev: PrinterHalted, now_s) -> list:
+        return [PrinterMessage(ev.text)] + self._fire("printer halted", now_s, ev.text)
+
+    def _on_link_lost(self, ev: LinkLost, now_s) -> list:
+        return self._fire("link lost", now_s, ev.text)
+
+    def _on_host_action(self, ev: HostAction, now_s) -> list:
+        """The printer's own menu asked to pause, resume or cancel."""
+        command = _HOST_ACTIONS.get(ev.action.split(" ", 1)[0].lower())
+        return self.command(command, now_s) if command is not None else []
+
+    def _on_message(self, ev, now_s) -> list:
+        return [PrinterMessage(ev.text)]
+
+    def _on_fallback(self, ev: FallbackToSingleLine, now_s) -> list:
+        return [PrinterMessage(ev.text), TrafficLine("··", repr(ev))]
+
+    def _on_link_trouble(self, ev, now_s) -> list:
+        return [TrafficLine("··", repr(ev))]  # what the host made of the replies just logged
+
+    def _on_nothing(self, ev, now_s) -> list:
+        return []
+
+    def _feed(self) -> None:
+        proto = self.protocol
+        while proto.queued < FEED_AHEAD_LINES and self._next < self.total:
+            proto.queue(self.file.lines[self._next].command, self._next)
+            self._next += 1
+        if self._next >= self.total and not self._final_sync_queued:
+            # the UM2 acknowledges moves when it stores them: "done" waits for M400's ok, which
+            # comes when the last move has been made
+            proto.queue("M400", None)
+            self._final_sync_queued = True
+
+    def _take_back(self, dropped: list) -> None:
+        """Job lines the protocol had not sent go out again later (after a resume)."""
+        lines = [tag for _, tag in dropped if isinstance(tag, int)]
+        if lines:
+            self._next = min(min(lines), self._next)
+            self._final_sync_queued = False
+
+    def _state_at(self, index: int) -> gcode.MachineState:
+        return gcode.state_after(jl.command for jl in self.file.lines[: max(index, 0)])
+
+    def _resume_point(self):
+        if not self.file.lines:
+            return 0, 0
+        i = max(min(self.acked_index - self.unexecuted_margin_lines, self.total - 1), 0)
+        layer = self.file.lines[i].layer
+        return (self.file.layer_start(layer) if layer >= 0 else 0), max(layer, 0)
+
+    def _progress(self, now_s: float) -> JobProgress:
+        i = self.acked_index
+        jl = self.file.lines[i]
+        if self.file.total_s and jl.elapsed_s is not None:
+            fraction = min(jl.elapsed_s / self.file.total_s, 1.0)
+        else:
+            fraction = (jl.offset_bytes + len(jl.command) + 1) / max(self.file.size_bytes, 1)
+        if i == self.total - 1:
+            fraction = 1.0
+        elapsed_s = now_s - (self.started_s if self.started_s is not None else now_s)
+        eta_s = elapsed_s * (1 - fraction) / fraction if fraction > 0.005 else None
+        return JobProgress(i + 1, self.total, jl.layer, self.file.layer_count, 100.0 * fraction, eta_s)
+
+    # -- actions (see TRANSITIONS): each returns the reason shown with the new state ------------------------
+
+    def _say(self, now_s, reason):
+        return reason
+
+    def _connect(self, now_s, arg):
+        port, from_line = arg
+        link = self.profile.link
+        self.protocol = Protocol(
+            link.rx_buffer_bytes, link.command_slots, baud=link.baud, max_in_flight=self.max_in_flight,
+            timeout_s=self.timeout_s, max_timeouts=self.max_timeouts,
+            resend_ok=True if link.dialect == "um2" else None,  # Marlin 2: 2.0.x sends none
+            # Marlin 2 runs a line that reaches it without its N (the tail of a line cut by the
+            # buffer flush after an error) unchecked; the UM2 drops it for its `*`. On a link that
+            # has corrupted a line once, one line in flight leaves nothing on the wire to be cut.
+            fallback_resends=1 if link.dialect == "marlin2" else 8,
+            echo_lines=True,
+        )
+        self._next = from_line
+        self.acked_index = from_line - 1
+        self._final_sync_queued = False
+        self._parked_state = None
+        self._boot_deadline_s = now_s + self.boot_wait_s
+        return f"opening {port}"
+
+    def _begin(self, now_s, arg):
+        self.protocol.begin(now_s)
+        for command in self._prelude:
+            self.protocol.queue(command, None)
+        self._prelude = []
+        self.started_s = now_s
+        self._next_poll_s = now_s + self.poll_s
+        return ""
+
+    def _before_start(self, now_s, arg):
+        return "before the job started"
+
+    def _finished(self, now_s, arg):
+        return f"{self.total} lines in {now_s - self.started_s:.1f} s"
+
+    def _manual(self, now_s, command: Manual):
+        line = gcode.strip(command.line)
+        if line:
+            self.protocol.queue(line, None)
+
+    def _pause(self, now_s, command: Pause):
+        self._take_back(self.protocol.clear_queue())
+        st = self._state_at(self._next)
+        self._parked_state = st if command.park else None
+        if command.park:
+            for line in sequences.park(st, self.profile, self.park_lift_mm):
+                self.protocol.queue(line, None)
+        self.protocol.queue("M400", None)  # its ok comes when the head has stopped: then "paused"
+        return ""
+
+    def _paused(self, now_s, arg):
+        return "parked" if self._parked_state is not None else ""
+
+    def _resume(self, now_s, arg):
+        if self._parked_state is not None:
+            for line in sequences.unpark(self._parked_state, self.profile):
+                self.protocol.queue(line, None)
+            self._parked_state = None
+        return ""
+
+    def _cancel(self, now_s, arg):
+        self.protocol.abandon()
+        self._next = self.total
+        self._final_sync_queued = True
+        for line in sequences.cancel(self._state_at(self.acked_index + 1), self.profile, self.park_lift_mm):
+            self.protocol.queue(line, None)
+        return ""
+
+    def _cancelled(self, now_s, arg):
+        return "heaters off"
+
+    def _estop(self, now_s, command: EmergencyStop):
+        self.protocol.abandon()
+        self._next = self.total
+        self._final_sync_queued = True
+        reason = "emergency stop: M112 sent"
+        if self.profile.link.dialect == "um2":
+            reason += ("; the UM2 firmware ignores M112, so the board was reset" if command.board_reset else
+                       "; the UM2 firmware ignores M112 and this port cannot reset the board: "
+                       "switch the printer off if it still moves or heats")
+            for line in ("M104 S0", "M140 S0"):
+                self.protocol.queue(line, None)
+        self._estop_deadline_s = now_s + ESTOP_GRACE_S
+        self._estop_next_s = now_s + ESTOP_REPEAT_S
+        return reason
+
+    def _stop_confirmed(self, now_s, text):
+        return self.reason + (f"; the printer: {text}" if text else "; the printer restarted")
+
+    def _stop_unconfirmed(self, now_s, arg):
+        return self.reason
+
+    def _printer_reset(self, now_s, arg):
+        return f"printer reset — offer resume from layer {self._resume_point()[1]}"
+
+    def _printer_halted(self, now_s, text):
+        return f"the printer stopped itself: {text}"
+
+
+_ON_EVENT = {
+    Received: "_on_received", Acked: "_on_acked", Temperatures: "_on_temperatures", PrinterReset: "_on_reset",
+    PrinterHalted: "_on_halted", LinkLost: "_on_link_lost", HostAction: "_on_host_action", Message: "_on_message",
+    Busy: "_on_message", FallbackToSingleLine: "_on_fallback", ResendRequested: "_on_link_trouble",
+    Timeout: "_on_link_trouble", Position: "_on_nothing", Garbage: "_on_nothing",
+}
+_HOST_ACTIONS = {"pause": Pause(park=False), "paused": Pause(park=False), "resume": Resume(),
+                 "resumed": Resume(), "cancel": Cancel()}
+
+
+def _merged(old: Temperatures, new: Temperatures) -> Temperatures:
+    """A report names only some heaters (M109's lines: the hot end): the others keep their values."""
+    return Temperatures(*(b if b is not None else a for a, b in zip(
+        (old.hotend_c, old.hotend_target_c, old.bed_c, old.bed_target_c),
+        (new.hotend_c, new.hotend_target_c, new.bed_c, new.bed_target_c))))
