@@ -39,10 +39,12 @@ pty in a thread.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import pty
 import random
+import re
 import select
 import threading
 import time
@@ -74,8 +76,92 @@ class Faults:
 class Executed:
     line_number: Optional[int]  # None for a line sent without N
     command: str
-    state: gcode.MachineState  # the planned position and targets after the command
+    state: "Planned"  # where the planner has the head after the command, and the modes
     t_s: float
+
+
+_NUMBER = re.compile(r"\s*([-+]?(?:\d+\.?\d*|\.\d+))")
+_COMMAND = re.compile(r"\s*([GM])\s*(\d+)", re.I)
+
+
+def _seen(command: str, letter: str) -> Optional[float]:
+    """Marlin's ``code_seen``/``code_value``: the number after the first ``letter`` anywhere in the
+    command, None if the letter is not there (a letter without a number reads as 0, as strtod does)."""
+    i = command.find(letter)
+    if i < 0:
+        return None
+    m = _NUMBER.match(command, i + 1)
+    return float(m.group(1)) if m else 0.0
+
+
+@dataclass(frozen=True)
+class Planned:
+    """The firmware's own idea of position and modes (Marlin's ``current_position``,
+    ``relative_mode`` and the extruder's relative flag), kept apart from the host's reading in
+    ``printer.gcode`` so that a wrong rule on either side shows. Marlin 1.0 (the UM2) keeps G90/G91
+    and M82/M83 apart: E moves relative after G91 *or* M83, and G90 leaves an M83 in force. Marlin 2's
+    G90/G91 set E's mode too, and the later of them and M82/M83 wins. G92 sets the axes it names and
+    nothing else (a bare G92 does nothing); G28 puts the axes it names (all if none) at 0."""
+
+    marlin1: bool
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    e: float = 0.0
+    f: float = 1500.0  # mm/min, Marlin's start-up feed rate
+    relative_mode: bool = False  # G91
+    relative_e: bool = False  # M83 (Marlin 2: also G91, cleared by G90)
+
+    @property
+    def absolute_xyz(self) -> bool:
+        return not self.relative_mode
+
+    @property
+    def absolute_e(self) -> bool:
+        return not (self.relative_e or (self.marlin1 and self.relative_mode))
+
+    def after(self, command: str) -> "Planned":
+        m = _COMMAND.match(command)
+        rule = _PLANNED_RULES.get(f"{m.group(1).upper()}{int(m.group(2))}") if m else None
+        return rule(self, command[m.end():]) if rule else self
+
+    def _move(self, command: str) -> "Planned":
+        changes = {}
+        for axis in "XYZ":
+            v = _seen(command, axis)
+            if v is not None:
+                changes[axis.lower()] = getattr(self, axis.lower()) + v if self.relative_mode else v
+        v = _seen(command, "E")
+        if v is not None:
+            changes["e"] = self.e + v if not self.absolute_e else v
+        v = _seen(command, "F")
+        if v is not None and v > 0:  # F0 is ignored
+            changes["f"] = v
+        return dataclasses.replace(self, **changes)
+
+    def _home(self, command: str) -> "Planned":
+        named = [a for a in "XYZ" if _seen(command, a) is not None] or list("XYZ")
+        return dataclasses.replace(self, **{a.lower(): 0.0 for a in named})
+
+    def _set_position(self, command: str) -> "Planned":
+        return dataclasses.replace(self, **{a.lower(): v for a in "XYZE" if (v := _seen(command, a)) is not None})
+
+    def _absolute(self, command: str) -> "Planned":
+        return dataclasses.replace(self, relative_mode=False, relative_e=self.relative_e if self.marlin1 else False)
+
+    def _relative(self, command: str) -> "Planned":
+        return dataclasses.replace(self, relative_mode=True, relative_e=self.relative_e if self.marlin1 else True)
+
+    def _e_absolute(self, command: str) -> "Planned":
+        return dataclasses.replace(self, relative_e=False)
+
+    def _e_relative(self, command: str) -> "Planned":
+        return dataclasses.replace(self, relative_e=True)
+
+
+_PLANNED_RULES = {"G0": Planned._move, "G1": Planned._move, "G2": Planned._move, "G3": Planned._move,
+                  "G28": Planned._home, "G92": Planned._set_position, "G90": Planned._absolute,
+                  "G91": Planned._relative, "M82": Planned._e_absolute, "M83": Planned._e_relative}
 
 
 class Firmware:
@@ -113,7 +199,7 @@ class Firmware:
         self.ring: deque = deque()  # (line_number, command)
         self.planner: deque = deque()  # durations_s (real time)
         self.head_end_s = 0.0
-        self.state = gcode.MachineState()
+        self.state = Planned(marlin1=self.um2)
         self.last_n = 0
         self.stopped = False
         self.blocked = None  # (kind, data) while a command blocks the main loop
@@ -346,13 +432,11 @@ class Firmware:
                     self.hotend_target_c = target
                 else:
                     self.bed_target_c = target
-                self.state = self.state.after(command)
             self.blocked = ("heat", (n, command, acked, c, "R" in w, None))
             self._next_report_s = now_s + 1.0 / self.time_scale
             self._next_busy_s = now_s + 2.0 / self.time_scale
             return
         self._log(n, command, now_s)
-        self.state = self.state.after(command)
         if c == "M104" and "S" in w:
             self.hotend_target_c = w["S"]
         elif c == "M140" and "S" in w:
