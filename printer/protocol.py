@@ -206,6 +206,7 @@ class _Recovery:
     stale_resends: int = 0  # requests in a row for lines long gone: at 3, the printer lost track
     oks_not_ours: int = 0  # oks still to come for lines that lost their N (Marlin 2 ran them unnumbered)
     halt_text: Optional[str] = None  # UM2 "Error:0": its next line says what halted it
+    never_sent: Optional[int] = None  # the last request was for this line, beyond any sent
     recent_resends: deque = field(default_factory=deque)  # next new line at each resend: the fallback
 
 
@@ -557,6 +558,7 @@ class Protocol:
 
     def _resend(self, n: int, error_seen: bool, now_s: float, events: list) -> None:
         rec = self._recovery
+        never_sent, rec.never_sent = rec.never_sent, None
         if self.state != "ready":
             events.append(ResendRequested(n, True, "not printing"))
             return
@@ -570,6 +572,15 @@ class Protocol:
             # The printer has every line up to n-1, i.e. all we ever sent: nothing to resend (a
             # spurious request). Beyond that (it expects a line we never sent: the M110 was lost)
             # renumber it to our next line, which cannot make it run anything twice.
+            owed = self._resend_from is not None or (n > self._next_n and self._in_flight)
+            if owed and never_sent != n:
+                # Lines are still owed to the printer (a retransmission pending, lines in flight that
+                # a renumbering would skip): a reply whose number was garbled is as likely as a lost
+                # M110. Only a request made again is obeyed.
+                rec.never_sent = n
+                self.stats.ignored_resends += 1
+                events.append(ResendRequested(n, True, "beyond the lines owed to the printer: obeyed if asked again"))
+                return
             self._resend_from = None
             rec.rewind = None
             self.stats.ignored_resends += 1

@@ -1,0 +1,252 @@
+"""The job state machine on a virtual clock, paired with the simulated firmware (no pty, no sleep):
+the whole fault matrix, every kind × both dialects × many seeds, and its transition table.
+
+Expected positions come from how the test job was written (``known_job``), not from the host's
+G-code reading (``printer.gcode``) nor the firmware's (``printer.simulator.Planned``)."""
+
+import random
+
+import pytest
+
+import profiles
+from printer import gcode
+from printer.job import (ACTIVE, TERMINAL, TRANSITIONS, Cancel, EmergencyStop, JobControl, JobProgress, Manual,
+                         Pause, Resume, StateChanged)
+from printer.simulator import Faults
+from tests.link_pair import LinkPair
+
+UM2 = profiles.load_printer("ultimaker2")
+M2 = profiles.load_printer("ultimaker2", overrides={"link.dialect": "marlin2", "link.command_slots": 4})
+PROFILES = {"um2": UM2, "marlin2": M2}
+SEEDS = range(8)
+
+
+def known_job(moves=120, per_layer=30, seed=0):
+    """A relief-like job (heat, home, layers of extruding moves with a relative retraction at each
+    layer change) and the position (x, y, z, e) after each of its commands, as written."""
+    rng = random.Random(seed)
+    lines, at = [], []
+    x = y = z = e = 0.0
+
+    def put(line):
+        lines.append(line)
+        if not line.startswith(";"):
+            at.append((x, y, z, e))
+
+    for line in (";FLAVOR:Marlin", "M140 S60", "M104 S210", "G28", "M190 S60", "M109 S210", "G92 E0", "G90", "M82"):
+        put(line)
+    for i in range(moves):
+        if i % per_layer == 0:
+            layer = i // per_layer
+            put(f";LAYER:{layer}")
+            put("G91")
+            e -= 1.5
+            put("G1 E-1.5 F1800")
+            z = round(0.2 + 0.1 * layer, 2)
+            put(f"G1 Z{0.2 + 0.1 * layer:.2f} F600" if layer == 0 else "G1 Z0.1 F600")
+            e += 1.5
+            put("G1 E1.5 F1800")
+            put("G90")
+        x, y = round(rng.uniform(20, 200), 2), round(rng.uniform(20, 200), 2)
+        e = round(e + 0.04, 4)
+        put(f"G1 X{x:.2f} Y{y:.2f} E{e:.4f} F3000")
+    put("M104 S0")
+    put("M140 S0")
+    return lines, at
+
+
+def file_commands(lines):
+    return [jl.command for jl in gcode.read_job(lines).lines]
+
+
+def numbered_job_entries(executed):
+    """What ran as numbered lines, without the protocol's M110/M105 and the job's final M400."""
+    log = [e for e in executed if e.line_number is not None and not e.command.startswith(("M110", "M105"))]
+    return log[:-1] if log and log[-1].command == "M400" else log
+
+
+def numbered_job_log(executed):
+    return [e.command for e in numbered_job_entries(executed)]
+
+
+def position(planned):
+    return (planned.x, planned.y, planned.z, planned.e)
+
+
+def run_pair(dialect, faults, lines, **kw):
+    pair = LinkPair(PROFILES[dialect], lines, faults, **kw)
+    pair.open()
+    return pair, pair.run()
+
+
+RATE_FAULTS = {
+    "corrupt": dict(corrupt_byte_rate=0.004),
+    "corrupt replies": dict(corrupt_reply_rate=0.02),
+    "dropped ok": dict(drop_ok_rate=0.05),
+    "spurious resend": dict(spurious_resend_rate=0.05),
+    "duplicated resend": dict(duplicate_resend_rate=1.0, corrupt_byte_rate=0.003),
+    "everything at once": dict(corrupt_byte_rate=0.002, corrupt_reply_rate=0.005, drop_ok_rate=0.01,
+                               spurious_resend_rate=0.01, duplicate_resend_rate=0.3),
+}
+
+
+@pytest.mark.parametrize("dialect", ["um2", "marlin2"])
+@pytest.mark.parametrize("kind", list(RATE_FAULTS))
+def test_rate_faults_every_line_once_in_order(kind, dialect):
+    for seed in SEEDS:
+        lines, at = known_job(seed=seed)
+        pair, state = run_pair(dialect, Faults(seed=seed, **RATE_FAULTS[kind]), lines)
+        assert state == "done", (seed, pair.control.reason)
+        assert numbered_job_log(pair.executed) == file_commands(lines), seed
+        # Marlin 2 runs the tail of a line its buffer flush cut (it lost its N) before the host falls
+        # back to one line in flight; the UM2 drops such a tail for its `*`
+        tails = [e.command for e in pair.executed if e.line_number is None]
+        assert len(tails) <= (1 if dialect == "marlin2" else 0), (seed, tails)
+        assert position(pair.firmware.state) == pytest.approx(at[-1]), seed
+
+
+def test_marlin_20x_resend_without_ok_many_seeds():
+    for seed in SEEDS:
+        lines, at = known_job(seed=seed)
+        pair, state = run_pair("marlin2", Faults(seed=seed, corrupt_byte_rate=0.004), lines, marlin_resend_ok=False)
+        assert state == "done", (seed, pair.control.reason)
+        assert numbered_job_log(pair.executed) == file_commands(lines), seed
+        assert pair.control.protocol.single_line
+
+
+@pytest.mark.parametrize("dialect", ["um2", "marlin2"])
+@pytest.mark.parametrize("kind", ["reset", "disconnect"])
+def test_reset_or_disconnect_then_resume_from_the_offered_layer(kind, dialect):
+    for seed in SEEDS:
+        lines, at = known_job(seed=seed)
+        want = file_commands(lines)
+        after = 40 + 9 * seed
+        pair, state = run_pair(dialect, Faults(seed=seed, **{f"{kind}_after": after}), lines)
+        assert state == ("reset" if kind == "reset" else "disconnected"), (seed, pair.control.reason)
+        ctl = pair.control
+        assert ctl.resume_line == ctl.file.layer_start(ctl.resume_layer)
+        ran = numbered_job_log(pair.executed)
+        assert ran == want[: len(ran)] and len(ran) >= after - 12
+        # the layer offered starts no later than the oldest line the printer may not have run
+        assert ctl.resume_line <= max(ctl.acked_index - ctl.unexecuted_margin_lines, 0)
+        n_before = len(pair.executed)
+        start = ctl.resume_line
+        pair.resume_from(layer=ctl.resume_layer)
+        assert pair.run() == "done", (seed, ctl.reason)
+        tail = [e.command for e in pair.executed[n_before:] if e.line_number is not None]
+        assert "G28 X0 Y0" in tail and "M109 S210" in tail and "M190 S60" in tail
+        assert numbered_job_log(pair.executed[n_before:])[-(len(want) - start):] == want[start:]
+        first = pair.executed.index(numbered_job_entries(pair.executed)[-(len(want) - start)])
+        before = pair.executed[first - 1].state
+        assert position(before) == pytest.approx(at[start - 1]), seed
+        assert before.absolute_xyz and before.absolute_e
+        assert position(pair.firmware.state) == pytest.approx(at[-1]), seed
+
+
+@pytest.mark.parametrize("dialect", ["um2", "marlin2"])
+@pytest.mark.parametrize("kind, words", [("kill", "kill() called"), ("thermal_runaway", None)])
+def test_kill_and_thermal_runaway_halt_the_job(kind, words, dialect):
+    words = words or ("MAXTEMP" if dialect == "um2" else "Thermal Runaway")
+    for seed in SEEDS:
+        lines, _ = known_job(seed=seed)
+        after = 30 + 11 * seed
+        pair, state = run_pair(dialect, Faults(seed=seed, corrupt_byte_rate=0.002, **{f"{kind}_after": after}), lines)
+        assert state == "halted" and words in pair.control.reason, (seed, pair.control.reason)
+        ran = numbered_job_log(pair.executed)
+        assert ran == file_commands(lines)[: len(ran)] and len(ran) < len(file_commands(lines))
+        assert len(pair.executed) >= after
+        assert pair.firmware.hotend_target_c == 0
+
+
+# -- job control on the virtual clock ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dialect", ["um2", "marlin2"])
+def test_pause_park_resume_cancel(dialect):
+    lines, at = known_job(moves=200, seed=1)
+    want = file_commands(lines)
+    pair = LinkPair(PROFILES[dialect], lines)
+    pair.open()
+    pair.run(until=lambda p: p.control.acked_index >= 80)
+    pair.command(Pause(park=True))
+    assert pair.run(until=lambda p: p.state == "paused") == "paused"
+    assert (pair.firmware.state.x, pair.firmware.state.y) == (1.0, 222.0)  # back left, clear of the part
+    log = numbered_job_log(pair.executed)
+    k = next((i for i, (a, b) in enumerate(zip(log, want)) if a != b), len(log))  # where the park began
+    assert log[k:k + 2] == ["G91", "G1 E-4.5 F1500"] and "G1 X1 Y222 F9000" in log[k:]
+    pair.command(Pause(park=True))  # no row for it: ignored
+    pair.command(Resume())
+    pair.run(until=lambda p: p.control.acked_index >= k + 20)
+    parked_at = max(i for i, e in enumerate(pair.executed) if e.command == "G1 X1 Y222 F9000")
+    first = next(i for i in range(parked_at, len(pair.executed)) if pair.executed[i].command == want[k])
+    assert position(pair.executed[first - 1].state) == pytest.approx(at[k - 1])
+    assert numbered_job_log(pair.executed[first:]) == want[k: k + len(numbered_job_log(pair.executed[first:]))]
+    pair.command(Cancel())
+    assert pair.run() == "cancelled"
+    assert pair.firmware.hotend_target_c == 0 and pair.firmware.bed_target_c == 0
+    assert [e.command for e in pair.executed][-7:] == ["M104 S0", "M140 S0", "M107", "G91", "G1 Z10 F900", "G90", "M84"]
+
+
+@pytest.mark.parametrize("dialect, said", [("marlin2", "kill() called"), ("um2", "restarted")])
+def test_emergency_stop_halts_or_resets_the_board(dialect, said):
+    lines, _ = known_job(moves=200)
+    pair = LinkPair(PROFILES[dialect], lines)
+    pair.open()
+    pair.run(until=lambda p: p.control.acked_index >= 40)
+    pair.command(EmergencyStop())
+    assert pair.run() == "stopped"
+    assert "M112" in pair.control.reason and said in pair.control.reason, pair.control.reason
+    assert pair.firmware.hotend_target_c == 0
+
+
+def test_manual_lines_go_in_order_and_progress_is_monotonic():
+    lines, _ = known_job(moves=60)
+    pair = LinkPair(UM2, lines)
+    pair.open()
+    pair.run(until=lambda p: p.control.acked_index >= 20)
+    pair.command(Manual("M117 hello ; a comment"))
+    assert pair.run() == "done"
+    assert "M117 hello" in [e.command for e in pair.executed]
+    progress = [e.line for e in pair.events if isinstance(e, JobProgress)]
+    assert progress == sorted(progress) and progress[-1] == len(file_commands(lines))
+    states = [e.state for e in pair.events if isinstance(e, StateChanged)]
+    assert states == ["connecting", "printing", "done"]
+
+
+def test_a_board_that_never_says_start_is_printed_to_after_the_boot_wait():
+    lines, _ = known_job(moves=10)
+    pair = LinkPair(UM2, lines, boot_wait_s=0.5)
+    pair.open()
+    pair.firmware.booting_until = None  # no reset on open: no `start` will come
+    assert pair.run() == "done"
+
+
+def test_cancel_and_estop_while_connecting():
+    for command, state in ((Cancel(), "cancelled"), (EmergencyStop(), "stopped")):
+        control = JobControl(gcode.read_job(["G28"]), UM2)
+        control.open("port", 0.0)
+        events = control.command(command, 0.1)
+        assert [(e.state, e.reason) for e in events] == [(state, "before the job started")]
+
+
+def test_the_table():
+    states = {s for s, _ in TRANSITIONS} | {t for t, _ in TRANSITIONS.values()}
+    assert states == {"new", "connecting", "stopping", *ACTIVE, *TERMINAL}
+    for (state, what), (target, action) in TRANSITIONS.items():
+        assert callable(getattr(JobControl, action)), action
+    for state in TERMINAL:  # an ended job only opens again
+        assert [w for s, w in TRANSITIONS if s == state] == ["open"]
+    for state in ACTIVE:  # whatever the job is doing, the printer can still stop it
+        for what in ("estop", "printer reset", "printer halted", "link lost", "port lost"):
+            assert (state, what) in TRANSITIONS
+
+
+def test_resume_point_comes_from_the_profile():
+    job = gcode.read_job(known_job(moves=120)[0])
+    for slots, blocks in ((8, 16), (4, 32)):
+        profile = profiles.load_printer("ultimaker2", overrides={"link.command_slots": slots, "link.planner_blocks": blocks})
+        control = JobControl(job, profile)
+        assert control.unexecuted_margin_lines == slots + blocks
+        control.acked_index = 100
+        line, layer = control._resume_point()
+        assert job.lines[line].layer == layer == job.lines[100 - slots - blocks].layer
