@@ -106,7 +106,9 @@ def read_job(text_lines: Iterable[str]) -> Job:
 
 @dataclass(frozen=True)
 class MachineState:
-    """What the printer's coordinates and modes are after some commands (host-side bookkeeping)."""
+    """What the printer's coordinates and modes are after some commands (host-side bookkeeping),
+    by Marlin's rules: G92 sets only the axes it names (a bare G92 does nothing); Marlin 2's G90/G91
+    set E's mode too, Marlin 1.0's (``marlin1``, the UM2's) leave an M83 in force."""
 
     x: float = 0.0
     y: float = 0.0
@@ -119,6 +121,13 @@ class MachineState:
     bed_c: float = 0.0
     fan: float = 0.0
     homed: bool = False
+    marlin1: bool = False
+    m83: bool = False  # Marlin 1.0: M83 in force (E moves relative even after G90)
+
+    @property
+    def e_relative_mode(self) -> bool:
+        """Whether restoring these modes takes an M83 (else M82) after the G90/G91."""
+        return self.m83 if self.marlin1 else not self.absolute_e
 
     def after(self, command: str) -> "MachineState":
         """The state after one stripped command (only what G0-G3/G28/G90/G91/G92/M82/M83/M104/M109/
@@ -136,23 +145,21 @@ class MachineState:
                     changes[axis.lower()] = value
             if "E" in w:
                 changes["e"] = w["E"] if s.absolute_e else s.e + w["E"]
-            if "F" in w:
+            if w.get("F", 0.0) > 0:  # Marlin ignores F0
                 changes["f"] = w["F"]
             return dataclasses.replace(s, **changes)
         if c == "G28":
             axes = [a for a in "XYZ" if a in command.upper()[3:]] or list("XYZ")
             return dataclasses.replace(s, homed=True, **{a.lower(): 0.0 for a in axes})
         if c == "G90":
-            return dataclasses.replace(s, absolute_xyz=True, absolute_e=True)
+            return dataclasses.replace(s, absolute_xyz=True, absolute_e=not (s.marlin1 and s.m83))
         if c == "G91":
             return dataclasses.replace(s, absolute_xyz=False, absolute_e=False)
         if c == "M82":
-            return dataclasses.replace(s, absolute_e=True)
+            return dataclasses.replace(s, absolute_e=s.absolute_xyz or not s.marlin1, m83=False)
         if c == "M83":
-            return dataclasses.replace(s, absolute_e=False)
+            return dataclasses.replace(s, absolute_e=False, m83=True)
         if c == "G92":
-            if not any(a in w for a in "XYZE"):
-                return dataclasses.replace(s, x=0.0, y=0.0, z=0.0, e=0.0)
             return dataclasses.replace(s, **{a.lower(): w[a] for a in "XYZE" if a in w})
         if c in ("M104", "M109") and "S" in w:
             return dataclasses.replace(s, hotend_c=w["S"])

@@ -223,7 +223,7 @@ class JobControl:
         (default: the resume point offered). Returns the line to open from."""
         if line is None:
             line = self.file.layer_start(layer) if layer is not None else (self.resume_line or 0)
-        st = gcode.state_after(jl.command for jl in self.file.lines[:line])
+        st = self._state_at(line)
         self._prelude = sequences.resume_after_reset(st, self.profile, self.park_lift_mm)
         return line
 
@@ -348,7 +348,9 @@ class JobControl:
             self._final_sync_queued = False
 
     def _state_at(self, index: int) -> gcode.MachineState:
-        return gcode.state_after(jl.command for jl in self.file.lines[: max(index, 0)])
+        """The machine state the file has reached before job line ``index``, by the firmware's rules."""
+        start = gcode.MachineState(marlin1=self.profile.link.dialect == "um2")
+        return gcode.state_after((jl.command for jl in self.file.lines[: max(index, 0)]), start)
 
     def _resume_point(self):
         if not self.file.lines:

@@ -492,7 +492,7 @@ class Protocol:
             self._last_was_resend = True
             return
         if low.startswith("error:"):
-            self._error(text[6:].strip(), events)
+            self._error(text, events)
             return
         if self._recovery.halt_text is not None:  # the line after UM2's "Error:0" says what happened
             events.append(self._halt(f"{self._recovery.halt_text}{text}"))
@@ -637,18 +637,19 @@ class Protocol:
         if self._recovery.stale_resends >= 3:
             self._reset(events)
 
-    def _error(self, text: str, events: list) -> None:
-        low = text.lower()
-        if text.isdigit():  # UM2: "Error:0" then ": Extruder switched off. MAXTEMP triggered !"
-            self._recovery.halt_text = f"Error:{text}"
+    def _error(self, line: str, events: list) -> None:
+        """``line``: the whole ``Error:...`` line, shown as the printer said it."""
+        low = line.lower()
+        if line[6:].strip().isdigit():  # UM2: "Error:0" then ": Extruder switched off. MAXTEMP triggered !"
+            self._recovery.halt_text = line
             return
         if any(k in low for k in HALTING_ERRORS):
-            events.append(self._halt(f"Error:{text}"))
+            events.append(self._halt(line))
             return
         self._recovery.error_seen = True
         if "no line number" in low:  # UM2: a line that lost its N, dropped with no Resend: probe
             self._recovery.probe_due = True
-        events.append(Message(f"Error:{text}"))
+        events.append(Message(line))
 
     def _halt(self, text: str) -> PrinterHalted:
         self._recovery.halt_text = None

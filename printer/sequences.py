@@ -35,7 +35,7 @@ def _park_xy(profile):
 
 
 def _restore_modes(st: gcode.MachineState) -> list:
-    return ["G90" if st.absolute_xyz else "G91", "M82" if st.absolute_e else "M83", f"G1 F{_f(st.f)}"]
+    return ["G90" if st.absolute_xyz else "G91", "M83" if st.e_relative_mode else "M82", f"G1 F{_f(st.f)}"]
 
 
 def unpark(st: gcode.MachineState, profile) -> list:

@@ -309,7 +309,8 @@ class Firmware:
                 times.append(now_s + 0.02)
             elif kind == "dwell":
                 times.append(self.blocked[1])
-        busy_s = self._next_busy_s if self.blocked is not None and not self.um2 else None  # only Marlin 2, blocked
+        # only Marlin 2 says busy, and only in the waits that say it (a full planner does not)
+        busy_s = self._next_busy_s if self.blocked and self.blocked[0] != "move" and not self.um2 else None
         for t in (self._next_report_s, busy_s, self._next_autoreport_s):
             if t is not None:
                 times.append(t)

@@ -32,7 +32,3 @@ def worker_progress(app, show: Callable[[str, Optional[float]], None], min_inter
 
     return progress
 
-
-def check_cancelled() -> None:
-    if get_current_worker().is_cancelled:
-        raise Cancelled()
