@@ -21,7 +21,7 @@ row for is ignored in it (a pause while paused, a line typed while connecting).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import NamedTuple, Optional
 
 from printer import gcode, sequences
 from printer.protocol import (Acked, Busy, FallbackToSingleLine, Garbage, HostAction, LinkLost, Message, Position,
@@ -51,8 +51,9 @@ class JobProgress:
     eta_s: Optional[float]
 
 
-@dataclass(frozen=True)
-class PrinterMessage:
+class PrinterMessage(NamedTuple):
+    """What the printer said that is not protocol (echo:, errors that do not halt it, busy, ...)."""
+
     text: str
 
 
@@ -64,15 +65,15 @@ class StateChanged:
     resume_layer: Optional[int] = None
 
 
-@dataclass(frozen=True)
-class TrafficLine:
-    """For the session's log: ``"<-"`` a line received, ``"··"`` what the host made of it."""
+class TrafficLine(NamedTuple):
+    """For the session's log, not the operator: ``"<-"`` a line received, ``"··"`` what the host
+    made of it (resends, timeouts)."""
 
     direction: str
     text: str
 
 
-# -- commands in ------------------------------------------------------------------------------------
+# -- commands in: what the operator (or the printer's own menu) asks ------------------------------------
 
 
 @dataclass(frozen=True)
@@ -80,14 +81,12 @@ class Pause:
     park: bool = True  # retract, lift and move clear; else only stop feeding
 
 
-@dataclass(frozen=True)
 class Resume:
-    pass
+    """Go on after a pause (back over the part first if it was parked)."""
 
 
-@dataclass(frozen=True)
 class Cancel:
-    pass
+    """Heaters off, lift, motors off: the job ends "cancelled"."""
 
 
 @dataclass(frozen=True)
@@ -156,20 +155,24 @@ for _state in TERMINAL:
 del _state
 
 
-class JobControl:
-    """See the module docstring. Times are seconds on the caller's monotonic clock."""
+@dataclass(frozen=True)
+class JobSettings:
+    timeout_s: float = 5.0  # no reply this long while lines are in flight: probe
+    max_timeouts: int = 12  # silent probes in a row before the link counts as lost
+    boot_wait_s: float = 3.0  # boards that do not reset on open never say `start`
+    poll_s: float = 2.0  # M105 this often
+    max_in_flight: Optional[int] = None  # 1: one line at a time (default: the printer's slots)
+    park_lift_mm: float = 10.0  # Z lift of a park, a cancel and a resume
 
-    def __init__(self, file: gcode.Job, profile, *, timeout_s: float = 5.0, max_timeouts: int = 12,
-                 boot_wait_s: float = 3.0, poll_s: float = 2.0, max_in_flight: Optional[int] = None,
-                 park_lift_mm: float = 10.0):
+
+class JobControl:
+    """See the module docstring. Times are seconds on the caller's monotonic clock; ``settings``
+    are ``JobSettings``'s fields."""
+
+    def __init__(self, file: gcode.Job, profile, **settings):
         self.file = file
         self.profile = profile
-        self.timeout_s = timeout_s
-        self.max_timeouts = max_timeouts
-        self.boot_wait_s = boot_wait_s
-        self.poll_s = poll_s
-        self.max_in_flight = max_in_flight
-        self.park_lift_mm = park_lift_mm
+        self.settings = JobSettings(**settings)
         # Lines the printer may hold without having executed them (its command slots and planner
         # blocks): a resume starts at the layer where the oldest of those lies.
         self.unexecuted_margin_lines = profile.link.command_slots + profile.link.planner_blocks
@@ -224,7 +227,7 @@ class JobControl:
         if line is None:
             line = self.file.layer_start(layer) if layer is not None else (self.resume_line or 0)
         st = self._state_at(line)
-        self._prelude = sequences.resume_after_reset(st, self.profile, self.park_lift_mm)
+        self._prelude = sequences.resume_after_reset(st, self.profile, self.settings.park_lift_mm)
         return line
 
     def command(self, command, now_s: float) -> list:
@@ -251,7 +254,7 @@ class JobControl:
         if self.state == "printing":
             self._feed()
         if self.state in ACTIVE + ("stopping",) and now_s >= self._next_poll_s:
-            self._next_poll_s = now_s + self.poll_s
+            self._next_poll_s = now_s + self.settings.poll_s
             if not self.protocol.is_queued("M105"):
                 self.protocol.queue("M105", None)
         return self.protocol.data_to_send(now_s) if self.protocol is not None else b""
@@ -381,8 +384,8 @@ class JobControl:
         port, from_line = arg
         link = self.profile.link
         self.protocol = Protocol(
-            link.rx_buffer_bytes, link.command_slots, baud=link.baud, max_in_flight=self.max_in_flight,
-            timeout_s=self.timeout_s, max_timeouts=self.max_timeouts,
+            link.rx_buffer_bytes, link.command_slots, baud=link.baud, max_in_flight=self.settings.max_in_flight,
+            timeout_s=self.settings.timeout_s, max_timeouts=self.settings.max_timeouts,
             resend_ok=True if link.dialect == "um2" else None,  # Marlin 2: 2.0.x sends none
             # Marlin 2 runs a line that reaches it without its N (the tail of a line cut by the
             # buffer flush after an error) unchecked; the UM2 drops it for its `*`. On a link that
@@ -394,7 +397,7 @@ class JobControl:
         self.acked_index = from_line - 1
         self._final_sync_queued = False
         self._parked_state = None
-        self._boot_deadline_s = now_s + self.boot_wait_s
+        self._boot_deadline_s = now_s + self.settings.boot_wait_s
         return f"opening {port}"
 
     def _begin(self, now_s, arg):
@@ -403,7 +406,7 @@ class JobControl:
             self.protocol.queue(command, None)
         self._prelude = []
         self.started_s = now_s
-        self._next_poll_s = now_s + self.poll_s
+        self._next_poll_s = now_s + self.settings.poll_s
         return ""
 
     def _before_start(self, now_s, arg):
@@ -422,7 +425,7 @@ class JobControl:
         st = self._state_at(self._next)
         self._parked_state = st if command.park else None
         if command.park:
-            for line in sequences.park(st, self.profile, self.park_lift_mm):
+            for line in sequences.park(st, self.profile, self.settings.park_lift_mm):
                 self.protocol.queue(line, None)
         self.protocol.queue("M400", None)  # its ok comes when the head has stopped: then "paused"
         return ""
@@ -441,7 +444,7 @@ class JobControl:
         self.protocol.abandon()
         self._next = self.total
         self._final_sync_queued = True
-        for line in sequences.cancel(self._state_at(self.acked_index + 1), self.profile, self.park_lift_mm):
+        for line in sequences.cancel(self._state_at(self.acked_index + 1), self.profile, self.settings.park_lift_mm):
             self.protocol.queue(line, None)
         return ""
 

@@ -85,11 +85,8 @@ class LinkPair:
 
     @property
     def executed(self) -> list:
+        """The firmware's ``Executed`` list, in the order it ran them."""
         return self.firmware.executed
-
-    @property
-    def state(self) -> str:
-        return self.control.state
 
     # -- what the host's transport does --------------------------------------------------------------
 

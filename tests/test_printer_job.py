@@ -169,7 +169,7 @@ def test_pause_park_resume_cancel(dialect):
     pair.open()
     pair.run(until=lambda p: p.control.acked_index >= 80)
     pair.command(Pause(park=True))
-    assert pair.run(until=lambda p: p.state == "paused") == "paused"
+    assert pair.run(until=lambda p: p.control.state == "paused") == "paused"
     assert (pair.firmware.state.x, pair.firmware.state.y) == (1.0, 222.0)  # back left, clear of the part
     log = numbered_job_log(pair.executed)
     k = next((i for i, (a, b) in enumerate(zip(log, want)) if a != b), len(log))  # where the park began
