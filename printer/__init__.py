@@ -1,8 +1,11 @@
-"""The printer link: Marlin host protocol (sans-I/O), serial streaming and job control, pre-flight
-checks, and a simulated Marlin printer on a real pseudo-terminal.
+"""The printer link: Marlin host protocol and job control (both sans-I/O), serial streaming,
+pre-flight checks, and a simulated Marlin printer on a real pseudo-terminal.
 
 - ``printer.protocol``  — the host side of the Marlin serial protocol as a state machine, no I/O.
-- ``printer.stream``    — pyserial transport plus a print job with start/pause/resume/cancel/stop.
+- ``printer.job``       — the print job (pause, resume, cancel, e-stop, resume from a layer) as a
+  state machine with one transition table, no I/O; it drives the protocol.
+- ``printer.sequences`` — the G-code of job control: park, unpark, cancel, resume after a reset.
+- ``printer.stream``    — pyserial transport: the thin loop that runs a job on a port.
 - ``printer.preflight`` — refuse files the printer should not run (volume, temperatures, flavour).
 - ``printer.simulator`` — a Marlin printer (UM2 or Marlin 2 dialect) behind a pty, with faults.
 - ``printer.gcode``     — the little G-code reading all of the above needs.

@@ -120,7 +120,6 @@ class MachineState:
     hotend_c: float = 0.0
     bed_c: float = 0.0
     fan: float = 0.0
-    homed: bool = False
     marlin1: bool = False
     m83: bool = False  # Marlin 1.0: M83 in force (E moves relative even after G90)
 
@@ -150,7 +149,7 @@ class MachineState:
             return dataclasses.replace(s, **changes)
         if c == "G28":
             axes = [a for a in "XYZ" if a in command.upper()[3:]] or list("XYZ")
-            return dataclasses.replace(s, homed=True, **{a.lower(): 0.0 for a in axes})
+            return dataclasses.replace(s, **{a.lower(): 0.0 for a in axes})
         if c == "G90":
             return dataclasses.replace(s, absolute_xyz=True, absolute_e=not (s.marlin1 and s.m83))
         if c == "G91":

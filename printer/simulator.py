@@ -210,8 +210,6 @@ class Firmware:
         self._next_report_s = None
         self._next_busy_s = None
         self._last_thermal_s = now_s
-        self._line_corrupted_rx = False
-        self._line_corrupted_tx = False
 
     def reset(self, now_s: float, boot_s: float = 0.3) -> None:
         """The board reboots (DTR on open, a reset fault): everything volatile is gone."""
@@ -690,7 +688,6 @@ class Simulator:
         self.boot_s = boot_s if boot_s is not None else max(1.5 / time_scale, 0.05)
         self.path: Optional[str] = None
         self.disconnects = 0
-        self.wire_idle_s = 0.0  # time the line to the printer stood idle (between bursts of the host)
         self._master: Optional[int] = None
         self._thread: Optional[threading.Thread] = None
         self._running = False
@@ -789,7 +786,6 @@ class Simulator:
                         # we wrote late by reply_credit_s: our lateness is not the host's (a real
                         # printer answers within microseconds of a line's last byte).
                         start = max(in_clock, last_look_s - reply_credit_s)
-                        self.wire_idle_s += start - in_clock if in_clock else 0.0
                         in_clock = start
                     wire_in += data
             with self._lock:
