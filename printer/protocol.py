@@ -569,26 +569,7 @@ class Protocol:
             return
         rec.stale_resends = 0
         if n >= self._next_n:
-            # The printer has every line up to n-1, i.e. all we ever sent: nothing to resend (a
-            # spurious request). Beyond that (it expects a line we never sent: the M110 was lost)
-            # renumber it to our next line, which cannot make it run anything twice.
-            owed = self._resend_from is not None or (n > self._next_n and self._in_flight)
-            if owed and never_sent != n:
-                # Lines are still owed to the printer (a retransmission pending, lines in flight that
-                # a renumbering would skip): a reply whose number was garbled is as likely as a lost
-                # M110. Only a request made again is obeyed.
-                rec.never_sent = n
-                self.stats.ignored_resends += 1
-                events.append(ResendRequested(n, True, "beyond the lines owed to the printer: obeyed if asked again"))
-                return
-            self._resend_from = None
-            rec.rewind = None
-            self.stats.ignored_resends += 1
-            if n > self._next_n:
-                self._renumber(self._next_n)
-                events.append(ResendRequested(n, True, f"a line never sent: printer renumbered to {self._next_n}"))
-            else:
-                events.append(ResendRequested(n, True, "asks for the next new line: nothing to resend"))
+            self._resend_beyond(n, never_sent, events)
             return
         if n not in self._history:
             self._stale_resend(n, "a line no longer in the history", events)
@@ -630,6 +611,27 @@ class Protocol:
                     "sending one line at a time from now on"
                 )
             )
+
+    def _resend_beyond(self, n: int, never_sent: Optional[int], events: list) -> None:
+        """A request for the next new line or beyond: the printer has every line up to n-1, i.e. all
+        we ever sent, so nothing is resent (a spurious request); beyond that (it expects a line never
+        sent: the M110 was lost) it is renumbered to our next line, which cannot make it run
+        anything twice. But while lines are still owed to it (a retransmission pending, lines in
+        flight that renumbering would skip), a reply whose number was garbled is as likely as a
+        lost M110: only a request made again is obeyed."""
+        owed = self._resend_from is not None or (n > self._next_n and self._in_flight)
+        self.stats.ignored_resends += 1
+        if owed and never_sent != n:
+            self._recovery.never_sent = n
+            events.append(ResendRequested(n, True, "beyond the lines owed to the printer: obeyed if asked again"))
+            return
+        self._resend_from = None
+        self._recovery.rewind = None
+        if n > self._next_n:
+            self._renumber(self._next_n)
+            events.append(ResendRequested(n, True, f"a line never sent: printer renumbered to {self._next_n}"))
+        else:
+            events.append(ResendRequested(n, True, "asks for the next new line: nothing to resend"))
 
     def _stale_resend(self, n: int, reason: str, events: list) -> None:
         self._recovery.stale_resends += 1
