@@ -90,3 +90,20 @@ def test_a_resend_not_right_after_the_error_is_not_obeyed():
     p = started()
     events = p.receive_data(b"Error:Endstop not pressed after homing down. Endstop broken?\nok\nResend: 2\n", 0.002)
     assert [(e.line_number, e.ignored) for e in events if isinstance(e, proto.ResendRequested)] == [(2, True)]
+
+
+def test_begin_and_a_reset_forget_every_recovery_in_progress():
+    """One way back to a quiet link: a Protocol used again after begin() is as good as a new one."""
+    p = started()
+    p.receive_data(b"Error:checksum mismatch, Last Line: 1\nResend: 2\n", 0.002)  # a rewind with lines behind
+    p.receive_data(b"Resend: 1000\n", 0.003)  # a request beyond the lines sent, kept in mind
+    p.receive_data(b"Error:Line Number is not Last Line Number+1, Last Line: 1\n", 0.004)  # an error just seen
+    p.begin(0.01)
+    p.queue("G1 X1", 1)
+    p.data_to_send(0.01)
+    events = p.receive_data(b"Resend: 1\n", 0.02)  # no error right before it, in this session: a duplicate
+    assert [(e.line_number, e.ignored) for e in events if isinstance(e, proto.ResendRequested)] == [(1, True)]
+    assert p.data_to_send(0.02) == b""  # no hold, no rewind, no probe left over
+    p.receive_data(b"start\n", 0.03)
+    p.begin(0.04)
+    assert p._recovery == type(p._recovery)()
