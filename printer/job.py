@@ -109,50 +109,74 @@ _INPUT_OF = {Pause: "pause", Resume: "resume", Cancel: "cancel", EmergencyStop: 
 # (state, input) -> (next state, action). The action (a JobControl method, given the time and the
 # input's argument) does the work and returns the reason shown with the new state.
 TRANSITIONS = {
-    ("new", "open"): ("connecting", "_connect"),
-    ("connecting", "printer reset"): ("printing", "_begin"),  # its `start` after the port opened
-    ("connecting", "boot wait over"): ("printing", "_begin"),  # boards that do not reset on open
-    ("connecting", "cancel"): ("cancelled", "_before_start"),
-    ("connecting", "estop"): ("stopped", "_before_start"),
-    ("connecting", "port lost"): ("disconnected", "_say"),
-    ("connecting", "error"): ("failed", "_say"),
+    # (state, input):                         (next state, action)
+    ("new", "open"):                           ("connecting", "_connect"),
 
-    ("printing", "all acknowledged"): ("done", "_finished"),
-    ("printing", "pause"): ("pausing", "_pause"),
-    ("printing", "cancel"): ("cancelling", "_cancel"),
-    ("printing", "estop"): ("stopping", "_estop"),
-    ("printing", "manual"): ("printing", "_manual"),
+    ("connecting", "printer reset"):           ("printing", "_begin"),          # its `start` after the port opened
+    ("connecting", "boot wait over"):          ("printing", "_begin"),          # boards that do not reset on open
+    ("connecting", "cancel"):                  ("cancelled", "_before_start"),
+    ("connecting", "estop"):                   ("stopped", "_before_start"),
+    ("connecting", "port lost"):               ("disconnected", "_say"),
+    ("connecting", "error"):                   ("failed", "_say"),
 
-    ("pausing", "all acknowledged"): ("paused", "_paused"),  # the pause's M400: the head stopped
-    ("pausing", "resume"): ("printing", "_resume"),
-    ("pausing", "cancel"): ("cancelling", "_cancel"),
-    ("pausing", "estop"): ("stopping", "_estop"),
-    ("pausing", "manual"): ("pausing", "_manual"),
+    ("printing", "all acknowledged"):          ("done", "_finished"),           # every line sent, the final M400 too
+    ("printing", "pause"):                     ("pausing", "_pause"),
+    ("printing", "cancel"):                    ("cancelling", "_cancel"),
+    ("printing", "estop"):                     ("stopping", "_estop"),
+    ("printing", "manual"):                    ("printing", "_manual"),
+    ("printing", "printer reset"):             ("reset", "_printer_reset"),
+    ("printing", "printer halted"):            ("halted", "_printer_halted"),
+    ("printing", "link lost"):                 ("failed", "_say"),
+    ("printing", "port lost"):                 ("disconnected", "_say"),
+    ("printing", "error"):                     ("failed", "_say"),
 
-    ("paused", "resume"): ("printing", "_resume"),
-    ("paused", "cancel"): ("cancelling", "_cancel"),
-    ("paused", "estop"): ("stopping", "_estop"),
-    ("paused", "manual"): ("paused", "_manual"),
+    ("pausing", "all acknowledged"):           ("paused", "_paused"),           # the pause's M400: the head stopped
+    ("pausing", "resume"):                     ("printing", "_resume"),
+    ("pausing", "cancel"):                     ("cancelling", "_cancel"),
+    ("pausing", "estop"):                      ("stopping", "_estop"),
+    ("pausing", "manual"):                     ("pausing", "_manual"),
+    ("pausing", "printer reset"):              ("reset", "_printer_reset"),
+    ("pausing", "printer halted"):             ("halted", "_printer_halted"),
+    ("pausing", "link lost"):                  ("failed", "_say"),
+    ("pausing", "port lost"):                  ("disconnected", "_say"),
+    ("pausing", "error"):                      ("failed", "_say"),
 
-    ("cancelling", "all acknowledged"): ("cancelled", "_cancelled"),
-    ("cancelling", "estop"): ("stopping", "_estop"),
-    ("cancelling", "manual"): ("cancelling", "_manual"),
+    ("paused", "resume"):                      ("printing", "_resume"),
+    ("paused", "cancel"):                      ("cancelling", "_cancel"),
+    ("paused", "estop"):                       ("stopping", "_estop"),
+    ("paused", "manual"):                      ("paused", "_manual"),
+    ("paused", "printer reset"):               ("reset", "_printer_reset"),
+    ("paused", "printer halted"):              ("halted", "_printer_halted"),
+    ("paused", "link lost"):                   ("failed", "_say"),
+    ("paused", "port lost"):                   ("disconnected", "_say"),
+    ("paused", "error"):                       ("failed", "_say"),
 
-    ("stopping", "printer halted"): ("stopped", "_stop_confirmed"),
-    ("stopping", "printer reset"): ("stopped", "_stop_confirmed"),  # the UM2's board reset
-    ("stopping", "grace over"): ("stopped", "_stop_unconfirmed"),
-    ("stopping", "manual"): ("stopping", "_manual"),
+    ("cancelling", "all acknowledged"):        ("cancelled", "_cancelled"),
+    ("cancelling", "estop"):                   ("stopping", "_estop"),
+    ("cancelling", "manual"):                  ("cancelling", "_manual"),
+    ("cancelling", "printer reset"):           ("reset", "_printer_reset"),
+    ("cancelling", "printer halted"):          ("halted", "_printer_halted"),
+    ("cancelling", "link lost"):               ("failed", "_say"),
+    ("cancelling", "port lost"):               ("disconnected", "_say"),
+    ("cancelling", "error"):                   ("failed", "_say"),
+
+    ("stopping", "printer halted"):            ("stopped", "_stop_confirmed"),
+    ("stopping", "printer reset"):             ("stopped", "_stop_confirmed"),  # the UM2's board reset
+    ("stopping", "grace over"):                ("stopped", "_stop_unconfirmed"),  # ESTOP_GRACE_S without a word
+    ("stopping", "manual"):                    ("stopping", "_manual"),
+    ("stopping", "link lost"):                 ("failed", "_say"),
+    ("stopping", "port lost"):                 ("disconnected", "_say"),
+    ("stopping", "error"):                     ("failed", "_say"),
+
+    # an ended job only opens again (resume from a line, or print again)
+    ("done", "open"):                          ("connecting", "_connect"),
+    ("cancelled", "open"):                     ("connecting", "_connect"),
+    ("stopped", "open"):                       ("connecting", "_connect"),
+    ("halted", "open"):                        ("connecting", "_connect"),
+    ("reset", "open"):                         ("connecting", "_connect"),
+    ("disconnected", "open"):                  ("connecting", "_connect"),
+    ("failed", "open"):                        ("connecting", "_connect"),
 }
-for _state in ACTIVE:
-    TRANSITIONS[(_state, "printer reset")] = ("reset", "_printer_reset")
-    TRANSITIONS[(_state, "printer halted")] = ("halted", "_printer_halted")
-for _state in ACTIVE + ("stopping",):
-    TRANSITIONS[(_state, "link lost")] = ("failed", "_say")
-    TRANSITIONS[(_state, "port lost")] = ("disconnected", "_say")
-    TRANSITIONS[(_state, "error")] = ("failed", "_say")
-for _state in TERMINAL:
-    TRANSITIONS[(_state, "open")] = ("connecting", "_connect")  # resume from a line, or again
-del _state
 
 
 @dataclass(frozen=True)

@@ -244,7 +244,8 @@ def test_the_table():
 def test_resume_point_comes_from_the_profile():
     job = gcode.read_job(known_job(moves=120)[0])
     for slots, blocks in ((8, 16), (4, 32)):
-        profile = profiles.load_printer("ultimaker2", overrides={"link.command_slots": slots, "link.planner_blocks": blocks})
+        overrides = {"link.command_slots": slots, "link.planner_blocks": blocks}
+        profile = profiles.load_printer("ultimaker2", overrides=overrides)
         control = JobControl(job, profile)
         assert control.unexecuted_margin_lines == slots + blocks
         control.acked_index = 100
