@@ -1,4 +1,4 @@
-"""The G-code body, written in whole columns, against a slow per-move reference: the same bytes."""
+"""The G-code body, written line shape by line shape, against a slow per-move reference: the same bytes."""
 
 from __future__ import annotations
 
@@ -13,31 +13,6 @@ from slicer import gcode
 from tests.slicer_cases import CASES
 
 MATERIAL = profiles.load_material("pla")
-
-
-def _column_text(label, values, decimals, present):
-    pieces = gcode._number_field(label, np.asarray(values, np.float64), decimals, np.asarray(present, bool))
-    newline = (np.full(len(values), ord("\n"), np.uint64), 1)
-    return gcode._lines_bytes(pieces + [newline]).decode("ascii")
-
-
-@pytest.mark.parametrize("decimals", [0, 3, 5])
-def test_number_columns_match_python_formatting(decimals):
-    rng = np.random.default_rng(decimals)
-    step = 10.0 ** -decimals
-    values = np.concatenate([
-        rng.uniform(0, 300, 2000),
-        rng.uniform(-2, 2, 500),
-        np.round(rng.uniform(0, 300, 500), decimals) + step / 2,  # about half-way: rounding decides
-        np.arange(0, 40) * 0.0625,  # exact binary ties at the fourth decimal
-        [0.0, -0.0, -1e-9, 1e-9, 2.675, 1.0005, 0.5, 1.5, 2.5, 999.9995, 9.99999, 99999.999995],
-        rng.uniform(0, 1e7, 200),  # several groups of digits
-        10.0 ** np.arange(0, 10),
-    ])
-    present = rng.random(len(values)) < 0.8
-    present[:5] = False
-    expected = "".join(f"X{v:.{decimals}f}\n" if p else "\n" for v, p in zip(values.tolist(), present.tolist()))
-    assert _column_text("X", values, decimals, present) == expected
 
 
 def _reference_body(result, flavor):
@@ -104,21 +79,3 @@ def test_body_matches_the_per_move_reference(printer_name, hop_mm, flavor):
     text, _ = gcode.render(result, flavor)
     body = text.split(f";LAYER_COUNT:{result.layer_count}\n", 1)[1].split(";End of Gcode\n", 1)[0]
     assert body == _reference_body(result, flavor)
-
-
-def test_command_columns_of_any_length():
-    texts = ["G0", "G1 F123456789 E", "", "G11"]
-    index = np.random.default_rng(0).integers(0, len(texts), 300)
-    newline = (np.full(len(index), ord("\n"), np.uint64), 1)
-    text = gcode._lines_bytes(gcode._table_pieces(texts, index) + [newline]).decode("ascii")
-    assert text == "".join(texts[i] + "\n" for i in index.tolist())
-
-
-def test_pieces_of_every_width_pack_in_order():
-    rng = np.random.default_rng(3)
-    rows, widths = 200, rng.integers(1, 9, 40)
-    texts = [["".join(rng.choice(list("ab9 .-"), rng.integers(0, w + 1))) for _ in range(rows)] for w in widths]
-    pieces = [(np.array([int.from_bytes(t.encode(), "big") for t in column], np.uint64), int(w))
-              for column, w in zip(texts, widths)]
-    packed = gcode._lines_bytes(pieces).decode("ascii")
-    assert packed == "".join("".join(column[r] for column in texts) for r in range(rows))
