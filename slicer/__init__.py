@@ -14,7 +14,7 @@ import dataclasses
 import math
 import os
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -23,18 +23,19 @@ from fab.errors import FabError
 from fab.progress import Progress, no_progress
 from fab.solid import Solid
 from slicer import layers as L
-from slicer import paths as P
-from slicer.paths import KINDS, Layer, Path, SliceSettings
+from slicer.paths import (KINDS, SKIRT, WALL_OUTER, Layer, RegionGeometry, Toolpath, fill_runs, mark_retractions,
+                          order_layer, region_geometry, skirt_loops)
+from slicer.settings import SliceSettings
 
 _WORKERS = max(1, min(2, os.cpu_count() or 1))  # layers worked out at once
 
-__all__ = ["slice_solid", "SliceSettings", "SliceResult", "Layer", "Path", "KINDS"]
+__all__ = ["slice_solid", "SliceSettings", "SliceResult", "Resolved", "resolved", "Layer", "Toolpath", "KINDS"]
 
 
 @dataclass
 class SliceResult:
     layers: list  # [Layer], bottom to top, paths in print order
-    printer: object
+    printer: object  # the printer profile
     material: object
     settings: SliceSettings
     line_width_mm: float
@@ -57,25 +58,39 @@ class SliceResult:
                 (float(allp[:, 0].max()), float(allp[:, 1].max()), max(zs)))
 
 
-def resolved(settings: SliceSettings, printer) -> dict:
-    """Settings with the profile's values filled in where the settings say None."""
-    nozzle = printer.machine.nozzle_mm
-    layer = settings.layer_mm or printer.layers.default_mm
-    first = settings.first_layer_mm or max(printer.layers.first_mm, layer)
+@dataclass(frozen=True)
+class Resolved:
+    """The settings with the profile's values filled in where the settings say None."""
+
+    settings: SliceSettings
+    layer_mm: float
+    first_mm: float
+    base_layer_mm: float | None  # None: no thick base layers
+    width_mm: float
+    max_dev_mm: float
+    min_travel_mm: float
+    z_hop_mm: float
+
+
+def resolved(settings: SliceSettings, profile) -> Resolved:
+    """``settings`` completed from the printer ``profile``; layer heights outside its range are an error."""
+    nozzle = profile.machine.nozzle_mm
+    layer = settings.layer_mm or profile.layers.default_mm
+    first = settings.first_layer_mm or max(profile.layers.first_mm, layer)
     for name, value in (("layer height", layer), ("first layer height", first)):
-        if not printer.layers.min_mm - 1e-9 <= value <= printer.layers.max_mm + 1e-9:
+        if not profile.layers.min_mm - 1e-9 <= value <= profile.layers.max_mm + 1e-9:
             raise FabError("--layer-mm", f"{name} {value} mm is outside this printer's range "
-                           f"{printer.layers.min_mm}–{printer.layers.max_mm} mm")
+                           f"{profile.layers.min_mm}–{profile.layers.max_mm} mm")
     base_layer = None
     if settings.variable_layers:
-        base_layer = settings.base_layer_mm or min(2 * layer, printer.layers.max_mm, 0.75 * nozzle)
-    return dict(
-        layer_mm=layer, first_mm=first, base_layer_mm=base_layer,
+        base_layer = settings.base_layer_mm or min(2 * layer, profile.layers.max_mm, 0.75 * nozzle)
+    return Resolved(
+        settings, layer_mm=layer, first_mm=first, base_layer_mm=base_layer,
         width_mm=settings.line_width_mm or nozzle,
         max_dev_mm=settings.max_deviation_mm if settings.max_deviation_mm is not None else nozzle / 10,
         min_travel_mm=(settings.retract_min_travel_mm if settings.retract_min_travel_mm is not None
-                       else printer.retraction.min_travel_mm),
-        z_hop_mm=settings.z_hop_mm if settings.z_hop_mm is not None else printer.retraction.z_hop_mm,
+                       else profile.retraction.min_travel_mm),
+        z_hop_mm=settings.z_hop_mm if settings.z_hop_mm is not None else profile.retraction.z_hop_mm,
     )
 
 
@@ -84,70 +99,69 @@ def solid_volume_mm3(raster: L.Raster) -> float:
     return float(np.sum(h[h > L.OUTSIDE / 2], dtype=np.float64)) * raster.res_mm ** 2
 
 
-def slice_solid(solid: Solid, printer, material, settings: SliceSettings = SliceSettings(),
+@dataclass(frozen=True)
+class Slicing:
+    """One solid's slicing, fixed before the first layer: the settings, the raster and its layer
+    plan, and the settings in raster pixels."""
+
+    r: Resolved
+    raster: L.Raster
+    plan: L.LayerPlan
+    h_min_mm: float  # the relief's lowest point: layers below it are the whole footprint
+    offset_mm: tuple  # object (0, 0) sits at this bed position
+    step_px: float = 1.5  # scan-line samples; run ends are interpolated between them
+
+    @property
+    def w_px(self) -> float:
+        return self.r.width_mm / self.raster.res_mm
+
+    @property
+    def n_top(self) -> int:
+        """Layers of skin under every exposed top."""
+        return max(1, int(math.ceil(self.r.settings.top_mm / self.r.layer_mm - 1e-6)))
+
+    def is_flat(self, i: int) -> bool:
+        """Layer i lies below the relief: its region is the whole footprint."""
+        return float(self.plan.z_mid_mm[i]) < self.h_min_mm
+
+    def region(self, i: int) -> RegionGeometry:
+        s, res = self.r.settings, self.raster.res_mm
+        return region_geometry(self.raster, float(self.plan.z_mid_mm[i]), s.walls, self.w_px, self.r.max_dev_mm / res,
+                               s.min_segment_mm / res, s.gap_fill)
+
+    def to_bed(self, pts_px: np.ndarray) -> np.ndarray:
+        mm = self.raster.px_to_mm(pts_px)
+        mm[:, 0] += self.offset_mm[0]
+        mm[:, 1] += self.offset_mm[1]
+        return mm
+
+
+@dataclass
+class _Shared:
+    """What the layers share: the flat layers' one geometry, and fill runs where they can (two
+    threads may both make a shared entry, the same one)."""
+
+    base_geom: RegionGeometry | None = None
+    fill_cache: dict = field(default_factory=dict)
+
+
+def slice_solid(solid: Solid, profile, material, settings: SliceSettings = SliceSettings(),
                 progress: Progress = no_progress) -> SliceResult:
-    """Layers and their ordered toolpaths for ``solid`` on ``printer`` with ``material``."""
-    r = resolved(settings, printer)
-    w_mm = r["width_mm"]
+    """Layers and their ordered toolpaths for ``solid`` on the printer ``profile`` with ``material``."""
+    r = resolved(settings, profile)
     progress("slicing", 0.0)
     raster = L.rasterize(solid, L.raster_resolution_mm(solid, settings.raster_mm))
-    res = raster.res_mm
     h = raster.height_mm
     on = h > L.OUTSIDE / 2
     if not on.any():
         raise FabError("solid", "the solid has no footprint to slice")
     h_min = float(h[on].min())
     h_max = float(h[on].max())
-    offset = _placement(solid, printer, settings, w_mm, h_max)
-
-    plan = L.plan_layers(h_max, r["first_mm"], r["layer_mm"], base_top_mm=h_min,
-                         base_layer_mm=r["base_layer_mm"])
-    z_mid = plan.z_mid_mm
+    offset = _placement(solid, profile, settings, r.width_mm, h_max)
+    plan = L.plan_layers(h_max, r.first_mm, r.layer_mm, base_top_mm=h_min, base_layer_mm=r.base_layer_mm)
+    job = Slicing(r, raster, plan, h_min, offset)
+    shared = _Shared()
     n_layers = len(plan)
-    z_bottom_solid = settings.bottom_mm
-    n_top = max(1, int(math.ceil(settings.top_mm / r["layer_mm"] - 1e-6)))
-    w_px = w_mm / res
-    max_dev_px = r["max_dev_mm"] / res
-    min_seg_px = settings.min_segment_mm / res
-    density = settings.infill_percent / 100.0
-    infill_spacing_px = w_px / density
-    step_px = 1.5  # scan-line samples; run ends are interpolated between them
-
-    def to_bed(pts_px):
-        mm = raster.px_to_mm(pts_px)
-        mm[:, 0] += offset[0]
-        mm[:, 1] += offset[1]
-        return mm
-
-    base_geom = None
-    fill_cache = {}
-
-    def work(i):
-        """Layer i's region geometry and fill runs: independent of every other layer (flat layers
-        share one geometry, made before the threads start, and runs where they can: two threads
-        may both make a shared entry, the same one), so layers are worked out two at a time."""
-        zm = float(z_mid[i])
-        flat = zm < h_min  # the region is the whole footprint: geometry shared with the other flat layers
-        geom = base_geom if flat else P.region_geometry(raster, zm, settings.walls, w_px, max_dev_px, min_seg_px,
-                                                        settings.gap_fill)
-        all_skin = plan.z_lo_mm[i] < z_bottom_solid - 1e-6 or i + n_top >= n_layers
-        z_above = None if i + n_top >= n_layers else float(z_mid[i + n_top])
-        angle = math.radians(settings.infill_angle_deg + (90.0 if i % 2 else 0.0))
-        covered = z_above is not None and z_above < h_min  # all of this layer lies under N more layers
-        # Flat layers share runs only where no layer above shapes their skin (else z_above differs).
-        key = (i % 2, all_skin, covered) if flat and (all_skin or covered) else None
-        if key is not None and key in fill_cache:
-            return geom, fill_cache[key]
-        skin_field = None if (all_skin or covered) else (h, z_above)
-        runs = P.fill_runs(geom, skin_field, all_skin=all_skin, n_walls=settings.walls, w_px=w_px,
-                           infill_spacing_px=infill_spacing_px, angle_rad=angle, step_px=step_px)
-        if key is not None:
-            fill_cache[key] = runs
-        if not flat:  # ordering needs only the walls, gap lines and mask: free the fields meanwhile
-            geom = dataclasses.replace(geom, dist_px=None, labels=None)
-        return geom, runs
-
-    flat_layers = [i for i in range(n_layers) if float(z_mid[i]) < h_min]
     # Our threads are the parallelism: OpenCV's own thread pool on top only makes them contend.
     cv_threads = cv2.getNumThreads()
     if _WORKERS > 1:
@@ -155,26 +169,53 @@ def slice_solid(solid: Solid, printer, material, settings: SliceSettings = Slice
     try:
         with (ThreadPoolExecutor(max_workers=_WORKERS) if _WORKERS > 1 else _Inline()) as pool:
             # The first relief layers are worked out while this thread makes the flat layers' geometry.
-            relief = [i for i in range(n_layers) if float(z_mid[i]) >= h_min]
-            ahead = {j: pool.submit(work, j) for j in relief[:_WORKERS]} if _WORKERS > 1 else {}
+            relief = [i for i in range(n_layers) if not job.is_flat(i)]
+            ahead = {j: pool.submit(layer_work, job, shared, j) for j in relief[:_WORKERS]} if _WORKERS > 1 else {}
+            flat_layers = [i for i in range(n_layers) if job.is_flat(i)]
             if flat_layers:
-                base_geom = P.region_geometry(raster, float(z_mid[flat_layers[0]]), settings.walls, w_px, max_dev_px,
-                                              min_seg_px, settings.gap_fill)
-            layers_out = _order_layers(n_layers, work, pool, ahead, plan, w_mm, res, r, settings, to_bed, offset,
-                                       raster, progress)
+                shared.base_geom = job.region(flat_layers[0])
+            layers_out = _order_layers(job, shared, pool, ahead, progress)
     finally:
         cv2.setNumThreads(cv_threads)
 
+    w_mm = r.width_mm
     if layers_out and settings.adhesion != "none":
         first = layers_out[0]
-        outer = first.points_mm[np.repeat(first.kind == KINDS.index(P.WALL_OUTER), np.diff(first.starts))]
+        outer = first.points_mm[np.repeat(first.kind == KINDS.index(WALL_OUTER), np.diff(first.starts))]
         if len(outer):
-            loops = P.skirt_loops(outer, settings, w_mm)
+            loops = skirt_loops(outer, settings, w_mm)
             if len(first.retract):
                 first.retract[0] = True
-            first.prepend([Path(P.SKIRT, lp, w_mm, True) for lp in loops])
-    _check_in_volume(layers_out, printer)
-    return SliceResult(layers_out, printer, material, settings, w_mm, offset, solid_volume_mm3(raster), raster)
+            first.prepend([Toolpath(SKIRT, lp, w_mm, True) for lp in loops])
+    _check_in_volume(layers_out, profile)
+    return SliceResult(layers_out, profile, material, settings, w_mm, offset, solid_volume_mm3(raster), raster)
+
+
+def layer_work(job: Slicing, shared: _Shared, i: int):
+    """Layer i's region geometry and fill runs: independent of every other layer (flat layers
+    share one geometry, made before the threads start, and runs where they can), so layers are
+    worked out two at a time."""
+    s, plan = job.r.settings, job.plan
+    n_layers, n_top = len(plan), job.n_top
+    flat = job.is_flat(i)
+    geom = shared.base_geom if flat else job.region(i)
+    all_skin = plan.z_lo_mm[i] < s.bottom_mm - 1e-6 or i + n_top >= n_layers
+    z_above = None if i + n_top >= n_layers else float(plan.z_mid_mm[i + n_top])
+    angle = math.radians(s.infill_angle_deg + (90.0 if i % 2 else 0.0))
+    covered = z_above is not None and z_above < job.h_min_mm  # all of this layer lies under N more layers
+    # Flat layers share runs only where no layer above shapes their skin (else z_above differs).
+    key = (i % 2, all_skin, covered) if flat and (all_skin or covered) else None
+    if key is not None and key in shared.fill_cache:
+        return geom, shared.fill_cache[key]
+    skin_field = None if (all_skin or covered) else (job.raster.height_mm, z_above)
+    w_px = job.w_px
+    runs = fill_runs(geom, skin_field, all_skin=all_skin, n_walls=s.walls, w_px=w_px,
+                     infill_spacing_px=w_px / (s.infill_percent / 100.0), angle_rad=angle, step_px=job.step_px)
+    if key is not None:
+        shared.fill_cache[key] = runs
+    if not flat:  # ordering needs only the walls, gap lines and mask: free the fields meanwhile
+        geom = dataclasses.replace(geom, dist_px=None, labels=None)
+    return geom, runs
 
 
 # Layers worked out ahead of the one being ordered: enough that the workers never wait while this
@@ -182,22 +223,26 @@ def slice_solid(solid: Solid, printer, material, settings: SliceSettings = Slice
 AHEAD = 8
 
 
-def _order_layers(n_layers, work, pool, ahead, plan, w_mm, res, r, settings, to_bed, offset, raster, progress):
-    """Each layer's ``work`` (up to ``AHEAD`` layers ahead, on ``_WORKERS`` threads: OpenCV and numpy
-    release the GIL in their heavy calls), then its toolpaths ordered from where the last layer ended."""
+def _order_layers(job: Slicing, shared: _Shared, pool, ahead: dict, progress: Progress) -> list[Layer]:
+    """Each layer's ``layer_work`` (up to ``AHEAD`` layers ahead, on ``_WORKERS`` threads: OpenCV and
+    numpy release the GIL in their heavy calls), then its toolpaths ordered from where the last layer
+    ended."""
+    r, plan, raster = job.r, job.plan, job.raster
+    n_layers = len(plan)
     layers_out = []
-    pos_px = raster.mm_to_px(np.array([[-offset[0], -offset[1]]]))[0]  # the bed origin
+    pos_px = raster.mm_to_px(np.array([[-job.offset_mm[0], -job.offset_mm[1]]]))[0]  # the bed origin
     window = AHEAD if _WORKERS > 1 else 1
     for i in range(n_layers):
         for j in range(i, min(n_layers, i + window)):
             if j not in ahead:
-                ahead[j] = pool.submit(work, j)
+                ahead[j] = pool.submit(layer_work, job, shared, j)
         geom, (skin, fill) = ahead.pop(i).result()
-        (pts, starts, kinds, flow), pos_end = P.order_layer(geom, skin, fill, pos_px)
-        retract = P.mark_retractions(pts, starts, geom.mask, pos_px, res, r["min_travel_mm"], settings.comb_max_mm)
+        (pts, starts, kinds, flow), pos_end = order_layer(geom, skin, fill, pos_px)
+        retract = mark_retractions(pts, starts, geom.mask, pos_px, raster.res_mm, r.min_travel_mm,
+                                   r.settings.comb_max_mm)
         pos_px = pos_end
-        layer = Layer(index=i, z_mm=float(plan.z_hi_mm[i]), height_mm=float(plan.height_mm[i]), width_mm=w_mm,
-                      points_mm=to_bed(pts), starts=starts, kind=kinds, retract=retract, area_mm2=geom.area_mm2,
+        layer = Layer(index=i, z_mm=float(plan.z_hi_mm[i]), height_mm=float(plan.height_mm[i]), width_mm=r.width_mm,
+                      points_mm=job.to_bed(pts), starts=starts, kind=kinds, retract=retract, area_mm2=geom.area_mm2,
                       flow=flow if (flow < 1).any() else None)
         layers_out.append(layer)
         progress("slicing", (i + 1) / n_layers)
@@ -219,8 +264,8 @@ class _Inline:
         return f
 
 
-def _placement(solid: Solid, printer, settings: SliceSettings, w_mm: float, height_mm: float):
-    m = printer.machine
+def _placement(solid: Solid, profile, settings: SliceSettings, w_mm: float, height_mm: float):
+    m = profile.machine
     margin = (settings.skirt_distance_mm + 2 * w_mm if settings.adhesion == "skirt"
               else settings.brim_width_mm + w_mm if settings.adhesion == "brim" else w_mm)
     need_x, need_y = solid.width_mm + 2 * margin, solid.depth_mm + 2 * margin
@@ -236,8 +281,8 @@ def _placement(solid: Solid, printer, settings: SliceSettings, w_mm: float, heig
     return (margin, margin)
 
 
-def _check_in_volume(layers, printer) -> None:
-    m = printer.machine
+def _check_in_volume(layers, profile) -> None:
+    m = profile.machine
     lo_x, lo_y = (-m.width_mm / 2, -m.depth_mm / 2) if getattr(m, "origin_at_center", False) else (0.0, 0.0)
     for layer in layers:
         if not len(layer.points_mm):

@@ -134,6 +134,11 @@ def split_sizes(a: np.ndarray, sizes) -> list[np.ndarray]:
     return [a[e - n:e] for e, n in zip(ends, np.asarray(sizes).tolist())]
 
 
+def nonzero_2d(a: np.ndarray):
+    """``np.nonzero`` of a 2-D array (rows, cols in row-major order), several times faster."""
+    return np.divmod(np.flatnonzero(a), a.shape[1])
+
+
 def raster_resolution_mm(solid: Solid, target_mm: float = 0.1) -> float:
     """The finest whole fraction of the node pitch that is still at least ``target_mm`` coarse.
 
