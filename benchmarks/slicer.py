@@ -140,16 +140,16 @@ def slice_fab(png: Path, out: Path):
     return wall, mem, float(est.group(1)) if est else float("nan")
 
 
-def um2_speeds():
+def um2_profile():
+    """The Ultimaker 2 profile, whose speeds, acceleration and jerk every slicer is given."""
     import profiles
 
-    p = profiles.load_printer("ultimaker2")
-    return p
+    return profiles.load_printer("ultimaker2")
 
 
 def cura_settings(resources: Path) -> dict:
     """Cura's definition chain for the UM2 evaluated with our inputs: {key: value as text}."""
-    p = um2_speeds()
+    p = um2_profile()
     s = p.speeds
     user = {
         "layer_height": LAYER_MM, "layer_height_0": FIRST_MM, "line_width": LINE_MM,
@@ -268,7 +268,7 @@ def slice_cura(stl: Path, out: Path, resources: Path):
 
 
 def slice_prusa(stl: Path, out: Path):
-    p = um2_speeds()
+    p = um2_profile()
     s, mo = p.speeds, p.motion
     args = ["prusa-slicer", "--export-gcode", "-o", str(out), "--perimeter-generator", "classic",
             "--center", "111.5,111.5", "--bed-shape", "0x0,223x0,223x223,0x223", "--max-print-height", "205",

@@ -16,39 +16,15 @@ from pathlib import Path
 from typing import Any, get_args, get_origin
 
 from fab.errors import FabError
-from profiles import schema
+from profiles import schema, types
 
 HERE = Path(__file__).parent
 PRINTERS_DIR = HERE / "printers"
 MATERIALS_DIR = HERE / "materials"
 
 
-def _section_class(kind: str, section: str, keys: dict) -> type:
-    return dataclasses.make_dataclass(
-        f"{kind.title()}{section.title()}",
-        [(key, _python_type(spec[0])) for key, spec in keys.items()],
-        frozen=True,
-    )
-
-
-def _python_type(t):
-    return tuple if get_origin(t) in (list, tuple) else t
-
-
-def _profile_class(kind: str, spec: dict) -> type:
-    sections = {name: _section_class(kind, name, keys) for name, keys in spec.items()}
-    cls = dataclasses.make_dataclass(
-        kind.title(),
-        [(name, sec) for name, sec in sections.items()] + [("path", str)],
-        frozen=True,
-    )
-    cls._sections = sections
-    cls._spec = spec
-    return cls
-
-
-Printer = _profile_class("printer", schema.PRINTER)
-Material = _profile_class("material", schema.MATERIAL)
+Printer = types.checked(types.Printer, schema.PRINTER)
+Material = types.checked(types.Material, schema.MATERIAL)
 
 
 def _describe(spec) -> str:

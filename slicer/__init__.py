@@ -274,7 +274,7 @@ def _placement(solid: Solid, profile, settings: SliceSettings, w_mm: float, heig
                        f"does not fit the {m.width_mm:.0f} × {m.depth_mm:.0f} mm bed: make it smaller")
     if height_mm > m.height_mm:
         raise FabError("solid", f"{height_mm:.1f} mm tall does not fit under the {m.height_mm:.0f} mm build height")
-    if getattr(m, "origin_at_center", False):
+    if m.origin_at_center:
         return (-solid.width_mm / 2, -solid.depth_mm / 2)
     if settings.center_on_bed:
         return ((m.width_mm - solid.width_mm) / 2, (m.depth_mm - solid.depth_mm) / 2)
@@ -283,7 +283,7 @@ def _placement(solid: Solid, profile, settings: SliceSettings, w_mm: float, heig
 
 def _check_in_volume(layers, profile) -> None:
     m = profile.machine
-    lo_x, lo_y = (-m.width_mm / 2, -m.depth_mm / 2) if getattr(m, "origin_at_center", False) else (0.0, 0.0)
+    lo_x, lo_y = (-m.width_mm / 2, -m.depth_mm / 2) if m.origin_at_center else (0.0, 0.0)
     for layer in layers:
         if not len(layer.points_mm):
             continue

@@ -58,7 +58,7 @@ def _reference_body(result, flavor):
             last_f = f
             if o == gcode.EXTRUDE:
                 if (kind[i], lay[i]) != last_type:
-                    lines.append(f";TYPE:{gcode.KIND_NAMES[kind[i]]}")
+                    lines.append(f";TYPE:{slicer.KINDS[kind[i]]}")
                 last_type = (kind[i], lay[i])
                 lines.append(f"G1{fs} X{x:.3f} Y{y:.3f} E{e:.5f}")
             elif o == gcode.TRAVEL:

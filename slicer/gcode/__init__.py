@@ -19,9 +19,6 @@ from slicer.gcode.cooling import apply_min_layer_time, job_times
 from slicer.gcode.dialect import FLAVORS, SD_TAIL_BYTES, Totals
 from slicer.gcode.moves import EXTRUDE, RETRACT, TRAVEL, UNRETRACT, ZMOVE, Job, build_job, filament_area_mm2
 from slicer.gcode.text import body_text
-from slicer.paths import KINDS
-
-KIND_NAMES = KINDS  # the name the tests of this module know
 
 __all__ = ["FLAVORS", "SD_TAIL_BYTES", "GcodeStats", "render", "write_gcode", "build_job", "apply_min_layer_time",
            "job_times", "Job", "TRAVEL", "EXTRUDE", "RETRACT", "UNRETRACT", "ZMOVE"]
