@@ -97,13 +97,15 @@ def make_solid(
     hole_diameter_mm: float = 0,
     pitch_mm: float | None = None,
     layer_mm: float | None = None,
+    keep_clear_mm: float | None = None,
     progress: Progress = no_progress,
 ) -> Solid:
     """A relief map (float, 0 = base level … 1 = ``relief_mm`` above the base; NaN = unknown, filled
     from the nearest known pixel) as a solid sized for ``printer`` (a ``profiles`` printer).
 
     Size: ``width_mm`` (default 100 mm) or ``fit`` = as large as the bed allows less ``margin_mm``
-    on every side; the depth (Y) follows the map's aspect ratio. With a frame the map fills the
+    on every side, with the part and ``keep_clear_mm`` around it (its skirt or brim; default: the
+    default skirt's reach) off the bed's disallowed areas; the depth (Y) follows the map's aspect ratio. With a frame the map fills the
     inside of the frame and the frame adds ``frame_width_mm`` on every side of it, within the
     requested width; the frame's top is ``frame_height_mm`` above the base. A hanging hole of
     ``hole_diameter_mm`` goes through the solid at the top middle (in the frame if it is wide enough).
@@ -137,6 +139,8 @@ def make_solid(
         if free_w <= 0 or free_d <= 0:
             raise FabError("--fit", f"no room on the {machine.width_mm:g}×{machine.depth_mm:g} mm bed with a {margin_mm:g} mm margin and a {fw:g} mm frame")
         width_mm = min(free_w, free_d / aspect) + 2 * fw
+        width_mm = _clear_of_clips_mm(printer, width_mm, lambda w: (w - 2 * fw) * aspect + 2 * fw, keep_clear_mm,
+                                      slack_mm=pitch_min_mm)
     elif width_mm is None:
         width_mm = DEFAULT_WIDTH_MM
     _check_positive("width_mm", width_mm)
@@ -269,6 +273,35 @@ def _hanging_hole(solid: Solid, diameter_mm: float) -> Hole:
     if 2 * edge_to_center > solid.depth_mm or diameter_mm + 2 * HOLE_EDGE_MM > solid.width_mm:
         raise FabError("--hole-mm", f"a {diameter_mm:g} mm hole does not fit in a {solid.width_mm:.1f}×{solid.depth_mm:.1f} mm solid with {HOLE_EDGE_MM:g} mm of material around it")
     return Hole(center_x_mm=solid.width_mm / 2, center_y_mm=solid.depth_mm - edge_to_center, radius_mm=r)
+
+
+def _clear_of_clips_mm(printer, width_mm: float, depth_of, keep_clear_mm: float | None, slack_mm: float) -> float:
+    """The largest width up to ``width_mm`` whose part, centred on the bed with ``keep_clear_mm``
+    around it and ``depth_of(width)`` deep, stays off every disallowed area of the bed, with
+    ``slack_mm`` to spare each way (the grid of nodes rounds the size by up to a pitch)."""
+    from profiles import bed
+
+    if keep_clear_mm is None:
+        import slicer
+
+        keep_clear_mm = slicer.adhesion_margin_mm(slicer.SliceSettings(), printer.machine.nozzle_mm, width_mm,
+                                                  depth_of(width_mm))
+    areas = bed.disallowed_areas_mm(printer)
+    m = printer.machine
+    lo_x, lo_y = (-m.width_mm / 2, -m.depth_mm / 2) if m.origin_at_center else (0.0, 0.0)
+
+    def touches(w):
+        w, d = w + slack_mm, depth_of(w) + slack_mm
+        x0, y0 = lo_x + (m.width_mm - w) / 2 - keep_clear_mm, lo_y + (m.depth_mm - d) / 2 - keep_clear_mm
+        return bed.rect_touches(areas, (x0, y0), (x0 + w + 2 * keep_clear_mm, y0 + d + 2 * keep_clear_mm)) is not None
+
+    if not touches(width_mm):
+        return width_mm
+    small, big = 0.0, width_mm
+    for _ in range(40):  # to well under a micrometre
+        mid = 0.5 * (small + big)
+        small, big = (mid, big) if not touches(mid) else (small, mid)
+    return small
 
 
 def _check_fits(solid: Solid, printer) -> None:

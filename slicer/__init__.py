@@ -22,6 +22,7 @@ import numpy as np
 from fab.errors import FabError
 from fab.progress import Progress, no_progress
 from fab.solid import Solid
+from profiles import bed
 from slicer import layers as L
 from slicer.paths import (KINDS, SKIRT, WALL_OUTER, Layer, RegionGeometry, Toolpath, fill_runs, mark_retractions,
                           order_layer, region_geometry, skirt_loops)
@@ -29,7 +30,7 @@ from slicer.settings import SliceSettings
 
 _WORKERS = max(1, min(2, os.cpu_count() or 1))  # layers worked out at once
 
-__all__ = ["slice_solid", "SliceSettings", "SliceResult", "Resolved", "resolved", "Layer", "Toolpath", "KINDS"]
+__all__ = ["slice_solid", "SliceSettings", "SliceResult", "Resolved", "resolved", "adhesion_margin_mm", "Layer", "Toolpath", "KINDS"]
 
 
 @dataclass
@@ -188,6 +189,7 @@ def slice_solid(solid: Solid, profile, material, settings: SliceSettings = Slice
                 first.retract[0] = True
             first.prepend([Toolpath(SKIRT, lp, w_mm, True) for lp in loops])
     _check_in_volume(layers_out, profile)
+    _check_clear_of_clips(layers_out, profile)
     return SliceResult(layers_out, profile, material, settings, w_mm, offset, solid_volume_mm3(raster), raster)
 
 
@@ -264,21 +266,68 @@ class _Inline:
         return f
 
 
+def adhesion_margin_mm(settings: SliceSettings, w_mm: float, part_w_mm: float = 0.0, part_d_mm: float = 0.0) -> float:
+    """How far the skirt or brim (or the outer wall's road, without either) reaches beyond the part:
+    as many skirt loops as ``skirt_loops`` makes around a ``part_w_mm`` × ``part_d_mm`` outline."""
+    if settings.adhesion == "brim":
+        return settings.brim_width_mm + w_mm
+    if settings.adhesion != "skirt":
+        return w_mm
+    loops, total = 0, 0.0
+    while not loops or total < settings.skirt_min_length_mm and loops < 20:  # as skirt_loops counts
+        total += 2 * (part_w_mm + part_d_mm) + 2 * math.pi * (settings.skirt_distance_mm + w_mm * (loops + 0.5))
+        loops += 1
+    return settings.skirt_distance_mm + w_mm * (loops + 1)
+
+
 def _placement(solid: Solid, profile, settings: SliceSettings, w_mm: float, height_mm: float):
+    """Where the object's (0, 0) goes on the bed: centred (or in the corner without
+    ``center_on_bed``), moved as little as it takes to keep the part and its adhesion off every
+    disallowed area; a part that cannot be kept off them is an error saying where it collides."""
     m = profile.machine
-    margin = (settings.skirt_distance_mm + 2 * w_mm if settings.adhesion == "skirt"
-              else settings.brim_width_mm + w_mm if settings.adhesion == "brim" else w_mm)
+    margin = adhesion_margin_mm(settings, w_mm, solid.width_mm, solid.depth_mm)
     need_x, need_y = solid.width_mm + 2 * margin, solid.depth_mm + 2 * margin
     if need_x > m.width_mm + 1e-9 or need_y > m.depth_mm + 1e-9:
         raise FabError("solid", f"{solid.width_mm:.1f} × {solid.depth_mm:.1f} mm (plus {margin:.1f} mm for adhesion) "
                        f"does not fit the {m.width_mm:.0f} × {m.depth_mm:.0f} mm bed: make it smaller")
     if height_mm > m.height_mm:
         raise FabError("solid", f"{height_mm:.1f} mm tall does not fit under the {m.height_mm:.0f} mm build height")
-    if m.origin_at_center:
-        return (-solid.width_mm / 2, -solid.depth_mm / 2)
-    if settings.center_on_bed:
-        return ((m.width_mm - solid.width_mm) / 2, (m.depth_mm - solid.depth_mm) / 2)
-    return (margin, margin)
+    lo_x, lo_y = (-m.width_mm / 2, -m.depth_mm / 2) if m.origin_at_center else (0.0, 0.0)
+    if m.origin_at_center or settings.center_on_bed:
+        offset = (lo_x + (m.width_mm - solid.width_mm) / 2, lo_y + (m.depth_mm - solid.depth_mm) / 2)
+    else:
+        offset = (margin, margin)
+    areas = bed.disallowed_areas_mm(profile)
+    corner = bed.clear_position(areas, (need_x, need_y), (lo_x, lo_y),
+                                (lo_x + m.width_mm - need_x, lo_y + m.depth_mm - need_y),
+                                (offset[0] - margin, offset[1] - margin))
+    if corner is None:
+        k = bed.rect_touches(areas, (offset[0] - margin, offset[1] - margin),
+                             (offset[0] - margin + need_x, offset[1] - margin + need_y))
+        what = "with its " + settings.adhesion if settings.adhesion != "none" else "with its outer wall"
+        raise FabError("solid", f"{solid.width_mm:.1f} × {solid.depth_mm:.1f} mm {what} ({margin:.1f} mm around it) "
+                       f"cannot be kept off the bed clips: it would touch {bed.where(areas[k], profile)}; "
+                       "make it smaller (--width-mm), or --fit")
+    return (corner[0] + margin, corner[1] + margin)
+
+
+def _check_clear_of_clips(layers: list[Layer], profile) -> None:
+    """No extruding move enters a disallowed area of the bed (the placement keeps the part's box
+    off them; this holds every road to it)."""
+    areas = bed.disallowed_areas_mm(profile)
+    if not areas:
+        return
+    for layer in layers:
+        pts, s = layer.points_mm, layer.starts
+        if len(pts) < 2:
+            continue
+        inner = np.ones(len(pts) - 1, bool)  # segment j runs from point j to j + 1 within a path
+        inner[s[1:-1] - 1] = False
+        a, b = pts[:-1][inner], pts[1:][inner]
+        hit = bed.first_touch(areas, a, b)
+        if hit is not None:
+            raise FabError("solid", f"layer {layer.index} would print onto {bed.where(areas[hit[1]], profile)}: "
+                           "make the relief smaller")
 
 
 def _check_in_volume(layers, profile) -> None:

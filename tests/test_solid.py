@@ -60,7 +60,8 @@ def test_fit_fills_the_bed_less_the_margin(printer):
     free = printer.machine.width_mm - 20
     assert s.width_mm == pytest.approx(free)  # wide picture on a square bed: width is the limit
     assert s.depth_mm <= printer.machine.depth_mm - 20 + s.pitch_mm
-    tall = make_solid(relief.T.copy(), printer, fit=True, margin_mm=10)
+    # Only the part itself kept off the clips (no skirt around it): the Go's fills its depth too.
+    tall = make_solid(relief.T.copy(), printer, fit=True, margin_mm=10, keep_clear_mm=0.0)
     assert abs(tall.depth_mm - free) <= tall.pitch_mm and tall.width_mm < free
 
 

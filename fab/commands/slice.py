@@ -65,7 +65,8 @@ def run(args) -> int:
         raise FabError("fab slice", str(err)) from None
     progress = TextProgress() if sys.stderr.isatty() else no_progress
     try:
-        solid = solid_options.solid_from_args(args, printer, progress)
+        clear_mm = slicer.adhesion_margin_mm(settings, settings.line_width_mm or printer.machine.nozzle_mm)
+        solid = solid_options.solid_from_args(args, printer, progress, keep_clear_mm=clear_mm)
         result = slicer.slice_solid(solid, printer, material, settings, progress=progress)
         progress("writing G-code", None)
         text, stats = gcode.render(result, flavor=args.flavor)

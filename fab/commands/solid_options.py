@@ -22,8 +22,9 @@ def add_arguments(parser) -> None:
     g.add_argument("--hole-mm", type=float, default=0.0, metavar="D", help="a hanging hole of diameter D at the top middle")
 
 
-def solid_from_args(args, printer, progress: Progress = no_progress):
-    """Read ``args.relief`` and size it for ``printer`` as the options say."""
+def solid_from_args(args, printer, progress: Progress = no_progress, keep_clear_mm: float | None = None):
+    """Read ``args.relief`` and size it for ``printer`` as the options say (``keep_clear_mm``: what
+    --fit keeps off the bed clips around the part, see ``make_solid``)."""
     from fab.relief.io import read_relief_map
     from fab.solid import make_solid
 
@@ -32,7 +33,7 @@ def solid_from_args(args, printer, progress: Progress = no_progress):
     return make_solid(relief, printer, width_mm=args.width_mm, fit=args.fit, margin_mm=args.margin_mm,
                       relief_mm=args.relief_mm, base_mm=args.base_mm, frame_width_mm=frame_w,
                       frame_height_mm=frame_h, hole_diameter_mm=args.hole_mm, pitch_mm=args.pitch_mm,
-                      layer_mm=args.layer_mm, progress=progress)
+                      layer_mm=args.layer_mm, keep_clear_mm=keep_clear_mm, progress=progress)
 
 
 def parse_frame(text) -> tuple[float, float]:
