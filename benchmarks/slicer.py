@@ -15,6 +15,8 @@ Marlin flavour. Every G-code file is then read back and judged the same way:
   layer boundary nearest its height);
 - unfilled top skin: share of the footprint where the layer that should form the top surface has
   no road;
+- retractions (firmware G10, or a move that draws E back; readback counts them the same for every
+  slicer);
 - next to them, per relief, what a print of roads as wide as the judge draws them reaches when each
   layer covers exactly the points a road can reach without leaving the cross-section (no spill):
   the parts of a relief narrower than a road can only be left unfilled or be covered by spilling onto
@@ -355,7 +357,7 @@ def judge(gcode_path: Path, solid, heights: np.ndarray, maps: dict | None = None
     floor = float(np.abs(ideal - heights)[on].mean())
     unfilled = 1.0 - np.count_nonzero(top_filled & on) / np.count_nonzero(on)
     return dict(lines=lines, short=short, moves=len(length), volume_mm3=volume, mae_mm=mae, floor_mm=floor,
-                unfilled=unfilled)
+                unfilled=unfilled, retractions=mv.retractions)
 
 
 def ideal_layers(heights: np.ndarray):
@@ -487,7 +489,7 @@ def main(argv) -> int:
             print(f"  sliced {name} with {slicer_name} in {wall:.2f} s", flush=True)
             runs[slicer_name] = (out, wall, mem, est, reused)
         sliced.append((name, solid, runs))
-    header = f"{'relief':34} {'slicer':8} {'wall s':>8} {'MiB':>6} {'lines':>8} {'<0.5mm':>16} {'est.':>8} {'vol mm3':>9} {'top MAE':>8} {'floor':>7} {'unfilled':>8}"
+    header = f"{'relief':34} {'slicer':8} {'wall s':>8} {'MiB':>6} {'lines':>8} {'<0.5mm':>16} {'est.':>8} {'vol mm3':>9} {'top MAE':>8} {'floor':>7} {'unfilled':>8} {'retr.':>6}"
     print(header)
     for name, solid, runs in sliced:
         heights = judging_heights(solid)
@@ -497,7 +499,7 @@ def main(argv) -> int:
             rows[slicer_name] = dict(wall=wall, mem=mem, est=est, **j)
             print(f"{name:34} {slicer_name:8} {wall:8.2f} {mem:6.0f} {j['lines']:8d} "
                   f"{j['short']:7d} ({100 * j['short'] / max(j['moves'], 1):4.1f} %) {_hms(est):>8} {j['volume_mm3']:9.0f} "
-                  f"{j['mae_mm']:8.4f} {j['floor_mm']:7.4f} {100 * j['unfilled']:7.2f}%"
+                  f"{j['mae_mm']:8.4f} {j['floor_mm']:7.4f} {100 * j['unfilled']:7.2f}% {j['retractions']:6d}"
                   + ("  (reused from an earlier run)" if reused else ""), flush=True)
         _ratios(name, rows)
         _bounds(name, heights, args.bounds)
@@ -534,4 +536,6 @@ def _ratios(name, rows):
         parts.insert(0, f"{peers[fastest]['wall'] / fab['wall']:.1f}× faster than {fastest} (target ≥ 20× on detailed reliefs)")
         fewest = min(v["short"] for v in peers.values())
         parts.append(f"sub-0.5 mm moves {fab['short'] / max(fewest, 1):.2f}× the fewest peer's (target < 0.5)")
+        fewest = min(v["retractions"] for v in peers.values())
+        parts.append(f"retractions {fab['retractions']} against the fewer peer's {fewest} (target ≤)")
     print(f"  → {name}: " + "; ".join(parts), flush=True)

@@ -24,8 +24,8 @@ from fab.progress import Progress, no_progress
 from fab.solid import Solid
 from profiles import bed
 from slicer import layers as L
-from slicer.paths import (KINDS, SKIRT, WALL_OUTER, Layer, RegionGeometry, Toolpath, fill_runs, mark_retractions,
-                          order_layer, region_geometry, skirt_loops)
+from slicer.paths import (KINDS, SKIRT, WALL_OUTER, Layer, RegionGeometry, Toolpath, comb, fill_runs,
+                          mark_retractions, order_layer, region_geometry, skirt_loops)
 from slicer.settings import SliceSettings
 
 _WORKERS = max(1, min(2, os.cpu_count() or 1))  # layers worked out at once
@@ -242,10 +242,14 @@ def _order_layers(job: Slicing, shared: _Shared, pool, ahead: dict, progress: Pr
         (pts, starts, kinds, flow), pos_end = order_layer(geom, skin, fill, pos_px)
         retract = mark_retractions(pts, starts, geom.mask, pos_px, raster.res_mm, r.min_travel_mm,
                                    r.settings.comb_max_mm)
+        via = None
+        if r.settings.comb:
+            retract, via_px = comb(pts, starts, geom.mask, geom.walls, pos_px, retract)
+            via = job.to_bed(via_px) if np.isfinite(via_px[:, 0]).any() else None
         pos_px = pos_end
         layer = Layer(index=i, z_mm=float(plan.z_hi_mm[i]), height_mm=float(plan.height_mm[i]), width_mm=r.width_mm,
                       points_mm=job.to_bed(pts), starts=starts, kind=kinds, retract=retract, area_mm2=geom.area_mm2,
-                      flow=flow if (flow < 1).any() else None)
+                      flow=flow if (flow < 1).any() else None, via_mm=via)
         layers_out.append(layer)
         progress("slicing", (i + 1) / n_layers)
     return layers_out

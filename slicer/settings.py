@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -32,7 +33,8 @@ class SliceSettings:
     gap_fill: bool = True  # fill features thinner than the walls need (else they are left out)
     raster_mm: float = 0.125  # coarsest raster pixel (the node pitch is divided evenly down to it)
     retract_min_travel_mm: float | None = None
-    comb_max_mm: float = 20.0  # a travel inside the part this long retracts anyway
+    comb_max_mm: float = math.inf  # a travel inside the part this long retracts anyway (Cura: no limit)
+    comb: bool = True  # route a travel that would leave the region through a point inside it, unretracted
     z_hop_mm: float | None = None
     min_layer_speed_mm_s: float = 10.0  # slowest speed the minimum layer time may ask for
     fan_from_layer: int = 1  # fan off on the first layer(s), material's fan speed from this layer on

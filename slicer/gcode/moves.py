@@ -113,6 +113,12 @@ def build_job(result) -> Job:
     lowered = travel_z[r_paths] != path_z[r_paths]
     add(t_rows[lowered] + 1, ZMOVE, down[lowered], zv, lay[lowered])
     add(t_rows + 1, UNRETRACT, down, rv, lay)
+    # A combed travel (no retraction) passes its via point first, at the layer's height.
+    via = np.concatenate([layer.via_mm if layer.via_mm is not None else np.full((len(layer.kind), 2), np.nan)
+                          for layer in layers])
+    combed = np.flatnonzero(np.isfinite(via[:, 0]) & ~retract)
+    add(path_first_row[combed], TRAVEL, np.column_stack([via[combed], path_z[combed]]), profile.speeds.travel_mm_s,
+        path_layer[combed])
     # The very first move: to the start point at the first layer's height.
     add(np.array([0]), ZMOVE, xyz[:1], zv, path_layer[:1])
     idx = np.concatenate(ins_idx)

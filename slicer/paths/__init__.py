@@ -11,8 +11,8 @@ from slicer.paths.fill import fill_runs
 from slicer.paths.gaps import _trace_skeleton  # noqa: F401  (tested on its own)
 from slicer.paths.order import order_layer
 from slicer.paths.region import RegionGeometry, region_geometry
-from slicer.paths.travel import mark_retractions
+from slicer.paths.travel import comb, mark_retractions
 from slicer.paths.types import FILL, KINDS, SKIN, SKIRT, WALL_INNER, WALL_OUTER, Layer, Toolpath
 
 __all__ = ["FILL", "KINDS", "SKIN", "SKIRT", "WALL_INNER", "WALL_OUTER", "Layer", "Toolpath", "RegionGeometry",
-           "region_geometry", "fill_runs", "order_layer", "mark_retractions", "skirt_loops"]
+           "region_geometry", "fill_runs", "order_layer", "mark_retractions", "comb", "skirt_loops"]

@@ -39,6 +39,7 @@ class Layer:
     retract: np.ndarray
     area_mm2: float = 0.0  # cross-section area
     flow: np.ndarray | None = None  # per path: share of a full road's width of material (None: all full)
+    via_mm: np.ndarray | None = None  # per path: (x, y) the travel to it passes first, NaN: straight (None: all)
 
     def path_widths_mm(self) -> np.ndarray:
         w = np.full(len(self.kind), self.width_mm)
@@ -60,5 +61,7 @@ class Layer:
         self.starts = np.concatenate([[0], np.cumsum(sizes), self.starts[1:] + sizes.sum()])
         self.kind = np.concatenate([[KINDS.index(p.kind) for p in paths], self.kind]).astype(np.int8)
         self.retract = np.concatenate([[p.retract for p in paths], self.retract]).astype(bool)
+        if self.via_mm is not None:
+            self.via_mm = np.concatenate([np.full((len(paths), 2), np.nan), self.via_mm])
         if self.flow is not None:
             self.flow = np.concatenate([[p.width_mm / self.width_mm for p in paths], self.flow])
