@@ -108,7 +108,9 @@ def head_lines(d: Dialect, result, totals: Totals) -> list[str]:
         out += [f"M104 S{m.first_layer_hotend_c:g}", "M105", f"M109 S{m.first_layer_hotend_c:g}",
                 "M82 ;absolute extrusion mode", *profile.gcode.start_usb, "G92 E0"]
     else:
-        out.append("M107")
+        # The printer primes at the front left corner before the file starts: Cura's first move
+        # clears the blob before the head travels anywhere.
+        out += ["M107", "G0 F3000 Y50"]
     out.append(f";LAYER_COUNT:{totals.layer_count}")
     return out
 

@@ -119,8 +119,10 @@ def build_job(result) -> Job:
     combed = np.flatnonzero(np.isfinite(via[:, 0]) & ~retract)
     add(path_first_row[combed], TRAVEL, np.column_stack([via[combed], path_z[combed]]), profile.speeds.travel_mm_s,
         path_layer[combed])
-    # The very first move: to the start point at the first layer's height.
-    add(np.array([0]), ZMOVE, xyz[:1], zv, path_layer[:1])
+    # The very first move: to above the start point at the travel speed, then down to the first
+    # layer's height (the start code leaves the nozzle high).
+    op[0], speed[0] = ZMOVE, zv
+    add(np.array([0]), TRAVEL, xyz[:1], profile.speeds.travel_mm_s, path_layer[:1])
     idx = np.concatenate(ins_idx)
     # Stable order: same index keeps the order added (retract, lift, first move; lower, unretract).
     group = np.concatenate([np.full(len(a), g) for g, a in enumerate(ins_idx)])
