@@ -9,12 +9,13 @@ Marlin flavour. Every G-code file is then read back and judged the same way:
 - wall time and peak memory (RSS of the slicer's process; fab's includes reading the PNG and
   building the solid), G-code lines, extruding moves shorter than 0.5 mm, the slicer's own
   print-time estimate, extruded volume;
-- top-surface MAE: every layer's extrusion drawn as roads of its line width on a 0.02 mm grid, the
+- top-surface MAE: every layer's extrusion drawn as roads of the width its E implies at the layer's
+  height (volume / length / height) on a 0.02 mm grid, the
   printed top of a point is the highest layer whose roads cover it; mean |printed top - relief| over
   the footprint, next to the floor a perfect print with these layers would reach (each point at the
   layer boundary nearest its height);
-- unfilled top skin: share of the footprint where the layer that should form the top surface has
-  no road;
+- unfilled top skin: share of the footprint where a layer of the top 0.5 mm that should cover the
+  point (the one forming the surface or one of those just under it) has no road;
 - retractions (firmware G10, or a move that draws E back; readback counts them the same for every
   slicer);
 - next to them, per relief, what a print of roads as wide as the judge draws them reaches when each
@@ -59,6 +60,8 @@ if str(REPO) not in sys.path:
 WIDTH_MM, RELIEF_MM, BASE_MM = 100.0, 3.0, 2.0
 LAYER_MM, FIRST_MM, LINE_MM = 0.1, 0.2, 0.4
 GRID_MM = 0.02
+FILAMENT_MM = 2.85
+BAND_MM = 0.5  # unfilled skin is counted over this much of the surface, not its top layer alone
 
 
 # ---------------------------------------------------------------- reliefs
@@ -325,7 +328,7 @@ def judge(gcode_path: Path, solid, heights: np.ndarray, maps: dict | None = None
     mv = readback.read_moves(text)
     length = mv.length
     short = int(np.count_nonzero(length < 0.5))
-    area = math.pi * (2.85 / 2) ** 2
+    area = math.pi * (FILAMENT_MM / 2) ** 2
     volume = float(mv.e.sum()) * area
     part = np.array([k not in SKIRT_TYPES for k in mv.kind], bool)
     # Every slicer centres the object on the 223 × 223 bed (fab by itself, CuraEngine with
@@ -342,7 +345,10 @@ def judge(gcode_path: Path, solid, heights: np.ndarray, maps: dict | None = None
     printed = np.zeros(heights.shape)
     top_filled = np.zeros(heights.shape, bool)
     zs = np.round(mv.z, 4)
-    width = LINE_MM + GRID_MM  # one grid pixel (20 µm) of overlap, so adjacent roads are not split by rounding
+    # Each road as wide as its material makes it at its layer's height, and one grid pixel (20 µm)
+    # more, so adjacent roads are not split by rounding.
+    width = readback.road_widths_mm(mv, FILAMENT_MM) + GRID_MM
+    missing = np.zeros(heights.shape, bool)  # a layer of the top band that should cover the point does not
     for z in np.unique(zs[part]):
         sel = part & (zs == z)
         cover = readback.rasterize_roads(shifted, sel, width, GRID_MM, heights.shape, (GRID_MM / 2, GRID_MM / 2))
@@ -350,14 +356,23 @@ def judge(gcode_path: Path, solid, heights: np.ndarray, maps: dict | None = None
         k = int(np.argmin(np.abs(bounds - z)))
         if abs(bounds[k] - z) < 1e-3:
             top_filled |= cover & (k_ideal == k)
+            missing |= in_top_band(bounds, k_ideal, k) & ~cover
     on = np.isfinite(heights)
     if maps is not None:
-        maps.update(printed=printed, ideal=ideal, top_filled=top_filled)
+        maps.update(printed=printed, ideal=ideal, top_filled=top_filled & ~missing)
     mae = float(np.abs(printed - heights)[on].mean())
     floor = float(np.abs(ideal - heights)[on].mean())
-    unfilled = 1.0 - np.count_nonzero(top_filled & on) / np.count_nonzero(on)
+    # A point counts as filled when every layer of the top band under it has a road over it.
+    unfilled = 1.0 - np.count_nonzero(top_filled & ~missing & on) / np.count_nonzero(on)
     return dict(lines=lines, short=short, moves=len(length), volume_mm3=volume, mae_mm=mae, floor_mm=floor,
                 unfilled=unfilled, retractions=mv.retractions)
+
+
+def in_top_band(bounds: np.ndarray, k_ideal: np.ndarray, k: int) -> np.ndarray:
+    """Where layer ``k`` lies in the top ``BAND_MM`` of the surface (points whose top layer is ``k``
+    or one at most that far above it): skin there must be solid."""
+    top = bounds[np.clip(k_ideal, 0, len(bounds) - 1)]
+    return (k_ideal >= k) & (top - bounds[k] < BAND_MM - 1e-6)
 
 
 def ideal_layers(heights: np.ndarray):
@@ -386,6 +401,7 @@ def road_bound(heights: np.ndarray, cover_parts: float | None = None) -> dict:
     radius_px = (LINE_MM + GRID_MM) / 2 / GRID_MM
     printed = np.zeros(heights.shape)
     filled = np.zeros(heights.shape, bool)
+    missing = np.zeros(heights.shape, bool)
     for k, (b, m) in enumerate(zip(bounds, mids)):
         region = (hh >= m).view(np.uint8)
         if not region.any():
@@ -401,9 +417,10 @@ def road_bound(heights: np.ndarray, cover_parts: float | None = None) -> dict:
             cover |= cv2.distanceTransform((~middle).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) <= radius_px
         printed = np.where(cover, b, printed)  # layers go up: a higher layer's cover is on top
         filled |= cover & (k_ideal == k)
+        missing |= in_top_band(bounds, k_ideal, k) & ~cover
     floor = float(np.abs(ideal - heights)[on].mean())
     return dict(mae_mm=float(np.abs(printed - heights)[on].mean()), floor_mm=floor,
-                unfilled=1.0 - np.count_nonzero(filled & on) / np.count_nonzero(on))
+                unfilled=1.0 - np.count_nonzero(filled & ~missing & on) / np.count_nonzero(on))
 
 
 def judging_heights(solid) -> np.ndarray:

@@ -106,11 +106,24 @@ def read_moves(text: str) -> Moves:
                  travel, tuple(lo), tuple(hi), retractions)
 
 
-def rasterize_roads(moves: Moves, select: np.ndarray, width_mm: float, res_mm: float, shape: tuple,
+def road_widths_mm(moves: Moves, filament_mm: float | None) -> np.ndarray:
+    """The width each extruding segment's material makes as a road of its layer's height:
+    volume / (length × height), E read as mm of ``filament_mm`` filament (None: E is mm³, as in
+    UltiGCode). A layer's height is its Z less the Z of the layer below (the first layer's, its Z)."""
+    area = 1.0 if filament_mm is None else math.pi * (filament_mm / 2) ** 2
+    zs = np.round(moves.z, 4)
+    levels = np.unique(zs)
+    below = np.concatenate([[0.0], levels[:-1]])
+    height = (levels - below)[np.searchsorted(levels, zs)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(moves.length > 0, moves.e * area / (moves.length * height), 0.0)
+
+
+def rasterize_roads(moves: Moves, select: np.ndarray, width_mm, res_mm: float, shape: tuple,
                     origin_mm: tuple) -> np.ndarray:
-    """The area covered by the selected extruding segments, each drawn as a road of ``width_mm`` with
-    round ends, on a (rows, cols) grid of ``res_mm`` pixels whose pixel (0, 0) centre is at
-    ``origin_mm`` (x grows with columns, y with rows)."""
+    """The area covered by the selected extruding segments, each drawn as a road of ``width_mm`` (one
+    width, or one per segment) with round ends, on a (rows, cols) grid of ``res_mm`` pixels whose
+    pixel (0, 0) centre is at ``origin_mm`` (x grows with columns, y with rows)."""
     import cv2
 
     img = np.zeros(shape, np.uint8)
@@ -122,16 +135,25 @@ def rasterize_roads(moves: Moves, select: np.ndarray, width_mm: float, res_mm: f
     p0 = np.stack([(moves.x0[select] - ox) * scale, (moves.y0[select] - oy) * scale], axis=1)
     p1 = np.stack([(moves.x1[select] - ox) * scale, (moves.y1[select] - oy) * scale], axis=1)
     segs = np.rint(np.stack([p0, p1], axis=1)).astype(np.int32)
-    cv2.polylines(img, list(segs), False, 1, thickness=_thickness_for(width_mm / res_mm), lineType=cv2.LINE_8,
-                  shift=shift)
+    widths = np.broadcast_to(np.asarray(width_mm, np.float64), moves.x0.shape)[select]
+    # OpenCV draws one thickness per call: segments are drawn in groups of the same whole-pixel width.
+    px = np.round(widths / res_mm * 2) / 2  # to half a pixel: few distinct widths to fit a thickness to
+    values, which = np.unique(px, return_inverse=True)
+    thickness = np.array([_thickness_for(float(v)) for v in values])[which]
+    for t in np.unique(thickness).tolist():
+        if t > 0:
+            cv2.polylines(img, list(segs[thickness == t]), False, 1, thickness=t, lineType=cv2.LINE_8, shift=shift)
     return img.astype(bool)
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=None)
 def _thickness_for(width_px: float) -> int:
     """The OpenCV line thickness whose drawn width, averaged over directions, is closest to
-    ``width_px`` (OpenCV draws thick lines one or two pixels wider than asked)."""
+    ``width_px`` (OpenCV draws thick lines one or two pixels wider than asked); 0 for no road."""
     import cv2
+
+    if not width_px > 0.5:
+        return 0
 
     best, best_err = 1, np.inf
     half = int(width_px * 4 + 20)
