@@ -62,6 +62,7 @@ LAYER_MM, FIRST_MM, LINE_MM = 0.1, 0.2, 0.4
 GRID_MM = 0.02
 FILAMENT_MM = 2.85
 BAND_MM = 0.5  # unfilled skin is counted over this much of the surface, not its top layer alone
+MAX_ROAD_MM = 3 * LINE_MM
 
 
 # ---------------------------------------------------------------- reliefs
@@ -347,7 +348,9 @@ def judge(gcode_path: Path, solid, heights: np.ndarray, maps: dict | None = None
     zs = np.round(mv.z, 4)
     # Each road as wide as its material makes it at its layer's height, and one grid pixel (20 µm)
     # more, so adjacent roads are not split by rounding.
-    width = readback.road_widths_mm(mv, FILAMENT_MM) + GRID_MM
+    # (A road is never drawn wider than MAX_ROAD_MM: E rounded to 5 decimals on a move of a few
+    # micrometres can imply anything.)
+    width = np.minimum(readback.road_widths_mm(mv, FILAMENT_MM), MAX_ROAD_MM) + GRID_MM
     missing = np.zeros(heights.shape, bool)  # a layer of the top band that should cover the point does not
     for z in np.unique(zs[part]):
         sel = part & (zs == z)
