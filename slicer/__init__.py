@@ -249,7 +249,7 @@ def _order_layers(job: Slicing, shared: _Shared, pool, ahead: dict, progress: Pr
         pos_px = pos_end
         layer = Layer(index=i, z_mm=float(plan.z_hi_mm[i]), height_mm=float(plan.height_mm[i]), width_mm=r.width_mm,
                       points_mm=job.to_bed(pts), starts=starts, kind=kinds, retract=retract, area_mm2=geom.area_mm2,
-                      flow=flow if (flow < 1).any() else None, via_mm=via)
+                      flow=flow if (flow != 1).any() else None, via_mm=via)
         layers_out.append(layer)
         progress("slicing", (i + 1) / n_layers)
     return layers_out

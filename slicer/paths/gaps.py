@@ -15,7 +15,10 @@ from slicer import layers as L
 # it fills); one whose skeleton is shorter than GAP_DAB road widths gets a single dab.
 GAP_MIN_AREA = 0.5
 GAP_DAB = 1.0
-GAP_FLOW_MIN = 0.5  # a gap road never gets less than half a road of material (a 0.2-mm bead)
+# A gap road is as wide as the strip it fills, from 0.75 to 1.5 road widths (E scaled to match): a
+# narrower bead does not lay down evenly, a wider one is more than the nozzle's flat can press.
+GAP_FLOW_MIN = 0.75
+GAP_FLOW_MAX = 1.5
 # A pixel further than this share of half a road from every wall's centre line counts as uncovered
 # (a centre line drawn on whole pixels is up to half a pixel off, so the full half width would
 # count some uncovered pixels as covered).
@@ -129,9 +132,10 @@ def gap_polylines(gap: np.ndarray, raster: L.Raster, z_mid_mm: float, w_px: floa
     for line, width in zip(lines, widths):
         if len(line) > 2:
             line = cv2.approxPolyDP(line.reshape(-1, 1, 2).astype(np.float32), max_dev_px, False).reshape(-1, 2)
-        # A road down a strip narrower than a road gets the strip's width of material (no less than
-        # GAP_FLOW_MIN of a road): full flow there would spill the surplus beside the strip.
-        flow = 1.0 if not math.isfinite(width) else min(1.0, max(GAP_FLOW_MIN, width / w_px))
+        # A road down a strip gets the strip's width of material (within GAP_FLOW_MIN–GAP_FLOW_MAX of
+        # a road): full flow in a narrower strip would spill the surplus beside it, and a wider one
+        # would be left with gaps along its sides.
+        flow = 1.0 if not math.isfinite(width) else min(GAP_FLOW_MAX, max(GAP_FLOW_MIN, width / w_px))
         out.append((line.astype(np.float32), flow))
     return out
 

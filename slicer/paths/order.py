@@ -118,8 +118,8 @@ def _emit_loops(loops, pos, chunks, sizes, kinds):
 
 def _emit_lines(lines, pos, chunks, sizes, kinds, flows):
     """Open polylines (gap fill, with their flow) in nearest-next order (see ``_tour``), each from
-    its nearer end (one path per chunk); ``flows`` gets (chunk index, flow) for those under a full
-    road."""
+    its nearer end (one path per chunk); ``flows`` gets (chunk index, flow) for those not of a full
+    road's width."""
     if not lines:
         return pos
     heads = np.array([ln[0] for ln, _ in lines], np.float64)
@@ -136,7 +136,7 @@ def _emit_lines(lines, pos, chunks, sizes, kinds, flows):
         chunks.append(ln)
         sizes.append([len(ln)])
         kinds.append([skin])
-        if flow < 1.0:
+        if flow != 1.0:
             flows.append((len(kinds) - 1, flow))
         px, py = ln[-1]
     return np.array([px, py])
