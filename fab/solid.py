@@ -54,6 +54,8 @@ class Solid:
     base_mm: float
     frame: Frame | None = None
     holes: tuple[Hole, ...] = field(default_factory=tuple)
+    # the printer-aware step's result (fab.relief.printable.Printable) when it shaped the top
+    printable: object = field(default=None, compare=False, repr=False)
 
     @property
     def rows(self) -> int:
@@ -98,6 +100,9 @@ def make_solid(
     pitch_mm: float | None = None,
     layer_mm: float | None = None,
     progress: Progress = no_progress,
+    printer_aware: bool = False,
+    first_layer_mm: float | None = None,
+    base_layer_mm: float | None = None,
 ) -> Solid:
     """A relief map (float, 0 = base level … 1 = ``relief_mm`` above the base; NaN = unknown, filled
     from the nearest known pixel) as a solid sized for ``printer`` (a ``profiles`` printer).
@@ -112,6 +117,10 @@ def make_solid(
     nozzle width, the finest detail the nozzle can draw) and never upsampled. A solid that does not
     fit the build volume is a ``FabError`` saying by how much on which axis. ``layer_mm`` (default:
     the profile's) is only checked here; ``solid_warnings`` reports what it means for the print.
+
+    ``printer_aware``: the resampled map goes through fab.relief.printable (no ridge or pit narrower
+    than a road, terraces on the layers the slicer will use: ``layer_mm``, ``first_layer_mm``,
+    ``base_layer_mm`` as the slicer gets them); ``Solid.printable`` then says what changed.
     """
     progress("sizing the solid", None)
     relief = _checked_relief(relief)
@@ -150,14 +159,22 @@ def make_solid(
     progress("sizing the solid", 0.3)
     filled = _fill_unknown(relief)
     inner = _resample(filled, inner_rows, inner_cols)
+    printable = None
+    if printer_aware:
+        from fab.relief.printable import geometry_for, printable_relief
+
+        geometry = geometry_for(printer, inner_cols, (inner_cols - 1) * pitch, relief_mm, base_mm, layer_mm,
+                                first_layer_mm, base_layer_mm)
+        printable = printable_relief(inner, geometry)
+        inner = printable.relief
     level = np.zeros((rows, cols), np.float32)
     level[frame_nodes:rows - frame_nodes, frame_nodes:cols - frame_nodes] = inner
     top = (base_mm + relief_mm * np.clip(level, 0.0, 1.0)).astype(np.float64)
     frame = Frame(width_mm=fw, top_mm=base_mm + frame_height_mm) if fw > 0 else None
-    solid = Solid(top_mm=top, pitch_mm=pitch, base_mm=float(base_mm), frame=frame)
+    solid = Solid(top_mm=top, pitch_mm=pitch, base_mm=float(base_mm), frame=frame, printable=printable)
     if hole_diameter_mm > 0:
         solid = Solid(top_mm=top, pitch_mm=pitch, base_mm=float(base_mm), frame=frame,
-                      holes=(_hanging_hole(solid, hole_diameter_mm),))
+                      holes=(_hanging_hole(solid, hole_diameter_mm),), printable=printable)
     _check_fits(solid, printer)
     progress("sizing the solid", 1.0)
     return solid

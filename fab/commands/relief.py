@@ -22,7 +22,58 @@ def register(sub) -> None:
     focus.add_argument("--focus", metavar="X,Y", help="focus on the depth of this image point (pixels)")
     focus.add_argument("--focal-depth", type=float, metavar="V", help="focal depth, 0 = farthest .. 1 = nearest")
     p.add_argument("--depth-is-distance", action="store_true", help="the depth map holds distances (larger = farther)")
+    maps = p.add_argument_group("relief parameters (override --params; `fab relief -h` lists them all)")
+    for name, (meaning, unit) in _flag_params().items():
+        kind = int if name in ("bins", "reference_width_px") else float
+        maps.add_argument(f"--{name.replace('_', '-')}", dest=f"param_{name}", type=kind, metavar="N" if kind is int else "V",
+                          help=meaning.replace("%", "%%") + (f" [{unit}]" if unit else ""))
+    pr = p.add_argument_group("the print (with --profile the maps are made printable: D_printable.png, printability.png)")
+    pr.add_argument("--profile", metavar="NAME|FILE", help="printer profile the relief will be printed on (`fab profiles`)")
+    pr.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a profile value (repeatable)")
+    pr.add_argument("--width-mm", type=float, default=100.0, help="width of the print (default: %(default)s)")
+    pr.add_argument("--relief-mm", type=float, default=3.0, help="height of D_final = 1 above the base (default: %(default)s)")
+    pr.add_argument("--base-mm", type=float, default=2.0, help="thickness of the base (default: %(default)s)")
+    pr.add_argument("--layer-mm", type=float, help="layer height (default: the profile's)")
+    pr.add_argument("--no-printer-aware", dest="printer_aware", action="store_false",
+                    help="with --profile: the paper's maps alone")
     p.set_defaults(func=run)
+
+
+def _flag_params() -> dict:
+    from fab.relief.params import ReliefParams
+
+    return {name: about for name, about in ReliefParams.describe().items() if name != "focal_depth"}
+
+
+def _params_from_args(args):
+    """--params FILE, then the single-parameter flags over it."""
+    from fab.relief.params import ReliefParams
+
+    params = ReliefParams.load(args.params) if args.params else ReliefParams()
+    given = {name: getattr(args, f"param_{name}") for name in _flag_params() if getattr(args, f"param_{name}", None) is not None}
+    if given:
+        params = ReliefParams.from_mapping({**{f: getattr(params, f) for f in params.describe() if getattr(params, f) is not None}, **given},
+                                           source="--" + next(iter(given)).replace("_", "-"))
+    return params
+
+
+def _geometry(args, cols: int):
+    """The print's geometry for a map ``cols`` wide, or None (no --profile, or --no-printer-aware)."""
+    if not args.profile or not args.printer_aware:
+        return None
+    import profiles
+
+    from fab.errors import FabError
+    from fab.relief.printable import geometry_for
+    from fab.solid import _checked_layer
+
+    printer_overrides, _ = profiles.parse_overrides(args.set)
+    printer = profiles.load_printer(args.profile, printer_overrides)
+    for flag, value in (("--width-mm", args.width_mm), ("--relief-mm", args.relief_mm), ("--base-mm", args.base_mm)):
+        if not value > 0:
+            raise FabError(flag, f"{value!r} mm: must be more than zero")
+    layer = _checked_layer(printer, args.layer_mm)
+    return geometry_for(printer, cols, args.width_mm, args.relief_mm, args.base_mm, layer)
 
 
 def parse_point(text: str) -> tuple[int, int]:
@@ -44,7 +95,11 @@ def run(args) -> int:
     from fab.relief.params import ReliefParams
     from fab.relief.pipeline import compute_relief, focal_depth_at, normalize_depth
 
-    params = ReliefParams.load(args.params) if args.params else ReliefParams()
+    params = _params_from_args(args)
+    if params.alpha == 0 and params.beta == 0 and params.gamma == 0:
+        import sys
+
+        print("fab: warning: alpha = beta = gamma = 0: the relief is flat (nothing is blended)", file=sys.stderr)
     focus = parse_point(args.focus) if args.focus else None
     if args.focal_depth is not None:
         try:
@@ -57,7 +112,8 @@ def run(args) -> int:
         if focus is not None:
             depth01 = normalize_depth(depth.depth, depth.valid_mask)
             params = dataclasses.replace(params, focal_depth=focal_depth_at(depth01, *focus))
-        maps = compute_relief(depth.image_gray, depth.depth, params, depth.valid_mask, progress=progress)
+        geometry = _geometry(args, depth.depth.shape[1])
+        maps = compute_relief(depth.image_gray, depth.depth, params, depth.valid_mask, progress=progress, printer=geometry)
         progress("writing outputs", None)
         written = write_relief_outputs(depth, maps, params, Path(args.out))
     finally:
@@ -66,6 +122,8 @@ def run(args) -> int:
     print(f"relief maps of {depth.source} (focal depth {maps.focal_depth:.3f}, {invalid * 100:.1f} % of depth filled) in {Path(args.out).resolve()}:")
     for path in written:
         print(f"  {path.name}")
+    if maps.printable is not None:
+        print(maps.printable.report())
     return 0
 
 

@@ -65,7 +65,7 @@ def run(args) -> int:
         raise FabError("fab slice", str(err)) from None
     progress = TextProgress() if sys.stderr.isatty() else no_progress
     try:
-        solid = solid_options.solid_from_args(args, printer, progress)
+        solid = solid_options.solid_from_args(args, printer, progress, layers=slicer.resolved(settings, printer))
         result = slicer.slice_solid(solid, printer, material, settings, progress=progress)
         progress("writing G-code", None)
         text, stats = gcode.render(result, flavor=args.flavor)

@@ -20,10 +20,13 @@ def add_arguments(parser) -> None:
     g.add_argument("--base-mm", type=float, default=2.0, help="thickness of the flat base (default: %(default)s)")
     g.add_argument("--frame-mm", metavar="W,H", help="a raised frame W mm wide, its top H mm above the base")
     g.add_argument("--hole-mm", type=float, default=0.0, metavar="D", help="a hanging hole of diameter D at the top middle")
+    g.add_argument("--no-printer-aware", dest="printer_aware", action="store_false",
+                   help="take the map as it is (default: no ridge or pit narrower than a road, terraces on layers)")
 
 
-def solid_from_args(args, printer, progress: Progress = no_progress):
-    """Read ``args.relief`` and size it for ``printer`` as the options say."""
+def solid_from_args(args, printer, progress: Progress = no_progress, layers: dict | None = None):
+    """Read ``args.relief`` and size it for ``printer`` as the options say; ``layers`` (the slicer's
+    resolved first_mm and base_layer_mm) puts terraces on the layers the G-code will have."""
     from fab.relief.io import read_relief_map
     from fab.solid import make_solid
 
@@ -32,7 +35,8 @@ def solid_from_args(args, printer, progress: Progress = no_progress):
     return make_solid(relief, printer, width_mm=args.width_mm, fit=args.fit, margin_mm=args.margin_mm,
                       relief_mm=args.relief_mm, base_mm=args.base_mm, frame_width_mm=frame_w,
                       frame_height_mm=frame_h, hole_diameter_mm=args.hole_mm, pitch_mm=args.pitch_mm,
-                      layer_mm=args.layer_mm, progress=progress)
+                      layer_mm=args.layer_mm, progress=progress, printer_aware=args.printer_aware,
+                      first_layer_mm=(layers or {}).get("first_mm"), base_layer_mm=(layers or {}).get("base_layer_mm"))
 
 
 def parse_frame(text) -> tuple[float, float]:
@@ -46,8 +50,12 @@ def parse_frame(text) -> tuple[float, float]:
 
 
 def print_warnings(solid, printer, layer_mm) -> None:
-    """What the operator should know before printing (e.g. a relief spanning too few layers)."""
+    """What the operator should know before printing (e.g. a relief spanning too few layers), and
+    what the printer-aware step changed (one line)."""
     import sys
+
+    if solid.printable is not None:
+        print(solid.printable.report())
 
     from fab.solid import solid_warnings
 

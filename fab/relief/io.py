@@ -23,6 +23,8 @@ MAP_FILES = ("D_orig.png", "D_base.png", "D_detail.png", "D_final.png")
 PARAMS_FILE = "params.toml"
 SHADED_FILE = "D_final_shaded.png"
 SHEET_FILE = "contact_sheet.png"
+PRINTABLE_FILE = "D_printable.png"
+PRINTABILITY_FILE = "printability.png"
 
 
 def to_png16(image: np.ndarray, full_scale: float = 1.0) -> np.ndarray:
@@ -36,10 +38,16 @@ def _imwrite(path: Path, image: np.ndarray) -> None:
 
 
 def write_relief_outputs(depth: Depth, maps: ReliefMaps, params: ReliefParams, out_dir) -> list[Path]:
-    """Write the maps, the parameters used (focal depth resolved), the render and the sheet."""
+    """Write the maps, the parameters used (focal depth resolved), the render and the sheet.
+
+    With a printable relief (``maps.printable``) also D_printable.png and printability.png, the
+    shaded render shows the printable relief (what will print), and params.toml gets a [print]
+    table with every size in mm and layers beside the pixels."""
     used = dataclasses.replace(params, focal_depth=maps.focal_depth)
-    detail_scale = params.beta + params.gamma
-    shaded = render.shaded(maps.final)
+    detail_scale = abs(params.beta) + abs(params.gamma)
+    printable = maps.printable
+    shown = printable.relief if printable is not None else maps.final
+    shaded = render.shaded(shown)
     sheet = render.contact_sheet(
         [
             ("photo", render.to_u8(depth.image_gray)),
@@ -47,7 +55,7 @@ def write_relief_outputs(depth: Depth, maps: ReliefMaps, params: ReliefParams, o
             ("D_base (depth-weighted CLAHE)", render.to_u8(maps.base / params.d_max)),
             ("D_detail", render.to_u8(maps.detail / detail_scale if detail_scale > 0 else maps.detail)),
             (f"D_final (focal depth {maps.focal_depth:.2f})", render.to_u8(maps.final)),
-            ("D_final, shaded", shaded),
+            ("printable D_final, shaded" if printable is not None else "D_final, shaded", shaded),
         ]
     )
     out_dir = Path(out_dir)
@@ -60,7 +68,11 @@ def write_relief_outputs(depth: Depth, maps: ReliefMaps, params: ReliefParams, o
         _imwrite(out.path("D_base.png"), to_png16(maps.base, params.d_max))
         _imwrite(out.path("D_detail.png"), to_png16(maps.detail, detail_scale))
         _imwrite(out.path("D_final.png"), to_png16(maps.final))
-        out.path(PARAMS_FILE).write_text(f"# source: {depth.source}\n" + used.to_toml())
+        toml = used.to_toml() + (print_table(used, printable.geometry, maps.final.shape[1]) if printable is not None else "")
+        out.path(PARAMS_FILE).write_text(f"# source: {depth.source}\n" + toml)
+        if printable is not None:
+            _imwrite(out.path(PRINTABLE_FILE), to_png16(np.nan_to_num(printable.relief)))
+            _imwrite(out.path(PRINTABILITY_FILE), render.printability(printable))
         _imwrite(out.path(SHADED_FILE), shaded)
         _imwrite(out.path(SHEET_FILE), sheet)
     return out.finals
@@ -105,3 +117,22 @@ def read_relief_map(path) -> np.ndarray:
     if alpha is not None:
         relief[alpha == 0] = np.nan
     return relief.astype(np.float32)
+
+
+def print_table(params: ReliefParams, geometry, width_px: int) -> str:
+    """The [print] table of params.toml: the print's geometry and every size in both spellings
+    (pixels of this image, and mm on the print; heights in mm and layers). Informative: --params
+    reads only the top-level keys."""
+    from fab.relief.params import _SPATIAL
+
+    mm = geometry.pixel_mm
+    layer = geometry.layer_mm
+    lines = ["", "# the print these maps were made printable for (sizes in both spellings)", "[print]"]
+    for key, value in geometry.to_dict().items():
+        lines.append(f"{key} = {round(value, 6)!r}")
+    lines.append(f"relief_layers = {round(geometry.relief_mm / layer, 3)!r}")
+    for name in _SPATIAL:
+        px = params.px(name, width_px)
+        lines.append(f"{name.removesuffix('_px')}_image_px = {round(px, 3)!r}")
+        lines.append(f"{name.removesuffix('_px')}_mm = {round(px * mm, 4)!r}")
+    return "\n".join(lines) + "\n"

@@ -20,7 +20,7 @@ from fab.errors import FabError
 _MEANING = {
     "alpha": ("weight of the base map D_base in the blend α·D_base + D_detail", ""),
     "beta": ("weight of the locally equalised photo I_contrast in D_detail", ""),
-    "gamma": ("weight of the smoothed edge map E in D_detail", ""),
+    "gamma": ("weight of the smoothed edge map E in D_detail (negative: incised edges)", ""),
     "bins": ("histogram bins B of the adaptive equalisations", "bins"),
     "window_px": ("side of the depth-weighted CLAHE window", "px"),
     "clip": ("reference clip threshold θ: largest share of a window's pixels one bin keeps (1 = plain AHE)", "fraction"),
@@ -81,7 +81,7 @@ class ReliefParams:
         for name in ("window_px", "photo_window_px", "d_max", "edge_tau", "reference_width_px"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, not {getattr(self, name)}")
-        for name in ("alpha", "beta", "gamma", "edge_sigma_px", "dof_mu_px", "coc_max_px", "smooth_sigma_px"):
+        for name in ("alpha", "beta", "edge_sigma_px", "dof_mu_px", "coc_max_px", "smooth_sigma_px"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must not be negative, not {getattr(self, name)}")
 
@@ -148,6 +148,7 @@ class ReliefParams:
             raise FabError(path, f"cannot be read ({err})") from None
         except tomllib.TOMLDecodeError as err:
             raise FabError(path, f"is not valid TOML ({err})") from None
+        data.pop("print", None)  # the print's sizes, written for people (fab.relief.io.print_table)
         return cls.from_mapping(data, source=path)
 
     def replace(self, **changes) -> "ReliefParams":

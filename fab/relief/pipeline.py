@@ -31,6 +31,7 @@ class ReliefMaps:
     focal_depth: float
     contrast: Optional[np.ndarray] = None  # I_contrast
     edges: Optional[np.ndarray] = None  # E
+    printable: Optional[object] = None  # fab.relief.printable.Printable of ``final``, with a printer
 
 
 def normalize_depth(depth: np.ndarray, valid_mask: Optional[np.ndarray] = None) -> np.ndarray:
@@ -95,11 +96,17 @@ def compute_relief(
     valid_mask: Optional[np.ndarray] = None,
     progress: Progress = no_progress,
     maps: Optional[Callable] = None,
+    printer=None,
 ) -> ReliefMaps:
     """The paper's relief maps for a photo (float [0, 1]) and its filled depth (larger = nearer).
 
     ``depth`` may be in any units; it is scaled to [0, 1] over the measured (``valid_mask``) pixels.
     ``maps`` swaps in other implementations of the three maps (the literal reference, in tests).
+    ``printer`` (a fab.relief.printable.PrintGeometry for this image's width): the γ·E edges are
+    raised to a layer or dropped, and ``ReliefMaps.printable`` is the printable D_final.
+
+    D_final is scaled to [0, 1] by the range of the blend before the DOF: the blur only averages,
+    so in-focus pixels keep the height they have without DOF.
     """
     image = np.asarray(image_gray, dtype=np.float32)
     if image.ndim != 2 or image.shape != np.shape(depth):
@@ -118,15 +125,42 @@ def compute_relief(
     # in this thread: the photo's maps in a second one measured slower (OpenCV threads itself)
     contrast, edges = detail_inputs(image, params, width, impl)
     d_detail = detail.detail_map(contrast, edges, params.beta, params.gamma)
+    blended = np.multiply(d_base, np.float32(params.alpha))
+    blended += d_detail
+    if printer is not None and params.gamma != 0:
+        from fab.relief.printable import printable_edges
+
+        span = float(blended.max() - blended.min())
+        if span > 0:
+            edges = printable_edges(edges, params.gamma, printer.relief_mm / span, printer.layer_mm)
+            d_detail = detail.detail_map(contrast, edges, params.beta, params.gamma)
+            blended = np.multiply(d_base, np.float32(params.alpha))
+            blended += d_detail
     progress("detail map", 1.0)
 
     progress("depth of field", 0.0)
-    blended = np.multiply(d_base, np.float32(params.alpha))
-    blended += d_detail
     blurred = impl.dof(blended, orig, px("dof_mu_px"), focal, px("coc_max_px"))
-    final = normalize01(blurred)
+    final = normalize_like(blurred, blended)
     progress("depth of field", 1.0)
-    return ReliefMaps(orig=orig, base=d_base, detail=d_detail, final=final, focal_depth=float(focal), contrast=contrast, edges=edges)
+    printable = None
+    if printer is not None:
+        from fab.relief.printable import printable_relief
+
+        progress("printer-aware relief", None)
+        printable = printable_relief(final, printer)
+    return ReliefMaps(orig=orig, base=d_base, detail=d_detail, final=final, focal_depth=float(focal), contrast=contrast,
+                      edges=edges, printable=printable)
+
+
+def normalize_like(image: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """``image`` scaled by the range of ``reference`` to [0, 1] (clipped): the DOF's output by its
+    input's range, so that pixels the blur leaves alone keep their height."""
+    lo, hi = float(np.nanmin(reference)), float(np.nanmax(reference))
+    if hi <= lo:
+        return normalize01(image)
+    out = np.subtract(image, np.float32(lo), dtype=np.float32)
+    out *= np.float32(1.0 / (hi - lo))
+    return np.clip(out, 0.0, 1.0, out=out)
 
 
 def detail_inputs(image: np.ndarray, params: ReliefParams, width: int, impl=None):

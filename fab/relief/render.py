@@ -44,3 +44,20 @@ def contact_sheet(panels: list[tuple[str, np.ndarray]], columns: int = 3, panel_
         tiles.append(np.full_like(tiles[0], 255))
     rows = [np.hstack(tiles[i : i + columns]) for i in range(0, len(tiles), columns)]
     return np.vstack(rows)
+
+
+def printability(printable, shown_layers: float = 2.0) -> np.ndarray:
+    """What the printer-aware step changed, over the printable relief's shading (BGR uint8): red
+    where material was taken away, blue where it was added (full colour at ``shown_layers``
+    layers), green tint on terraces snapped to a layer."""
+    base = shaded(np.nan_to_num(printable.relief)).astype(np.float32)
+    image = np.dstack([base, base, base])
+    g = printable.geometry
+    change = np.nan_to_num(printable.changed) * np.float32(g.relief_mm / (shown_layers * g.layer_mm))
+    lower = np.clip(-change, 0.0, 1.0)[..., None]
+    higher = np.clip(change, 0.0, 1.0)[..., None]
+    image = image * (1 - lower) + lower * np.array([40, 40, 230], np.float32)
+    image = image * (1 - higher) + higher * np.array([230, 90, 30], np.float32)
+    terraces = printable.terraces[..., None] * np.float32(0.25)
+    image = image * (1 - terraces) + terraces * np.array([60, 200, 60], np.float32)
+    return np.clip(image + 0.5, 0, 255).astype(np.uint8)
