@@ -1,4 +1,4 @@
-"""`python -m benchmarks relief [--quick]`: time of each relief map and in total, peak memory, and
+"""`python -m benchmarks relief [--quick] [--print]` (--print: benchmarks/relief_print.py): time of each relief map and in total, peak memory, and
 the speed-up over the literal reference, at 512×384 (the paper's Table 2 size), 676×556, 1024×768
 and 4032×3024, on the Motorcycle sample resized to each size, default parameters.
 
@@ -29,6 +29,10 @@ STAGES = ("depth-weighted CLAHE", "detail map", "depth of field")
 
 def main(argv) -> int:
     quick = "--quick" in argv
+    if "--print" in argv:  # does the relief print as it looks (benchmarks/relief_print.py)
+        from benchmarks import relief_print
+
+        return relief_print.main(argv)
     if "--one" in argv:
         return _one(argv)
     print("fab relief maps: D_final = DOF(α·D_base + D_detail), default parameters, Motorcycle sample")

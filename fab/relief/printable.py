@@ -5,12 +5,14 @@ full of ridges and pits narrower than a road prints differently from how it look
 a relief map (float, 0 = base … 1 = ``relief_mm`` above it) and the print's geometry and returns the
 map the printer can reproduce:
 
-1. Band limit (``band_limit``): an opening then a closing of the grey levels by the road's disc
-   (diameter = line width, plus half a node for the bilinear surface between nodes). For every
-   height t the region above t becomes a union of road discs (the opening) and so does the region
-   below it (the closing): no ridge or pit narrower than a road is left at any layer.
+1. Band limit (``band_limit``): an opening, a closing and an opening of the grey levels by the
+   road's disc (diameter = line width, plus half a node for the bilinear surface between nodes).
+   For every height t the region above t becomes a union of road discs (the openings: no ridge
+   narrower than a road at any layer, every point of a layer reachable by a road), and pits
+   narrower than a road are filled (the closing).
 2. Appearance kept (``restore_detail``): what the band limit removed is not thrown away but moved to
-   the next coarser scale: blurred over a road (σ = one road width) and scaled so that its rms is
+   the next coarser scale: blurred over a road (σ = half the road width: SSIM of the shading measured best there, against
+   σ = 1 and 1.5 road widths) and scaled so that its rms is
    that of the removed detail (gain capped at ``max_gain``), added back and band-limited again. A map
    that is already printable loses nothing and gains nothing (the step is idempotent up to rounding).
 3. Terraces on layers (``snap_terraces``): flat regions (height varying by less than a quarter layer
@@ -101,14 +103,16 @@ def road_disc(radius_px: float) -> np.ndarray:
 
 
 def band_limit(relief: np.ndarray, radius_px: float) -> np.ndarray:
-    """Grey opening then closing by the disc of ``radius_px``: every level set and its complement a
-    union of such discs (float32)."""
+    """Grey opening, closing and opening again by the disc of ``radius_px`` (float32): the closing
+    fills pits narrower than the disc; the last opening makes every level set a union of such discs
+    again (a closing alone can leave narrow necks where it joined two regions)."""
     relief = np.asarray(relief, dtype=np.float32)
     disc = road_disc(radius_px)
     if disc.size == 1:
         return relief.copy()
-    opened = cv2.morphologyEx(relief, cv2.MORPH_OPEN, disc, borderType=cv2.BORDER_REPLICATE)
-    return cv2.morphologyEx(opened, cv2.MORPH_CLOSE, disc, borderType=cv2.BORDER_REPLICATE)
+    out = cv2.morphologyEx(relief, cv2.MORPH_OPEN, disc, borderType=cv2.BORDER_REPLICATE)
+    out = cv2.morphologyEx(out, cv2.MORPH_CLOSE, disc, borderType=cv2.BORDER_REPLICATE)
+    return cv2.morphologyEx(out, cv2.MORPH_OPEN, disc, borderType=cv2.BORDER_REPLICATE)
 
 
 def restore_detail(relief: np.ndarray, limited: np.ndarray, sigma_px: float, max_gain: float = MAX_GAIN) -> tuple[np.ndarray, float]:
@@ -199,7 +203,7 @@ def printable_relief(relief: np.ndarray, geometry: PrintGeometry, snap: bool = T
     filled = np.where(unknown, np.float32(0.0), relief) if unknown.any() else relief
     radius = geometry.road_radius_px + BILINEAR_MARGIN_PX
     limited = band_limit(filled, radius)
-    restored, gain = restore_detail(filled, limited, sigma_px=2.0 * geometry.road_radius_px)
+    restored, gain = restore_detail(filled, limited, sigma_px=geometry.road_radius_px)
     out = band_limit(np.clip(restored, 0.0, 1.0), radius)
     terraces = np.zeros(relief.shape, bool)
     if snap:
