@@ -32,7 +32,8 @@ def test_relief_writes_all_outputs_and_reproduces_from_its_params(inputs):
         image = cv2.imread(str(out / name), cv2.IMREAD_UNCHANGED)
         assert image.dtype == np.uint16 and image.shape == (60, 80)
     final = read_relief_map(out / "D_final.png")
-    assert final.min() == 0.0 and final.max() == 1.0
+    # scaled by the blend's range before the DOF (in-focus heights kept), so within [0, 1]
+    assert final.min() >= 0.0 and final.max() <= 1.0 and final.max() - final.min() > 0.9
     assert final[25:35, 35:45].mean() > final[:10].mean()  # the near disc stands up
     for stage in ("depth-weighted CLAHE", "detail map", "depth of field"):
         assert stage in result.stderr

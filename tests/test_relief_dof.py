@@ -87,7 +87,7 @@ def test_blur_radius_grows_with_distance_from_focus():
     # the reference agrees on the small ones
     relief = np.zeros((21, 21), np.float32)
     relief[10, 10] = 1.0
-    for depth_value in (0.4625, 0.425):  # radii 1.5 and 3: layers of their own
+    for depth_value in (0.425, 0.35):  # radii 1.5 and 3 (CoC 3 and 6 px): layers of their own
         depth = np.full((21, 21), depth_value, np.float32)
         np.testing.assert_allclose(dof.dof(relief, depth, 40.0, 0.5, 40.0), dof_literal(relief, depth, 40.0, 0.5, 40.0), atol=1e-6)
 
@@ -120,3 +120,28 @@ def test_dof_is_a_weighted_mean_of_the_relief(seed, rows, cols, mu, cap, focal):
     assert out.shape == relief.shape and np.isfinite(out).all()
     assert out.min() >= relief.min() - 1e-5 and out.max() <= relief.max() + 1e-5
     np.testing.assert_allclose(dof.dof(np.full_like(relief, 0.25), depth, mu, focal, cap), 0.25, atol=1e-6)
+
+
+def test_no_leak_is_a_ramp_so_noisy_depth_at_an_edge_leaves_no_dotted_outline():
+    """Where a background behind focus meets pixels whose CoC jitters around half its own (a depth
+    edge crossing the focal depth), a cut at one share gives each pixel all or nothing of the
+    background (dots); the ramp gives neighbours nearly the same share. Fast and literal alike."""
+    from fab.relief.dof import LEAK_FROM, LEAK_FULL, leak_weight
+
+    share = np.linspace(0.0, 1.0, 101, dtype=np.float32)
+    w = leak_weight(share, 1.0)
+    assert w[share <= LEAK_FROM].max() == 0.0 and w[share >= LEAK_FULL].min() == 1.0
+    assert np.abs(np.diff(w)).max() <= 0.01 / (LEAK_FULL - LEAK_FROM) + 1e-6  # continuous
+    rng = np.random.default_rng(0)
+    rows, cols = 16, 24
+    relief = np.zeros((rows, cols), np.float32)
+    relief[:, :12] = 1.0  # the background's value
+    depth = np.full((rows, cols), 0.5 - 8 / 40, np.float32)  # behind focus 0.5: CoC 8 px
+    # the receivers: CoC 4 px ± 0.4 (half the background's, jittering)
+    depth[:, 12:] = (0.5 + (4.0 + 0.4 * rng.standard_normal((rows, 12))) / 40).astype(np.float32)
+    for implementation in (dof.dof, dof_literal):
+        out = implementation(relief, depth, 40.0, 0.5, 40.0)
+        band = out[:, 12:15]  # within reach of the background
+        assert band.max() > 0.05  # the background does reach them ...
+        jitter = np.abs(np.diff(band, axis=0)).mean()
+        assert jitter < 0.05, (implementation.__name__, jitter)  # ... evenly, not in dots (a cut: 0.07, 0.15)

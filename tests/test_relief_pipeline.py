@@ -39,13 +39,32 @@ def test_fast_pipeline_matches_the_literal_one():
 
 
 def test_maps_are_float32_and_final_spans_zero_to_one():
+    """D_final lies in [0, 1]; without DOF it spans it (with DOF, by the blend's range: see below)."""
     photo, depth = small_scene()
     maps = compute_relief(photo, depth, SMALL)
     for name in ("orig", "base", "detail", "final"):
         a = getattr(maps, name)
         assert a.dtype == np.float32 and a.shape == photo.shape and np.isfinite(a).all()
-    assert maps.final.min() == 0.0 and maps.final.max() == pytest.approx(1.0)
+    assert maps.final.min() >= 0.0 and maps.final.max() <= 1.0
+    sharp = compute_relief(photo, depth, SMALL.replace(dof_mu_px=0.0))
+    assert sharp.final.min() == 0.0 and sharp.final.max() == pytest.approx(1.0)
     assert 0.0 <= maps.focal_depth <= 1.0
+
+
+def test_dof_keeps_the_height_of_in_focus_pixels():
+    """The nearest object in focus, the background behind it blurred: the object's pixels (which
+    no-leak keeps free of the background) have the same height as with DOF off."""
+    photo, depth = small_scene()
+    yy, xx = np.mgrid[0 : depth.shape[0], 0 : depth.shape[1]]
+    disc = (xx - 24) ** 2 + (yy - 18) ** 2 < 12**2
+    depth = np.where(disc, 40.0, 10.0 + 0.2 * xx).astype(np.float32)  # a flat object before a slope
+    params = SMALL.replace(focal_depth=1.0)
+    blurred = compute_relief(photo, depth, params)
+    sharp = compute_relief(photo, depth, params.replace(dof_mu_px=0.0))
+    in_focus = blurred.orig >= 0.999
+    assert in_focus.sum() > 100
+    assert np.abs(blurred.final - sharp.final)[in_focus].max() < 1e-5
+    assert np.abs(blurred.final - sharp.final)[~in_focus].max() > 0.01  # while the background blurs
 
 
 def test_nearer_is_higher():

@@ -2,21 +2,22 @@
 
 CoC = μ·|D_orig - focalDepth| (diameter, px), capped at ``coc_max_px``. Pixel p spreads value/n_p
 over the n_p pixels within radius CoC/2; the output at q is what q received divided by the weight
-it received. No leaking: a pixel behind the focal plane does not spread onto a pixel whose circle
-of confusion is less than half its own (a clearly sharper pixel, which is then in front of it: an
-in-focus object is never veiled by the background behind it, while background pixels of nearly
-the same depth still blur into each other). Pixels in front of the focal plane do spread over
+it received. No leaking: what a pixel behind the focal plane spreads onto a pixel whose circle of
+confusion is a share s of its own is weighted by a ramp, 0 below s = 1/4, 1 above 3/4 (a clearly
+sharper pixel is then in front of it: an in-focus object is never veiled by the background behind
+it, while background pixels of nearly the same depth still blur into each other; the ramp instead
+of a cut at s = 1/2 leaves no dotted outlines where a depth edge crosses the focal depth). Pixels in front of the focal plane do spread over
 sharper ones behind them, as a blurred foreground does.
 
 Fast version: discs of a few radii (0, 1.5, 3, then ×1.5 each) are layers; a pixel's weight is
 split linearly between the two layers around its own radius, so the blur grows smoothly with
 |D - f|. Each layer is a disc filter of (value·w, w) for the pixels in front of and behind focus,
-over the bounding box of the layer's pixels; the no-leak rule is a mask on the
-receiving pixels (radius ≥ half the layer's). Layers of radius ≥ 6 px are filtered on a coarser
+over the bounding box of the layer's pixels; the no-leak rule is the ramp's weight on the
+receiving pixels (their radius against the layer's). Layers of radius ≥ 6 px are filtered on a coarser
 grid (2, 4, ... times) where the disc keeps at least 3 px radius, and upsampled. On images wider
 than GRID_WIDTH_PX all blurred layers work on a grid ⌈width/640⌉ times coarser (cells average their
 pixels' weight, value, layer and side of focus) while the in-focus share stays at full resolution
-and pixels sharper than half the smallest circle take nothing from behind. Value and weight go
+and what comes from behind is weighted by the ramp against the smallest circle. Value and weight go
 through the same filters, so a constant map stays exactly constant, and μ = 0 is the identity.
 """
 
@@ -32,8 +33,20 @@ _RADIUS_STEP = 1.5
 _COARSE_FROM_PX = 6.0
 # Images wider than this get their blurred layers on a coarser grid (the in-focus share stays).
 GRID_WIDTH_PX = 640
-# A pixel behind focus does not spread onto pixels whose CoC is below this share of its own.
-SHARPER = 0.5
+# No leaking, softly: what a pixel behind focus spreads onto a pixel whose CoC is a share s of its
+# own is weighted by the ramp from 0 at s = LEAK_FROM to 1 at s = LEAK_FULL (a hard cut at one
+# share, per pixel, left 1-2 px dotted outlines where a depth edge crosses the focal depth).
+LEAK_FROM = 0.25
+LEAK_FULL = 0.75
+SHARPER = 0.5  # the ramp's middle
+
+
+def leak_weight(receiver_radius_px, source_radius_px: float) -> np.ndarray:
+    """Share (float32, 0..1) of a behind-focus source's spread that a receiver takes."""
+    share = np.asarray(receiver_radius_px, dtype=np.float32) * np.float32(1.0 / max(source_radius_px, 1e-12))
+    share -= np.float32(LEAK_FROM)
+    share *= np.float32(1.0 / (LEAK_FULL - LEAK_FROM))
+    return np.clip(share, 0.0, 1.0, out=share)
 
 
 def coc_diameter_px(depth, mu_px: float, focal_depth: float, coc_max_px: float) -> np.ndarray:
@@ -128,9 +141,11 @@ def _blurred_layers(relief, weight, position, behind, radius, radii, scale):
             den_front[box] += _disc_filter(w_front, r_here)
         if w_back.any():
             # no leaking: what comes from behind focus reaches only pixels not much sharper
-            receives = (radius[box] >= np.float32(radii[index] * SHARPER)).view(np.uint8)
-            cv2.accumulate(_disc_filter(value * w_back, r_here), num_back[box], mask=receives)
-            cv2.accumulate(_disc_filter(w_back, r_here), den_back[box], mask=receives)
+            # the layer holds sources from the layer below's radius to the one above's; weighed
+            # against the lower middle, a source whose radius is the receiver's never counts as sharper
+            receives = leak_weight(radius[box], 0.5 * (radii[index - 1] + radii[index]))
+            cv2.accumulateProduct(_disc_filter(value * w_back, r_here), receives, num_back[box])
+            cv2.accumulateProduct(_disc_filter(w_back, r_here), receives, den_back[box])
     return num_front, den_front, num_back, den_back
 
 
@@ -156,17 +171,17 @@ def _blurred_on_a_grid(relief, own, position, behind, radius, radii, grid):
     where = np.maximum(shrink_weighted(position), np.float32(1.0))  # all of it in layers ≥ 1
     side = shrink_weighted(behind)
     parts = _blurred_layers(value, weight, where, side, shrink(radius), radii, grid)
-    gate = (radius >= np.float32(radii[1] * SHARPER)).view(np.uint8)  # accumulate's mask
+    gate = leak_weight(radius, 0.5 * (radii[0] + radii[1]))
 
     def grow(image):
         return cv2.resize(image, (cols, rows), dst=scratch, interpolation=cv2.INTER_LINEAR)
 
     num = np.multiply(relief, own, out=blurred)
     num += grow(parts[0])
-    cv2.accumulate(grow(parts[2]), num, mask=gate)
+    cv2.accumulateProduct(grow(parts[2]), gate, num)
     den = own  # own is not needed any more
     den += grow(parts[1])
-    cv2.accumulate(grow(parts[3]), den, mask=gate)
+    cv2.accumulateProduct(grow(parts[3]), gate, den)
     return num, den
 
 

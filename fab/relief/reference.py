@@ -14,7 +14,7 @@ import numpy as np
 
 from fab.relief.base import effective_window_px, quantize, threshold_map
 from fab.relief.detail import kernel_radius_px
-from fab.relief.dof import SHARPER, coc_diameter_px
+from fab.relief.dof import LEAK_FROM, LEAK_FULL, coc_diameter_px
 
 
 def every_pixel(shape):
@@ -99,8 +99,9 @@ def dof_literal(relief, depth, mu_px, focal_depth, coc_max_px, pixels=None):
 
     Every pixel p spreads value/n over the n pixels within radius CoC(p)/2; the result at q is the
     received value divided by the received weight (what the paper's pseudo-code means; it clears
-    the output inside the per-pixel function). No leaking: a pixel behind the focal plane does not
-    spread onto a pixel whose circle of confusion is less than half its own (dof.SHARPER).
+    the output inside the per-pixel function). No leaking: what a pixel behind the focal plane
+    spreads onto a pixel whose circle of confusion is a share s of its own is weighted by the ramp
+    from 0 at s = dof.LEAK_FROM to 1 at dof.LEAK_FULL (fab's choice, as in dof.py).
     """
     relief = np.asarray(relief, dtype=np.float64)
     rows, cols = relief.shape
@@ -123,10 +124,12 @@ def dof_literal(relief, depth, mu_px, focal_depth, coc_max_px, pixels=None):
             qy, qx = y + dy, x + dx
             if not (0 <= qy < rows and 0 <= qx < cols):
                 continue
-            if behind[y, x] and coc[qy, qx] < SHARPER * coc[y, x]:
-                continue
-            num[qy, qx] += relief[y, x] * share
-            den[qy, qx] += share
+            weight = share
+            if behind[y, x]:
+                s = coc[qy, qx] / coc[y, x] if coc[y, x] > 0 else 1.0
+                weight *= min(1.0, max(0.0, (s - LEAK_FROM) / (LEAK_FULL - LEAK_FROM)))
+            num[qy, qx] += relief[y, x] * weight
+            den[qy, qx] += weight
     with np.errstate(invalid="ignore", divide="ignore"):
         return (num / den).astype(np.float32)
 
