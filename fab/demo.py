@@ -13,16 +13,21 @@ from fab.progress import Progress, no_progress
 
 
 def relief_stage(out_dir: Path, progress: Progress = no_progress):
-    """Photo + depth of the sample -> relief maps in ``out_dir``; returns (maps, written paths)."""
+    """Photo + depth of the sample -> relief maps in ``out_dir``, made printable for the 100 mm
+    Ultimaker 2 print of the later stages (D_printable.png, printability.png); returns (maps,
+    written paths)."""
+    import profiles
     from fab.depth.files import sample_depth
     from fab.relief.io import write_relief_outputs
     from fab.relief.params import ReliefParams
     from fab.relief.pipeline import compute_relief
+    from fab.relief.printable import geometry_for
 
     progress("loading the sample", None)
     depth = sample_depth()
     params = ReliefParams()
-    maps = compute_relief(depth.image_gray, depth.depth, params, depth.valid_mask, progress=progress)
+    geometry = geometry_for(profiles.load_printer("ultimaker2"), depth.depth.shape[1], 100.0, 3.0, 2.0)
+    maps = compute_relief(depth.image_gray, depth.depth, params, depth.valid_mask, progress=progress, printer=geometry)
     return maps, write_relief_outputs(depth, maps, params, out_dir)
 
 
@@ -51,7 +56,8 @@ def mesh_stage(maps, out_dir: Path, progress: Progress = no_progress):
     from fab.solid import make_solid
 
     printer = profiles.load_printer("ultimaker2")
-    solid = make_solid(maps.final, printer, width_mm=100.0, relief_mm=3.0, base_mm=2.0, progress=progress)
+    solid = make_solid(maps.final, printer, width_mm=100.0, relief_mm=3.0, base_mm=2.0, progress=progress,
+                       printer_aware=True)
     mesh = relief_mesh(solid, default_max_error_mm(printer), progress=progress)
     progress("writing the mesh", None)
     with OutputSet(out_dir) as out:
@@ -106,7 +112,7 @@ def print_stage(maps, out_dir: Path, progress: Progress = no_progress, *, width_
 
     printer = profiles.load_printer("ultimaker2")
     material = profiles.load_material("pla")
-    solid = make_solid(maps.final, printer, width_mm=width_mm, relief_mm=3.0, base_mm=2.0)
+    solid = make_solid(maps.final, printer, width_mm=width_mm, relief_mm=3.0, base_mm=2.0, printer_aware=True)
     result = slicer.slice_solid(solid, printer, material, slicer.SliceSettings(), progress=progress)
     text, stats = gcode.render(result, "usb")
     job = pgcode.read_job(text.splitlines())

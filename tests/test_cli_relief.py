@@ -102,6 +102,8 @@ def test_demo_writes_the_relief_into_fab_out_demo(tmp_path):
     assert str(out) in result.stdout
     final = read_relief_map(out / "D_final.png")
     assert final.shape == (500, 741)
+    # the demo's relief is made printable for its 100 mm print: the render shows that
+    assert {"D_printable.png", "printability.png"} <= {p.name for p in out.iterdir()}
 
 
 def test_relief_needs_a_depth_source(inputs):

@@ -243,3 +243,37 @@ def test_fab_mesh_and_slice_are_printer_aware_by_default(tmp_path):
     res = run_fab("slice", tmp_path / "relief.png", "-o", tmp_path / "a.gcode", "--width-mm", "16")
     assert res.returncode == 0, res.stderr
     assert "printer-aware: removed" in res.stdout
+
+
+def test_lithophane_thickness_from_brightness(inputs):
+    from fab.relief.lithophane import lithophane_map
+
+    photo = np.array([[0.0, 0.25, 1.0]], np.float32)
+    assert np.allclose(lithophane_map(photo), [[1.0, 0.75, 0.0]])  # positive: dark is thick
+    assert np.allclose(lithophane_map(photo, negative=True), photo)
+    out = inputs / "litho"
+    res = run_fab("relief", inputs / "photo.png", "--lithophane", "positive", "-o", out, "--profile", "ultimaker2",
+                  "--width-mm", "40")
+    assert res.returncode == 0, res.stderr
+    assert "0.8 to 3 mm thick" in res.stdout and "--base-mm 0.8 --relief-mm 2.2" in res.stdout
+    assert "printer-aware: removed" in res.stdout
+    photo = cv2.imread(str(inputs / "photo.png"), cv2.IMREAD_GRAYSCALE).astype(np.float32) / 255
+    thickness = cv2.imread(str(out / "D_final.png"), cv2.IMREAD_UNCHANGED).astype(np.float32) / 65535
+    assert np.abs(thickness - (1 - photo)).max() < 1e-4
+    assert (out / "D_printable.png").exists() and (out / "printability.png").exists()
+
+
+def test_background_beyond_a_depth_is_flat_at_its_own_height():
+    from fab.relief.params import ReliefParams
+    from fab.relief.pipeline import compute_relief
+
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:48, 0:64]
+    depth = (10.0 + 20.0 * ((xx - 32) ** 2 + (yy - 24) ** 2 < 15**2) + 0.2 * xx).astype(np.float32)
+    photo = rng.random((48, 64)).astype(np.float32)
+    params = ReliefParams(window_px=11, photo_window_px=9, bins=64, reference_width_px=64, background_depth=0.5,
+                          background_height=0.15)
+    maps = compute_relief(photo, depth, params)
+    background = maps.orig < 0.5
+    assert background.sum() > 1000 and np.all(maps.final[background] == np.float32(0.15))
+    assert maps.final[~background].std() > 0.02  # the subject keeps its relief

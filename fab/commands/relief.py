@@ -22,6 +22,9 @@ def register(sub) -> None:
     focus.add_argument("--focus", metavar="X,Y", help="focus on the depth of this image point (pixels)")
     focus.add_argument("--focal-depth", type=float, metavar="V", help="focal depth, 0 = farthest .. 1 = nearest")
     p.add_argument("--depth-is-distance", action="store_true", help="the depth map holds distances (larger = farther)")
+    p.add_argument("--lithophane", choices=["positive", "negative"],
+                   help="instead of the paper's maps: thickness from brightness for a backlit print (no depth needed; "
+                        "positive: dark is thick, 0.8 to 3 mm unless --base-mm/--relief-mm say otherwise)")
     maps = p.add_argument_group("relief parameters (override --params; `fab relief -h` lists them all)")
     for name, (meaning, unit) in _flag_params().items():
         kind = int if name in ("bins", "reference_width_px") else float
@@ -31,8 +34,8 @@ def register(sub) -> None:
     pr.add_argument("--profile", metavar="NAME|FILE", help="printer profile the relief will be printed on (`fab profiles`)")
     pr.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a profile value (repeatable)")
     pr.add_argument("--width-mm", type=float, default=100.0, help="width of the print (default: %(default)s)")
-    pr.add_argument("--relief-mm", type=float, default=3.0, help="height of D_final = 1 above the base (default: %(default)s)")
-    pr.add_argument("--base-mm", type=float, default=2.0, help="thickness of the base (default: %(default)s)")
+    pr.add_argument("--relief-mm", type=float, help="height of D_final = 1 above the base (default: 3; lithophane 2.2)")
+    pr.add_argument("--base-mm", type=float, help="thickness of the base (default: 2; lithophane 0.8, its thinnest)")
     pr.add_argument("--layer-mm", type=float, help="layer height (default: the profile's)")
     pr.add_argument("--no-printer-aware", dest="printer_aware", action="store_false",
                     help="with --profile: the paper's maps alone")
@@ -76,6 +79,13 @@ def _geometry(args, cols: int):
     return geometry_for(printer, cols, args.width_mm, args.relief_mm, args.base_mm, layer)
 
 
+def _sizes(args) -> None:
+    """--relief-mm and --base-mm default to the relief's 3 on 2 mm, or the lithophane's 0.8 to 3 mm."""
+    relief_mm, base_mm = (2.2, 0.8) if args.lithophane else (3.0, 2.0)
+    args.relief_mm = relief_mm if args.relief_mm is None else args.relief_mm
+    args.base_mm = base_mm if args.base_mm is None else args.base_mm
+
+
 def parse_point(text: str) -> tuple[int, int]:
     from fab.errors import FabError
 
@@ -95,6 +105,9 @@ def run(args) -> int:
     from fab.relief.params import ReliefParams
     from fab.relief.pipeline import compute_relief, focal_depth_at, normalize_depth
 
+    _sizes(args)
+    if args.lithophane:
+        return _lithophane(args)
     params = _params_from_args(args)
     if params.alpha == 0 and params.beta == 0 and params.gamma == 0:
         import sys
@@ -144,3 +157,27 @@ def _load(args, progress):
     if not (args.image and args.depth):
         raise FabError("fab relief", "give IMAGE --depth DEPTH (or --photos INPUTS...)")
     return load_image_and_depth(args.image, args.depth, depth_is_distance=args.depth_is_distance)
+
+
+def _lithophane(args) -> int:
+    """`fab relief IMAGE --lithophane positive|negative -o DIR`: D_final.png is the thickness map."""
+    from fab.depth.files import read_image_gray
+    from fab.errors import FabError
+    from fab.relief.lithophane import lithophane_map, write_lithophane_outputs
+    from fab.relief.printable import printable_relief
+
+    if args.photos or args.depth or not args.image:
+        raise FabError("--lithophane", "give one IMAGE (a lithophane needs no depth)")
+    image = read_image_gray(args.image)
+    thickness = lithophane_map(image, negative=args.lithophane == "negative")
+    geometry = _geometry(args, thickness.shape[1])
+    printable = printable_relief(thickness, geometry) if geometry is not None else None
+    written = write_lithophane_outputs(thickness, printable, Path(args.out), args)
+    print(f"{args.lithophane} lithophane of {Path(args.image).name}, {args.base_mm:g} to {args.base_mm + args.relief_mm:g} mm thick, "
+          f"in {Path(args.out).resolve()}:")
+    for path in written:
+        print(f"  {path.name}")
+    if printable is not None:
+        print(printable.report())
+    print(f"mesh it with: fab mesh {Path(args.out) / 'D_final.png'} --base-mm {args.base_mm:g} --relief-mm {args.relief_mm:g} -o lithophane.stl")
+    return 0

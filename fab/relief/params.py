@@ -35,6 +35,8 @@ _MEANING = {
     "coc_max_px": ("largest circle of confusion (diameter); farther pixels blur no more", "px"),
     "smooth_sigma_px": ("light Gaussian smoothing of D_base and I_contrast against equalisation noise (0 = none)", "px"),
     "reference_width_px": ("image width the *_px sizes are given for; they scale with the real width", "px"),
+    "background_depth": ("depth beyond which (farther) everything is flat background; unset = no background", "depth"),
+    "background_height": ("height of that background in D_final (0 = the base)", "fraction"),
 }
 
 _SPATIAL = ("window_px", "photo_window_px", "edge_sigma_px", "dof_mu_px", "coc_max_px", "smooth_sigma_px")
@@ -61,11 +63,13 @@ class ReliefParams:
     coc_max_px: float = 16.0
     smooth_sigma_px: float = 1.0
     reference_width_px: int = 640
+    background_depth: Optional[float] = None
+    background_height: float = 0.0
 
     def __post_init__(self):
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name == "focal_depth" and value is None:
+            if f.name in ("focal_depth", "background_depth") and value is None:
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"{f.name} must be a number, not {value!r}")
@@ -75,6 +79,10 @@ class ReliefParams:
             raise ValueError(f"spread_k must lie in [0, 1], not {self.spread_k}")
         if self.focal_depth is not None and not 0.0 <= self.focal_depth <= 1.0:
             raise ValueError(f"focal_depth must lie in [0, 1] (0 = farthest, 1 = nearest), not {self.focal_depth}")
+        for name in ("background_depth", "background_height"):
+            value = getattr(self, name)
+            if value is not None and not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must lie in [0, 1], not {value}")
         for name in ("clip", "photo_clip"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must lie in (0, 1] (1 = no limit), not {getattr(self, name)}")

@@ -141,6 +141,8 @@ def compute_relief(
     progress("depth of field", 0.0)
     blurred = impl.dof(blended, orig, px("dof_mu_px"), focal, px("coc_max_px"))
     final = normalize_like(blurred, blended)
+    if params.background_depth is not None:  # beyond it, a flat background of its own height
+        final[orig < np.float32(params.background_depth)] = np.float32(params.background_height)
     progress("depth of field", 1.0)
     printable = None
     if printer is not None:
