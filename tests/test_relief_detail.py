@@ -59,3 +59,25 @@ def test_detail_map_blends_contrast_and_edges():
     rng = np.random.default_rng(3)
     a, b = rng.random((5, 6)).astype(np.float32), rng.random((5, 6)).astype(np.float32)
     np.testing.assert_allclose(detail.detail_map(a, b, 0.3, 0.7), 0.3 * a + 0.7 * b, rtol=1e-6)
+
+
+def test_shrunk_selective_gaussian_matches_the_full_resolution_one_on_the_sample():
+    """Above σ = 1.2 px (photos wider than 768 px) the filter runs on a shrunk image with the steps
+    larger than τ put back; on a crop of the sample at 1024 px wide (σ = 1.6 px, shrunk 2×) against
+    the exact full-resolution filter (itself equal to the literal one, above): the strongest 1 % of
+    edges within 5 %, 99 % of pixels within 0.08, none off by more than 0.15. The plain shrink
+    missed these (0.31 against 0.42, 0.11, 0.34)."""
+    import cv2
+
+    from fab.depth.files import sample_depth
+    from fab.relief.detail import gradient_magnitude, selective_gaussian, selective_gaussian_scaled
+
+    photo = cv2.resize(sample_depth().image_gray, (1024, 691), interpolation=cv2.INTER_LINEAR)[200:456, 300:556]
+    g = gradient_magnitude(photo)
+    sigma, tau = 1.6, 0.08
+    full = selective_gaussian(g, sigma, tau)
+    shrunk = selective_gaussian_scaled(g, sigma, tau)
+    strongest = full >= np.percentile(full, 99)
+    error = np.abs(shrunk - full)
+    assert abs(shrunk[strongest].mean() / full[strongest].mean() - 1) < 0.05
+    assert np.percentile(error, 99) < 0.08 and error.max() < 0.15

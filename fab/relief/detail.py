@@ -81,14 +81,24 @@ def edge_map(image: np.ndarray, sigma_px: float, tau: float) -> np.ndarray:
 
 def selective_gaussian_scaled(values: np.ndarray, sigma_px: float, tau: float) -> np.ndarray:
     """The selective Gaussian; for σ above FULL_RES_SIGMA_PX on the image shrunk ⌈σ/that⌉ times
-    (area average) and enlarged back, as its cost grows with σ² (large photos, scaled sizes)."""
+    (area average) and enlarged back, as its cost grows with σ² (large photos, scaled sizes).
+
+    Shrinking averages thin edges away (at 1024×768 the strongest 1 % of E fell from 0.42 to 0.31),
+    while the full-resolution filter leaves every step larger than τ sharp. So what the shrink lost
+    where it differs from the image by more than τ (those steps) is put back at full resolution:
+    the strongest 1 % then come out at 0.41 (tests/test_relief_detail.py states the bounds)."""
     factor = max(1, math.ceil(sigma_px / FULL_RES_SIGMA_PX - 1e-9))
     if factor == 1:
         return selective_gaussian(values, sigma_px, tau)
+    values = np.asarray(values, dtype=np.float32)
     rows, cols = values.shape
     small = cv2.resize(values, (max(1, -(-cols // factor)), max(1, -(-rows // factor))), interpolation=cv2.INTER_AREA)
-    smoothed = selective_gaussian(small, sigma_px / factor, tau)
-    return cv2.resize(smoothed, (cols, rows), interpolation=cv2.INTER_LINEAR)
+    lost = values - cv2.resize(small, (cols, rows), interpolation=cv2.INTER_LINEAR)
+    steps = cv2.threshold(np.abs(lost), float(np.float32(tau)), 1.0, cv2.THRESH_BINARY)[1]
+    smoothed = cv2.resize(selective_gaussian(small, sigma_px / factor, tau), (cols, rows), interpolation=cv2.INTER_LINEAR)
+    lost *= steps
+    smoothed += lost
+    return smoothed
 
 
 def contrast_image(image: np.ndarray, window_px: float, bins: int, clip: float) -> np.ndarray:
