@@ -145,3 +145,33 @@ def test_no_leak_is_a_ramp_so_noisy_depth_at_an_edge_leaves_no_dotted_outline():
         assert band.max() > 0.05  # the background does reach them ...
         jitter = np.abs(np.diff(band, axis=0)).mean()
         assert jitter < 0.05, (implementation.__name__, jitter)  # ... evenly, not in dots (a cut: 0.07, 0.15)
+
+
+def test_fast_and_coarse_grid_dof_against_the_literal_on_a_crop_of_the_sample(monkeypatch):
+    """On real data (the sample's blend and depth, focal depth 0.5, the demo's sizes at 741 px): the
+    fast DOF and its coarse grid (used above 640 px wide; forced here on a crop by a narrower
+    GRID_WIDTH_PX) against the literal scatter, errors as shares of the relief's range. Bounds:
+    mean < 0.01, 99th percentile < 0.06, max < 0.2 (measured 0.003-0.006, 0.03-0.05, 0.15-0.16:
+    the layers blend two discs around each radius where the literal uses the one, and the grid
+    averages 2×2 cells' layers and sides of focus)."""
+    from fab.depth.files import sample_depth
+    from fab.relief.params import ReliefParams
+    from fab.relief.pipeline import compute_relief
+
+    sample = sample_depth()
+    params = ReliefParams(focal_depth=0.5)
+    maps = compute_relief(sample.image_gray, sample.depth, params, sample.valid_mask)
+    width = sample.depth.shape[1]
+    mu, cap = params.px("dof_mu_px", width), params.px("coc_max_px", width)
+    crop = (slice(300, 356), slice(450, 530))
+    relief = (params.alpha * maps.base + maps.detail)[crop].astype(np.float32)
+    depth = maps.orig[crop]
+    literal = dof_literal(relief, depth, mu, 0.5, cap)
+    span = float(relief.max() - relief.min())
+    fast = dof.dof(relief, depth, mu, 0.5, cap)
+    monkeypatch.setattr(dof, "GRID_WIDTH_PX", 40)  # 80 px wide: a grid 2× coarser, as at 741-1280 px
+    grid = dof.dof(relief, depth, mu, 0.5, cap)
+    for name, out in (("fast", fast), ("grid", grid)):
+        error = np.abs(out - literal) / span
+        assert error.mean() < 0.01 and np.percentile(error, 99) < 0.06 and error.max() < 0.2, (name, error.mean(), error.max())
+    assert np.abs(grid - fast).max() > 1e-4  # the grid path did run
