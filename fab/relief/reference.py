@@ -3,18 +3,32 @@
 They exist to check the fast versions on small images (tests/test_relief_*.py) and to measure the
 speed-up (benchmarks/relief.py). Each follows the paper's description step by step; where the fast
 version makes a documented choice (RankRatio orientation, interpolation inside a bin, the no-leak
-rule) this code makes the same choice in the plainest way.
+rule) this code makes the same choice in the plainest way. What the paper defines (the window, the
+bins, Θ, the Gaussian's reach) is written out here, not taken from the fast code.
 """
 
 from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 
-from fab.relief.base import effective_window_px, quantize, threshold_map
-from fab.relief.detail import kernel_radius_px
-from fab.relief.dof import LEAK_FROM, LEAK_FULL, coc_diameter_px
+from fab.relief.dof import LEAK_FROM, LEAK_FULL
+
+
+def window_radius(window_px) -> int:
+    """Half the odd window side nearest ``window_px`` (the fast code's side for windows under 15 px;
+    above, it rounds to a multiple of its cells)."""
+    side = max(1, int(round(float(window_px))))
+    return (side if side % 2 else side + 1) // 2
+
+
+def bin_and_fraction(value: float, bins: int):
+    """The bin b_i of a value in [0, 1] (the top edge into the last bin) and its place inside it."""
+    t = min(max(float(value), 0.0), 1.0) * bins
+    i = min(int(t), bins - 1)
+    return i, t - i
 
 
 def every_pixel(shape):
@@ -28,8 +42,8 @@ def clahe_literal(values, window_px, bins=256, clip=0.02, d_max=1.0, thresholds=
     ``pixels`` (an iterable of (y, x); default all) limits the work to those pixels, so the
     benchmark can time a sample of a large image."""
     values = np.asarray(values, dtype=np.float32)
-    radius = effective_window_px(window_px) // 2
-    index, frac = quantize(values, bins)
+    radius = window_radius(window_px)
+    index = np.minimum((np.clip(values, 0.0, 1.0) * np.float32(bins)).astype(np.intp), bins - 1)
     out = np.zeros(values.shape, np.float32)
     for y, x in pixels if pixels is not None else every_pixel(values.shape):
         window = index[max(0, y - radius) : y + radius + 1, max(0, x - radius) : x + radius + 1]
@@ -40,9 +54,9 @@ def clahe_literal(values, window_px, bins=256, clip=0.02, d_max=1.0, thresholds=
         cut = np.minimum(h, limit)
         cut += (n - cut.sum()) / bins  # the excess, spread evenly over every bin
         c = np.cumsum(cut)  # c[i] = clipped count up to the top of bin i
-        i = index[y, x]
+        i, frac = bin_and_fraction(values[y, x], bins)
         below = c[i - 1] if i > 0 else 0.0
-        inside = below + frac[y, x] * cut[i]  # linear inside bin i; = c_i at the bin's top
+        inside = below + frac * cut[i]  # linear inside bin i; = c_i at the bin's top
         span = c[-1] - c[0]
         out[y, x] = max(0.0, (inside - c[0]) / span) * d_max if span > 0 else 0.0
     return out
@@ -51,7 +65,7 @@ def clahe_literal(values, window_px, bins=256, clip=0.02, d_max=1.0, thresholds=
 def rank_ratio_literal(depth, window_px, focal_depth, pixels=None):
     """RankRatio(|D - f|) per pixel: share of its window at least as far from focus as it is."""
     depth = np.asarray(depth, dtype=np.float32)
-    radius = effective_window_px(window_px) // 2
+    radius = window_radius(window_px)
     away = np.abs(depth - np.float32(focal_depth))
     out = np.zeros(depth.shape, np.float32)
     for y, x in pixels if pixels is not None else every_pixel(depth.shape):
@@ -66,7 +80,9 @@ def depth_weighted_clahe_literal(depth, window_px, bins=256, clip=0.02, spread_k
     if spread_k == 0:
         return clahe_literal(depth, window_px, bins, clip, d_max)
     rank = rank_ratio_literal(depth, window_px, focal_depth)
-    thresholds = threshold_map(rank, clip, spread_k, effective_window_px(window_px))
+    theta = (spread_k * clip * (rank.astype(np.float64) - 1.0) + clip).astype(np.float32)
+    sigma = (2 * window_radius(window_px) + 1) / 16.0  # smoothed over window/16, as base.py says
+    thresholds = cv2.GaussianBlur(theta, (0, 0), sigmaX=sigma, borderType=cv2.BORDER_REPLICATE) if sigma >= 0.5 else theta
     return clahe_literal(depth, window_px, bins, clip, d_max, thresholds=thresholds)
 
 
@@ -75,7 +91,7 @@ def selective_gaussian_literal(values, sigma_px, tau, pixels=None):
     within τ of it."""
     values = np.asarray(values, dtype=np.float32)
     rows, cols = values.shape
-    reach_px = kernel_radius_px(sigma_px) if sigma_px > 0 else 0.0
+    reach_px = max(1.0, 2.5 * sigma_px) if sigma_px > 0 else 0.0  # the disk of 2.5σ, at least 4 neighbours
     radius = int(math.floor(reach_px))
     out = np.zeros_like(values)
     for y, x in pixels if pixels is not None else every_pixel(values.shape):
@@ -105,7 +121,7 @@ def dof_literal(relief, depth, mu_px, focal_depth, coc_max_px, pixels=None):
     """
     relief = np.asarray(relief, dtype=np.float64)
     rows, cols = relief.shape
-    coc = coc_diameter_px(depth, mu_px, focal_depth, coc_max_px)
+    coc = np.minimum(np.float32(mu_px) * np.abs(np.asarray(depth, np.float32) - np.float32(focal_depth)), np.float32(coc_max_px))
     behind = np.asarray(depth) < focal_depth
     discs = {}
 
