@@ -68,7 +68,7 @@ def write_relief_outputs(depth: Depth, maps: ReliefMaps, params: ReliefParams, o
         _imwrite(out.path("D_base.png"), to_png16(maps.base, params.d_max))
         _imwrite(out.path("D_detail.png"), to_png16(maps.detail, detail_scale))
         _imwrite(out.path("D_final.png"), to_png16(maps.final))
-        toml = used.to_toml() + (print_table(used, printable.geometry, maps.final.shape[1]) if printable is not None else "")
+        toml = used.to_toml() + (print_table(used, printable.geometry, maps) if printable is not None else "")
         out.path(PARAMS_FILE).write_text(f"# source: {depth.source}\n" + toml)
         if printable is not None:
             _imwrite(out.path(PRINTABLE_FILE), to_png16(np.nan_to_num(printable.relief)))
@@ -119,18 +119,25 @@ def read_relief_map(path) -> np.ndarray:
     return relief.astype(np.float32)
 
 
-def print_table(params: ReliefParams, geometry, width_px: int) -> str:
+def print_table(params: ReliefParams, geometry, maps: ReliefMaps) -> str:
     """The [print] table of params.toml: the print's geometry and every size in both spellings
-    (pixels of this image, and mm on the print; heights in mm and layers). Informative: --params
-    reads only the top-level keys."""
+    (pixels of this image, and mm on the print; heights in mm and layers: what α·D_base, β·I_contrast
+    and γ·E at full strength rise on this print). Informative: --params reads only the top-level keys."""
     from fab.relief.params import _SPATIAL
 
+    width_px = maps.final.shape[1]
     mm = geometry.pixel_mm
     layer = geometry.layer_mm
     lines = ["", "# the print these maps were made printable for (sizes in both spellings)", "[print]"]
     for key, value in geometry.to_dict().items():
         lines.append(f"{key} = {round(value, 6)!r}")
     lines.append(f"relief_layers = {round(geometry.relief_mm / layer, 3)!r}")
+    blend = np.float32(params.alpha) * maps.base + maps.detail
+    span = float(np.nanmax(blend) - np.nanmin(blend))
+    per_unit_mm = geometry.relief_mm / span if span > 0 else 0.0
+    for name, weight in (("alpha_d_max", params.alpha * params.d_max), ("beta", params.beta), ("gamma", params.gamma)):
+        lines.append(f"{name}_mm = {round(weight * per_unit_mm, 4)!r}")
+        lines.append(f"{name}_layers = {round(weight * per_unit_mm / layer, 2)!r}")
     for name in _SPATIAL:
         px = params.px(name, width_px)
         lines.append(f"{name.removesuffix('_px')}_image_px = {round(px, 3)!r}")
