@@ -168,10 +168,10 @@ def test_printable_maps_print_closer_to_the_floor():
     from benchmarks import slicer as bench
     from fab.solid import make_solid
 
-    photo = cv2.resize(data.camera()[100:300, 150:350], (100, 100), interpolation=cv2.INTER_AREA).astype(np.float32) / 255
+    photo = cv2.resize(data.camera()[100:300, 150:350], (60, 60), interpolation=cv2.INTER_AREA).astype(np.float32) / 255
     figures = {}
     for aware in (False, True):
-        solid = make_solid(photo, UM2, width_mm=20.0, relief_mm=3.0, base_mm=2.0, layer_mm=0.1, printer_aware=aware)
+        solid = make_solid(photo, UM2, width_mm=12.0, relief_mm=3.0, base_mm=2.0, layer_mm=0.1, printer_aware=aware)
         figures[aware] = bench.road_bound(bench.judging_heights(solid))
     assert figures[False]["unfilled"] > 0.03
     assert figures[True]["unfilled"] < 0.5 * figures[False]["unfilled"]
@@ -231,16 +231,17 @@ def test_fab_relief_no_printer_aware_and_the_flat_warning(inputs):
 
 
 def test_fab_mesh_and_slice_are_printer_aware_by_default(tmp_path):
-    rng = np.random.default_rng(0)
-    relief = (np.clip(0.5 + 0.25 * rng.standard_normal((60, 80)), 0, 1) * 65535).astype(np.uint16)
-    cv2.imwrite(str(tmp_path / "relief.png"), relief)
-    res = run_fab("mesh", tmp_path / "relief.png", "-o", tmp_path / "a.stl", "--width-mm", "16")
+    yy, xx = np.mgrid[0:40, 0:60]
+    relief = 0.3 + 0.3 * np.exp(-((xx - 30) ** 2 + (yy - 20) ** 2) / 200.0)
+    relief[:, 15] += 0.3  # a ridge a pixel (0.2 mm) wide: narrower than a road
+    cv2.imwrite(str(tmp_path / "relief.png"), (relief * 65535).astype(np.uint16))
+    res = run_fab("mesh", tmp_path / "relief.png", "-o", tmp_path / "a.stl", "--width-mm", "11.8")
     assert res.returncode == 0, res.stderr
     assert "printer-aware: removed" in res.stdout
-    res = run_fab("mesh", tmp_path / "relief.png", "-o", tmp_path / "b.stl", "--width-mm", "16", "--no-printer-aware")
+    res = run_fab("mesh", tmp_path / "relief.png", "-o", tmp_path / "b.stl", "--width-mm", "11.8", "--no-printer-aware")
     assert res.returncode == 0 and "printer-aware" not in res.stdout
     assert (tmp_path / "a.stl").read_bytes() != (tmp_path / "b.stl").read_bytes()
-    res = run_fab("slice", tmp_path / "relief.png", "-o", tmp_path / "a.gcode", "--width-mm", "16")
+    res = run_fab("slice", tmp_path / "relief.png", "-o", tmp_path / "a.gcode", "--width-mm", "11.8")
     assert res.returncode == 0, res.stderr
     assert "printer-aware: removed" in res.stdout
 
