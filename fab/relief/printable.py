@@ -121,11 +121,10 @@ def restore_detail(relief: np.ndarray, limited: np.ndarray, sigma_px: float, max
     The removed part is blurred with σ = ``sigma_px`` and scaled to keep its rms (≤ ``max_gain``)."""
     removed = np.subtract(relief, limited, dtype=np.float32)
     coarse = cv2.GaussianBlur(removed, (0, 0), sigmaX=max(sigma_px, 0.5), borderType=cv2.BORDER_REPLICATE)
-    coarse -= np.float32(coarse.mean() - removed.mean())  # the blur keeps the mean; rms of the variation
     spread_removed = float(np.sqrt(np.mean(np.square(removed - removed.mean())))) if removed.size else 0.0
     spread_coarse = float(np.sqrt(np.mean(np.square(coarse - coarse.mean())))) if coarse.size else 0.0
     gain = min(max_gain, spread_removed / spread_coarse) if spread_coarse > 1e-9 else 0.0
-    out = limited + np.float32(gain) * (coarse - np.float32(coarse.mean()))
+    out = limited + np.float32(gain) * (coarse - np.float32(coarse.mean()))  # its variation, not its mean
     return out, gain
 
 
