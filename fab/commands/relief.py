@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fab.commands.numbers import real
+from fab.commands.numbers import integer, real
 
 # The relief maps take about 85 bytes a pixel at their peak (1.0 GB at 12 MP): a larger photo is
 # worked at this size so that no input takes more than 2 GiB.
@@ -28,7 +28,68 @@ def register(sub) -> None:
     focus.add_argument("--focus", metavar="X,Y", help="focus on the depth of this image point (pixels)")
     focus.add_argument("--focal-depth", type=real(0, 1), metavar="V", help="focal depth, 0 = farthest .. 1 = nearest")
     p.add_argument("--depth-is-distance", action="store_true", help="the depth map holds distances (larger = farther)")
+    p.add_argument("--lithophane", choices=["positive", "negative"],
+                   help="instead of the paper's maps: thickness from brightness for a backlit print (no depth needed; "
+                        "positive: dark is thick, 0.8 to 3 mm unless --base-mm/--relief-mm say otherwise)")
+    maps = p.add_argument_group("relief parameters (override --params; `fab relief -h` lists them all)")
+    for name, (meaning, unit) in _flag_params().items():
+        kind = integer() if name in ("bins", "reference_width_px") else real()
+        maps.add_argument(f"--{name.replace('_', '-')}", dest=f"param_{name}", type=kind, metavar="N" if name in ("bins", "reference_width_px") else "V",
+                          help=meaning.replace("%", "%%") + (f" [{unit}]" if unit else ""))
+    pr = p.add_argument_group("the print (with --profile the maps are made printable: D_printable.png, printability.png)")
+    pr.add_argument("--profile", metavar="NAME|FILE", help="printer profile the relief will be printed on (`fab profiles`)")
+    pr.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a profile value (repeatable)")
+    pr.add_argument("--width-mm", type=real(0, 2000, unit="mm", above=True), default=100.0, help="width of the print (default: %(default)s)")
+    pr.add_argument("--relief-mm", type=real(0, 1000, unit="mm"), help="height of D_final = 1 above the base (default: 3; lithophane 2.2)")
+    pr.add_argument("--base-mm", type=real(0, 1000, unit="mm", above=True), help="thickness of the base (default: 2; lithophane 0.8, its thinnest)")
+    pr.add_argument("--layer-mm", type=real(0, 10, unit="mm", above=True), help="layer height (default: the profile's)")
+    pr.add_argument("--no-printer-aware", dest="printer_aware", action="store_false",
+                    help="with --profile: the paper's maps alone")
     p.set_defaults(func=run)
+
+
+def _flag_params() -> dict:
+    from fab.relief.params import ReliefParams
+
+    return {name: about for name, about in ReliefParams.describe().items() if name != "focal_depth"}
+
+
+def _params_from_args(args):
+    """--params FILE, then the single-parameter flags over it."""
+    from fab.relief.params import ReliefParams
+
+    params = ReliefParams.load(args.params) if args.params else ReliefParams()
+    given = {name: getattr(args, f"param_{name}") for name in _flag_params() if getattr(args, f"param_{name}", None) is not None}
+    if given:
+        params = ReliefParams.from_mapping({**{f: getattr(params, f) for f in params.describe() if getattr(params, f) is not None}, **given},
+                                           source="--" + next(iter(given)).replace("_", "-"))
+    return params
+
+
+def _geometry(args, cols: int):
+    """The print's geometry for a map ``cols`` wide, or None (no --profile, or --no-printer-aware)."""
+    if not args.profile or not args.printer_aware:
+        return None
+    import profiles
+
+    from fab.errors import FabError
+    from fab.relief.printable import geometry_for
+    from fab.solid import _checked_layer
+
+    printer_overrides, _ = profiles.parse_overrides(args.set)
+    printer = profiles.load_printer(args.profile, printer_overrides)
+    for flag, value in (("--width-mm", args.width_mm), ("--relief-mm", args.relief_mm), ("--base-mm", args.base_mm)):
+        if not value > 0:
+            raise FabError(flag, f"{value!r} mm: must be more than zero")
+    layer = _checked_layer(printer, args.layer_mm)
+    return geometry_for(printer, cols, args.width_mm, args.relief_mm, args.base_mm, layer)
+
+
+def _sizes(args) -> None:
+    """--relief-mm and --base-mm default to the relief's 3 on 2 mm, or the lithophane's 0.8 to 3 mm."""
+    relief_mm, base_mm = (2.2, 0.8) if args.lithophane else (3.0, 2.0)
+    args.relief_mm = relief_mm if args.relief_mm is None else args.relief_mm
+    args.base_mm = base_mm if args.base_mm is None else args.base_mm
 
 
 def parse_point(text: str) -> tuple[int, int]:
@@ -50,7 +111,14 @@ def run(args) -> int:
     from fab.relief.params import ReliefParams
     from fab.relief.pipeline import compute_relief, focal_depth_at, normalize_depth
 
-    params = ReliefParams.load(args.params) if args.params else ReliefParams()
+    _sizes(args)
+    if args.lithophane:
+        return _lithophane(args)
+    params = _params_from_args(args)
+    if params.alpha == 0 and params.beta == 0 and params.gamma == 0:
+        import sys
+
+        print("fab: warning: alpha = beta = gamma = 0: the relief is flat (nothing is blended)", file=sys.stderr)
     focus = parse_point(args.focus) if args.focus else None
     if args.focal_depth is not None:
         try:
@@ -63,7 +131,8 @@ def run(args) -> int:
         if focus is not None:
             depth01 = normalize_depth(depth.depth, depth.valid_mask)
             params = dataclasses.replace(params, focal_depth=focal_depth_at(depth01, *focus))
-        maps = compute_relief(depth.image_gray, depth.depth, params, depth.valid_mask, progress=progress)
+        geometry = _geometry(args, depth.depth.shape[1])
+        maps = compute_relief(depth.image_gray, depth.depth, params, depth.valid_mask, progress=progress, printer=geometry)
         progress("writing outputs", None)
         written = write_relief_outputs(depth, maps, params, Path(args.out))
     finally:
@@ -72,6 +141,8 @@ def run(args) -> int:
     print(f"relief maps of {depth.source} (focal depth {maps.focal_depth:.3f}, {invalid * 100:.1f} % of depth filled) in {Path(args.out).resolve()}:")
     for path in written:
         print(f"  {path.name}")
+    if maps.printable is not None:
+        print(maps.printable.report())
     return 0
 
 
@@ -107,3 +178,27 @@ def _note_if_capped(image) -> None:
         print(f"fab: note: {image} is {size[0]}×{size[1]} px ({size[0] * size[1] / 1e6:.0f} MP); the relief is made at "
               f"{int(size[0] * scale)}×{int(size[1] * scale)} px (at most {MAX_PIXELS / 1e6:.0f} MP, to stay within 2 GiB)",
               file=sys.stderr)
+
+
+def _lithophane(args) -> int:
+    """`fab relief IMAGE --lithophane positive|negative -o DIR`: D_final.png is the thickness map."""
+    from fab.depth.files import read_image_gray
+    from fab.errors import FabError
+    from fab.relief.lithophane import lithophane_map, write_lithophane_outputs
+    from fab.relief.printable import printable_relief
+
+    if args.photos or args.depth or not args.image:
+        raise FabError("--lithophane", "give one IMAGE (a lithophane needs no depth)")
+    image = read_image_gray(args.image)
+    thickness = lithophane_map(image, negative=args.lithophane == "negative")
+    geometry = _geometry(args, thickness.shape[1])
+    printable = printable_relief(thickness, geometry) if geometry is not None else None
+    written = write_lithophane_outputs(thickness, printable, Path(args.out), args)
+    print(f"{args.lithophane} lithophane of {Path(args.image).name}, {args.base_mm:g} to {args.base_mm + args.relief_mm:g} mm thick, "
+          f"in {Path(args.out).resolve()}:")
+    for path in written:
+        print(f"  {path.name}")
+    if printable is not None:
+        print(printable.report())
+    print(f"mesh it with: fab mesh {Path(args.out) / 'D_final.png'} --base-mm {args.base_mm:g} --relief-mm {args.relief_mm:g} -o lithophane.stl")
+    return 0

@@ -67,7 +67,8 @@ def run(args) -> int:
     progress = TextProgress() if sys.stderr.isatty() else no_progress
     try:
         clear_mm = slicer.adhesion_margin_mm(settings, settings.line_width_mm or printer.machine.nozzle_mm)
-        solid = solid_options.solid_from_args(args, printer, progress, keep_clear_mm=clear_mm)
+        solid = solid_options.solid_from_args(args, printer, progress, keep_clear_mm=clear_mm,
+                                              layers=slicer.resolved(settings, printer))
         result = slicer.slice_solid(solid, printer, material, settings, progress=progress)
         progress("writing G-code", None)
         text, stats = gcode.render(result, flavor=args.flavor)

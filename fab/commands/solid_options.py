@@ -20,11 +20,15 @@ def add_arguments(parser) -> None:
     g.add_argument("--base-mm", type=real(0, 1000, unit="mm", above=True), default=2.0, help="thickness of the flat base (default: %(default)s)")
     g.add_argument("--frame-mm", type=pair(0, 1000), metavar="W,H", help="a raised frame W mm wide, its top H mm above the base")
     g.add_argument("--hole-mm", type=real(0, 1000, unit="mm"), default=0.0, metavar="D", help="a hanging hole of diameter D at the top middle")
+    g.add_argument("--no-printer-aware", dest="printer_aware", action="store_false",
+                   help="take the map as it is (default: no ridge or pit narrower than a road, terraces on layers)")
 
 
-def solid_from_args(args, printer, progress: Progress = no_progress, keep_clear_mm: float | None = None):
+def solid_from_args(args, printer, progress: Progress = no_progress, keep_clear_mm: float | None = None,
+                    layers=None):
     """Read ``args.relief`` and size it for ``printer`` as the options say (``keep_clear_mm``: what
-    --fit keeps off the bed clips around the part, see ``make_solid``)."""
+    --fit keeps off the bed clips around the part, see ``make_solid``; ``layers``, the slicer's
+    ``Resolved`` settings, puts terraces on the layers the G-code will have)."""
     from fab.relief.io import read_relief_map
     from fab.solid import make_solid
 
@@ -33,12 +37,19 @@ def solid_from_args(args, printer, progress: Progress = no_progress, keep_clear_
     return make_solid(relief, printer, width_mm=args.width_mm, fit=args.fit, margin_mm=args.margin_mm,
                       relief_mm=args.relief_mm, base_mm=args.base_mm, frame_width_mm=frame_w,
                       frame_height_mm=frame_h, hole_diameter_mm=args.hole_mm, pitch_mm=args.pitch_mm,
-                      layer_mm=args.layer_mm, keep_clear_mm=keep_clear_mm, progress=progress)
+                      layer_mm=args.layer_mm, keep_clear_mm=keep_clear_mm, progress=progress,
+                      printer_aware=args.printer_aware,
+                      first_layer_mm=layers.first_mm if layers else None,
+                      base_layer_mm=layers.base_layer_mm if layers else None)
 
 
 def print_warnings(solid, printer, layer_mm) -> None:
-    """What the operator should know before printing (e.g. a relief spanning too few layers)."""
+    """What the operator should know before printing (e.g. a relief spanning too few layers), and
+    what the printer-aware step changed (one line)."""
     import sys
+
+    if solid.printable is not None:
+        print(solid.printable.report())
 
     from fab.solid import solid_warnings
 
