@@ -64,7 +64,7 @@ def reference_depth(images_bgr, workdir, max_side_px: int = 1600, progress: Prog
 
 
 def from_depth_map(depth: np.ndarray, ref_bgr: np.ndarray):
-    """(inverse depth filled, measured mask, confidence) from a depth map with 0 = unknown."""
+    """(inverse depth filled, measured mask, confidence, coverage) from a depth map with 0 = unknown."""
     import cv2
 
     h, w = ref_bgr.shape[:2]
@@ -74,5 +74,5 @@ def from_depth_map(depth: np.ndarray, ref_bgr: np.ndarray):
     if not measured.any():
         return None
     inverse = np.where(measured, 1.0 / np.maximum(depth, 1e-12), np.nan).astype(np.float32)
-    filled = stereo.guided_median(stereo.nearest_fill(inverse, measured), ref_bgr)
-    return filled, measured, stereo.confidence_map(measured, 1.0)
+    filled = stereo.edge_aware_fill(inverse, measured, ref_bgr)
+    return filled, measured, stereo.confidence_map(measured, 1.0), {}

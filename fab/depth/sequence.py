@@ -101,7 +101,7 @@ def depth_from_images(images_bgr: list[np.ndarray], names: list[str] | None = No
     if result is None:
         raise FabError(names[0], "no pixel could be matched between the photos: "
                                  "photograph a textured scene and " + sfm.NOT_PLACED_HINT)
-    inverse_depth, measured, confidence = result
+    inverse_depth, measured, confidence, coverage = result
     # A few stray matches must not set the range a relief is scaled to: clip the extreme 0.1 %.
     lo, hi = np.percentile(inverse_depth[measured], [0.1, 99.9])
     measured = measured & (inverse_depth >= lo) & (inverse_depth <= hi)

@@ -88,6 +88,7 @@ def mapper_options(pycolmap, seed: int = 0):
     opts.multiple_models = False
     opts.extract_colors = False
     opts.random_seed = seed
+    opts.num_threads = 1  # bundle adjustment and RANSAC in threads come out in a different order each run
     opts.ba_refine_principal_point = False
     opts.ba_refine_extra_params = False
     opts.mapper.init_min_tri_angle = 1.0  # default 16°: a hand sweep gives 2–4°
@@ -106,6 +107,7 @@ def global_options(pycolmap, seed: int = 0):
     opts.min_model_size = 2
     opts.multiple_models = False
     opts.random_seed = seed
+    opts.num_threads = 1
     opts.mapper.bundle_adjustment.refine_principal_point = False
     opts.mapper.bundle_adjustment.refine_extra_params = False
     # GLOMAP's defaults want tracks of 3 views and 1° of triangulation: a pair has neither.
@@ -168,6 +170,7 @@ def reconstruct(
         extraction.max_image_size = feature_side_px
         extraction.sift.first_octave = 0  # COLMAP doubles the image first: 4× the work for a few more points
         extraction.use_gpu = False
+        extraction.num_threads = 1  # in threads, one run in five placed the cameras differently
         pycolmap.extract_features(
             db, image_dir, image_names=files, camera_mode=pycolmap.CameraMode.SINGLE,
             reader_options=reader, extraction_options=extraction, device=pycolmap.Device.cpu,
@@ -175,6 +178,7 @@ def reconstruct(
         progress("matching features", None)
         matching = pycolmap.FeatureMatchingOptions()
         matching.use_gpu = False
+        matching.num_threads = 1  # RANSAC draws from per-thread generators: pairs must meet them in one order
         if n <= EXHAUSTIVE_MAX_PHOTOS:
             pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
         else:

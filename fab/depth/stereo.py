@@ -1,13 +1,17 @@
 """Dense depth of the reference photo on the CPU: rectify, semi-global matching, fuse, fill.
 
-For each chosen neighbour the reference and the neighbour are rotated to a common orientation whose
-x axis runs along the baseline (so the neighbour always sits to the right and rows are epipolar
-lines), matched by OpenCV's StereoSGBM both ways, cleaned by a left-right check, and turned into
-inverse depth in the reference camera's own grid. Unmatched pixels along a rectified row are
-filled from the farther of their two ends (most are occlusions, which belong to the background).
-Neighbours are fused by the median (pixels where they disagree are not trusted), rows nobody matched
-take the nearest value, and a weighted median guided by the photo's colours (cv2.ximgproc) puts the
-depth edges where the photo has edges.
+The reference is matched against every usable neighbour. For each, both photos are rotated to a
+common orientation whose x axis runs along the baseline (so the neighbour always sits to the right
+and rows are epipolar lines), brought to the same exposure and white balance, matched by OpenCV's
+StereoSGBM both ways over a disparity range that is widened until no end of it is saturated,
+cleaned by a left-right check, and turned into inverse depth in the reference camera's own grid.
+
+Neighbours are fused per pixel: a weighted median (weight (f·B)², the inverse variance of an inverse
+depth seen over baseline B), then the weighted mean of the views within a pixel of it; where two or
+more views saw a pixel and fewer than two agree, nobody is trusted. Pixels nobody measured (borders
+only the reference sees, occlusions, blank walls) are filled edge-aware from their measured
+neighbours: a fast global smoother guided by the photo (cv2.ximgproc), normalised by the measured
+share, so filled depth follows the photo's outlines and never defaults to the far plane.
 
 All inverse depths are in 1 / (SfM units): the scale of a reconstruction is arbitrary.
 """
@@ -111,20 +115,22 @@ def left_right_check(d_left: np.ndarray, d_right: np.ndarray, max_diff_px: float
 
 
 def background_fill(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Fill each run of unmatched pixels along a rectified row with the farther of its two ends.
+    """Fill each run of unmatched pixels between two matched ones on a rectified row with the
+    farther of its two ends; runs open at either end of the row stay unknown (NaN).
 
-    Most holes left by the left-right check are occlusions, and an occluded pixel belongs to the
-    background behind the occluding edge: the smaller disparity of the nearest matched pixels.
+    Most holes inside a row are occlusions, and an occluded pixel belongs to the background behind
+    the occluding edge: the smaller disparity of the nearest matched pixels. A run that reaches the
+    row's end is a border only the reference sees: one side says nothing about it, so it is left to
+    the edge-aware fill, never given the far side's depth.
     """
     h, w = disparity.shape
     cols = np.arange(w)[None, :]
     rows = np.arange(h)[:, None]
     left = np.maximum.accumulate(np.where(valid, cols, -1), axis=1)
     right = np.minimum.accumulate(np.where(valid, cols, w)[:, ::-1], axis=1)[:, ::-1]
-    from_left = np.where(left >= 0, disparity[rows, np.clip(left, 0, w - 1)], np.inf)
-    from_right = np.where(right < w, disparity[rows, np.clip(right, 0, w - 1)], np.inf)
-    far = np.minimum(from_left, from_right)
-    far = np.where(np.isfinite(far), far, np.nan)  # rows with no match at all stay unknown
+    from_left = disparity[rows, np.clip(left, 0, w - 1)]
+    from_right = disparity[rows, np.clip(right, 0, w - 1)]
+    far = np.where((left >= 0) & (right < w), np.minimum(from_left, from_right), np.nan)
     return np.where(valid, disparity, far).astype(np.float32)
 
 
@@ -148,39 +154,93 @@ def guided_median(values: np.ndarray, guide_bgr: np.ndarray, radius_px: int = 7,
     return (out * scale).astype(np.float32)
 
 
-def inverse_depth_from_neighbour(ref_bgr, nb_bgr, K, R, t, disparity_range_px, block_px: int = 3):
-    """Inverse depth (1/SfM units) of every reference pixel from one neighbour.
+# A disparity range is saturated when more than this share of a view's matches sit at one end of it.
+SATURATED_SHARE = 0.005
+# Views within this many of their own pixels of disparity of the fused value agree with it.
+AGREE_PX = 1.0
 
-    Returns (measured, filled): ``measured`` is NaN where the pair did not match or the left-right
-    check failed; ``filled`` has those pixels filled from the background along the rectified rows.
-    """
+
+@dataclass(frozen=True)
+class ViewDepth:
+    """One neighbour's inverse depth on the reference grid (NaN where it measured nothing)."""
+
+    inverse_depth: np.ndarray
+    occlusion_fill: np.ndarray  # holes between matches filled from their farther side (NaN at borders)
+    weight: float  # (f·B)²: inverse variance of an inverse depth, up to the matching noise
+    f_baseline: float  # f·B (px · SfM units): a pixel of disparity is 1 / (f·B) of inverse depth
+    range_px: tuple  # the disparity range searched in the end
+
+
+def match_gain(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """``right`` with each channel scaled to ``left``'s median (exposure and white balance differ
+    between hand-held shots; SGBM's cost compares raw intensities)."""
+    out = right.astype(np.float32)
+    for c in range(right.shape[2] if right.ndim == 3 else 1):
+        a = left[..., c] if left.ndim == 3 else left
+        b = right[..., c] if right.ndim == 3 else right
+        ma, mb = np.median(a[a > 0]) if (a > 0).any() else 1.0, np.median(b[b > 0]) if (b > 0).any() else 1.0
+        if right.ndim == 3:
+            out[..., c] *= ma / max(mb, 1.0)
+        else:
+            out *= ma / max(mb, 1.0)
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def saturated_ends(disparity: np.ndarray, lo_px: float, hi_px: float) -> tuple[bool, bool]:
+    """Whether the matches pile up at the low or the high end of the searched range."""
+    d = disparity[np.isfinite(disparity)]
+    if d.size == 0:
+        return False, False
+    # A pile-up, not the scene's own density: the share in the last pixel against the mean per pixel.
+    limit = max(SATURATED_SHARE, 3.0 / max(hi_px - lo_px, 1.0))
+    at_lo = lo_px > 0 and float((d <= lo_px + 1.0).mean()) > limit
+    return at_lo, float((d >= hi_px - 1.0).mean()) > limit
+
+
+def inverse_depth_from_neighbour(ref_bgr, nb_bgr, K, R, t, disparity_range_px, block_px: int = 3,
+                                 max_widenings: int = 3) -> ViewDepth:
+    """Inverse depth (1/SfM units) of the reference pixels one neighbour measured (NaN elsewhere:
+    unmatched, failed the left-right check, or outside the neighbour's view)."""
     h, w = ref_bgr.shape[:2]
     rect = rectify_pair(K, R, t, (w, h))
     size = rect.size_px
     left = cv2.warpPerspective(ref_bgr, rect.H_ref, size, flags=cv2.INTER_LINEAR)
-    right = cv2.warpPerspective(nb_bgr, rect.H_nb, size, flags=cv2.INTER_LINEAR)
-    lo, hi = disparity_range_px
-    d_left, d_right = sgbm(left, right, int(np.floor(lo)), int(np.ceil(hi - np.floor(lo))) + 1, block_px)
-    good = left_right_check(d_left, d_right)
+    right = match_gain(left, cv2.warpPerspective(nb_bgr, rect.H_nb, size, flags=cv2.INTER_LINEAR))
+    lo, hi = float(np.floor(disparity_range_px[0])), float(np.ceil(disparity_range_px[1]))
+    # Rectified reference pixels outside the rectified neighbour have nothing to match.
+    inside = cv2.warpPerspective(np.ones(nb_bgr.shape[:2], np.uint8), rect.H_nb, size, flags=cv2.INTER_NEAREST) > 0
+    cols = np.arange(size[0])[None, :]
+    for attempt in range(max_widenings + 1):
+        d_left, d_right = sgbm(left, right, int(lo), int(hi - lo) + 1, block_px)
+        good = left_right_check(d_left, d_right)
+        x_nb = np.rint(cols - np.nan_to_num(d_left, nan=0.0)).astype(int)
+        good &= (x_nb >= 0) & inside[np.arange(size[1])[:, None], np.clip(x_nb, 0, size[0] - 1)]
+        d = np.where(good, d_left, np.nan)
+        at_lo, at_hi = saturated_ends(d, lo, hi)
+        if attempt == max_widenings or not (at_lo or at_hi):
+            break
+        # The scene reaches beyond the range the sparse points gave: widen the saturated end.
+        span = max(16.0, 0.5 * (hi - lo))
+        lo, hi = (max(0.0, lo - span) if at_lo else lo), (hi + span if at_hi else hi)
     # Depth along the reference axis of the point seen at rectified pixel (u, v) with disparity d:
     # Z_rect = f·B/d, and Z_ref = Z_rect · (R_rectᵀ K⁻¹ [u, v, 1])_z.
     u, v = np.meshgrid(np.arange(size[0], dtype=np.float64), np.arange(size[1], dtype=np.float64))
     ray = np.linalg.inv(rect.K) @ np.stack([u.ravel(), v.ravel(), np.ones(u.size)])
     z_factor = (rect.R_rect.T @ ray)[2].reshape(u.shape)
-    f = rect.K[0, 0]
-    filled = background_fill(d_left, good)
-    to_inverse_depth = 1.0 / (f * rect.baseline * z_factor)
+    f_baseline = float(rect.K[0, 0] * rect.baseline)
+    to_inverse_depth = 1.0 / (f_baseline * z_factor)
 
     def back(disparity):  # back to the reference grid: dst(p) = src(H_ref · p)
         return cv2.warpPerspective((disparity * to_inverse_depth).astype(np.float32), rect.H_ref, (w, h),
                                    flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                                    borderMode=cv2.BORDER_CONSTANT, borderValue=float("nan"))
 
-    return back(np.where(good, d_left, np.nan)), back(filled)
+    return ViewDepth(back(d), back(background_fill(d_left, good)), f_baseline**2, f_baseline, (lo, hi))
 
 
-def disparity_range_px(poses, ref: int, nb: int, margin: float = 0.1) -> tuple[float, float]:
-    """Search range in the rectified pair from the sparse points both photos see."""
+def disparity_range_px(poses, ref: int, nb: int, margin: float = 0.25) -> tuple[float, float]:
+    """First search range in the rectified pair, from the sparse points both photos see, with a margin
+    of their spread (the dense pass widens it where the scene reaches further)."""
     R, t = poses.relative(ref, nb)
     rect = rectify_pair(poses.K, R, t, poses.size_px)
     both = np.array([ref in v and nb in v for v in poses.point_views], bool)
@@ -192,12 +252,11 @@ def disparity_range_px(poses, ref: int, nb: int, margin: float = 0.1) -> tuple[f
     d = poses.K[0, 0] * rect.baseline / z_rect
     lo, hi = np.percentile(d, [0.5, 99.5])
     span = hi - lo
-    # The far background often has few sparse points: search well beyond the farthest of them.
     return max(0.0, min(lo - margin * span - 2, 0.6 * lo)), hi + margin * span + 2
 
 
-def choose_neighbours(poses, ref: int = 0, max_neighbours: int = 4) -> list[int]:
-    """The placed photos that see most of the reference's points with a useful baseline."""
+def choose_neighbours(poses, ref: int = 0, max_neighbours: int = 7) -> list[int]:
+    """The placed photos that see the reference's points over a useful baseline, best first."""
     scores = []
     depth_ref = np.median(poses.depths_in(ref)) if len(poses.depths_in(ref)) else 1.0
     for j in poses.placed:
@@ -209,46 +268,84 @@ def choose_neighbours(poses, ref: int = 0, max_neighbours: int = 4) -> list[int]
         usefulness = min(1.0, ratio / 0.02) * min(1.0, 0.2 / max(ratio, 1e-9))
         scores.append((shared * usefulness, ratio, j))
     longest = max(r for _, r, _ in scores)
-    # A near-duplicate shot (baseline a small part of the longest) only adds noise to the median.
+    # A near-duplicate shot (baseline a small part of the longest) only adds noise.
     useful = sorted((s for s in scores if s[1] >= 0.25 * longest and s[0] > 0), reverse=True)
     return [j for _, _, j in useful[:max_neighbours]] or [max(scores, key=lambda s: s[1])[2]]
 
 
-def reference_depth(images_bgr, poses, ref: int = 0, max_neighbours: int = 4, block_px: int = 3,
+def weighted_median(stack: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Per pixel, the weighted median of the finite values of ``stack`` (views × rows × cols)."""
+    finite = np.isfinite(stack)
+    w = np.where(finite, weights[:, None, None], 0.0)
+    order = np.argsort(np.where(finite, stack, np.inf), axis=0, kind="stable")
+    values = np.take_along_axis(stack, order, axis=0)
+    cum = np.cumsum(np.take_along_axis(w, order, axis=0), axis=0)
+    half = cum[-1] / 2
+    pick = np.argmax(cum >= half[None] - 1e-12, axis=0)
+    out = np.take_along_axis(values, pick[None], axis=0)[0]
+    return np.where(cum[-1] > 0, out, np.nan).astype(np.float32)
+
+
+def fuse(views: list[ViewDepth]) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
+    """(fused inverse depth, measured mask, share of views that agree, each view's agreeing mask).
+    Unmeasured pixels hold the views' occlusion fill where they have one (NaN elsewhere)."""
+    stack = np.stack([v.inverse_depth for v in views])
+    weights = np.array([v.weight for v in views], np.float64)
+    median = weighted_median(stack, weights)
+    tolerance = np.array([AGREE_PX / v.f_baseline for v in views], np.float32)[:, None, None]
+    with np.errstate(invalid="ignore"):
+        agree = np.abs(stack - median[None]) <= tolerance
+    w = agree * weights[:, None, None]
+    total = w.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        fused = (np.where(agree, stack, 0.0) * w).sum(axis=0) / total
+    seen = np.isfinite(stack).sum(axis=0)
+    agreeing = agree.sum(axis=0)
+    # One view is trusted alone only where no other saw the pixel (it passed the left-right check).
+    measured = (agreeing >= 1) & ((seen < 2) | (agreeing >= 2))
+    share = np.where(seen > 0, agreeing / np.maximum(seen, 1), 0.0)
+    occluded = weighted_median(np.stack([v.occlusion_fill for v in views]), weights)
+    return np.where(measured, fused, occluded).astype(np.float32), measured, share.astype(np.float32), list(agree & measured[None])
+
+
+def edge_aware_fill(values: np.ndarray, known: np.ndarray, guide_bgr: np.ndarray, lambda_: float = 50.0,
+                    sigma_color: float = 8.0) -> np.ndarray:
+    """Unknown pixels from their known neighbours, spread along the photo and stopped at its edges:
+    the fast global smoother (cv2.ximgproc) of the known values divided by that of the known mask."""
+    if known.all() or not known.any():
+        return values.astype(np.float32)
+    scale = float(np.nanmax(np.abs(values[known]))) or 1.0
+    data = np.where(known, values / scale, 0.0).astype(np.float32)
+    weight = known.astype(np.float32)
+    num = cv2.ximgproc.fastGlobalSmootherFilter(guide_bgr, data, lambda_, sigma_color)
+    den = cv2.ximgproc.fastGlobalSmootherFilter(guide_bgr, weight, lambda_, sigma_color)
+    filled = np.where(den > 1e-4, num / np.maximum(den, 1e-4), np.nan) * scale
+    filled = nearest_fill(filled.astype(np.float32), np.isfinite(filled))  # what the smoother did not reach
+    return np.where(known, values, filled).astype(np.float32)
+
+
+def reference_depth(images_bgr, poses, ref: int = 0, max_neighbours: int = 7, block_px: int = 5,
                     progress: Progress = no_progress):
-    """Fused inverse depth of photo ``ref`` (filled), the measured mask and a confidence in [0, 1]."""
+    """Fused inverse depth of photo ``ref`` (filled), the measured mask, a confidence in [0, 1], and
+    the share of the reference each neighbour measured (index → fraction), or None if nothing matched."""
     neighbours = choose_neighbours(poses, ref, max_neighbours)
     ref_bgr = images_bgr[ref]
-    measured_layers, filled_layers = [], []
+    views = []
     for k, j in enumerate(neighbours):
         progress("dense matching", k / len(neighbours))
         R, t = poses.relative(ref, j)
-        measured, filled = inverse_depth_from_neighbour(ref_bgr, images_bgr[j], poses.K, R, t,
-                                                        disparity_range_px(poses, ref, j), block_px)
-        measured_layers.append(measured)
-        filled_layers.append(filled)
+        views.append(inverse_depth_from_neighbour(ref_bgr, images_bgr[j], poses.K, R, t,
+                                                  disparity_range_px(poses, ref, j), block_px))
     progress("dense matching", 1.0)
     progress("fusing and filling holes", None)
-    stack = np.stack(measured_layers)
-    count = np.isfinite(stack).sum(axis=0)
-    if len(neighbours) == 1:  # nothing to fuse (and nanmedian is slow)
-        fused, fill = measured_layers[0], filled_layers[0]
-    else:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels are expected here
-            fused = np.nanmedian(stack, axis=0)
-            fill = np.nanmedian(np.stack(filled_layers), axis=0)
-    with np.errstate(invalid="ignore"):
-        agree = (np.abs(stack - fused) <= 0.05 * np.abs(fused)).sum(axis=0)
-    measured = count > 0
-    if len(neighbours) > 1:  # where neighbours saw the pixel differently, no one of them is trusted
-        measured &= (agree >= np.minimum(2, count))
+    fused, measured, share, agreeing = fuse(views)
     if not measured.any():
         return None
-    combined = np.where(measured, fused, fill)
-    combined = nearest_fill(combined, np.isfinite(combined))  # rows no neighbour matched at all
-    result = guided_median(combined, ref_bgr)
-    return result, measured, confidence_map(measured, agree / len(neighbours))
+    coverage = {j: float(a.mean()) for j, a in zip(neighbours, agreeing)}
+    # The weighted median then cleans measured and filled pixels alike: on short baselines SGBM's
+    # noise is a large share of the range, and the photo's edges say where depth may jump.
+    result = guided_median(edge_aware_fill(fused, np.isfinite(fused), ref_bgr), ref_bgr, radius_px=9)
+    return result, measured, confidence_map(measured, share), coverage
 
 
 def confidence_map(measured: np.ndarray, agreement) -> np.ndarray:
