@@ -38,7 +38,7 @@ def test_depth_map_file_and_conversion(tmp_path):
     back = patchmatch.read_depth_map(tmp_path / "d.geometric.bin")
     np.testing.assert_array_equal(back, depth)
     photo = np.full((30, 40, 3), 128, np.uint8)
-    inverse, measured, confidence = patchmatch.from_depth_map(back, photo)
+    inverse, measured, confidence, _ = patchmatch.from_depth_map(back, photo)
     assert np.array_equal(measured, depth > 0)
     assert np.all(np.isfinite(inverse)) and confidence[measured].min() == 1.0 and confidence[~measured].max() < 0.5
     # a flat photo: the guided median is a plain median; it keeps inverse depth within its range
