@@ -32,6 +32,13 @@ SEQUENTIAL_OVERLAP = 8
 DEFAULT_FOCAL_FACTOR = 1.2
 
 NOT_PLACED_HINT = "move the phone sideways or upward by a few centimetres between shots"
+# Photos whose matches all fit one homography to within this (at PARALLAX_SIDE_PX) show no depth.
+MIN_PARALLAX_PX = 0.5
+PARALLAX_SIDE_PX = 480
+# A model that places photos of one hand-held sweep this far apart in angle, or on fewer points, is
+# not a sweep: SfM made something up (seen: 47 points, 105° between two photos of a table).
+MAX_TURN_DEG = 30.0
+MIN_MODEL_POINTS = 100
 
 
 @dataclass(frozen=True)
@@ -121,6 +128,79 @@ def global_options(pycolmap, seed: int = 0):
     return opts
 
 
+def _features(img, side_px: int = PARALLAX_SIDE_PX):
+    scale = min(1.0, side_px / max(img.shape[:2]))
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+    if scale < 1:
+        gray = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    return cv2.SIFT_create(nfeatures=800).detectAndCompute(gray, None)
+
+
+def parallax_px(ref_features, other_features) -> float | None:
+    """How far the matches of two photos (their :func:`_features`) stray from the best homography
+    between them (90th percentile, px at PARALLAX_SIDE_PX): near 0 for one view turned or cropped,
+    a pixel or more for a real sideways step. None when too few features match to tell."""
+    (ka, da), (kb, db) = ref_features, other_features
+    if da is None or db is None or len(ka) < 20 or len(kb) < 20:
+        return None
+    pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
+    good = [m for m, n in (p for p in pairs if len(p) == 2) if m.distance < 0.75 * n.distance]
+    if len(good) < 20:
+        return None
+    a = np.float32([ka[m.queryIdx].pt for m in good])
+    b = np.float32([kb[m.trainIdx].pt for m in good])
+    H, inliers = cv2.findHomography(a, b, cv2.RANSAC, 3.0)
+    if H is None:
+        return None
+    # The matches the epipolar geometry accepts, measured against the homography: their parallax.
+    _, ok = cv2.findFundamentalMat(a, b, cv2.FM_RANSAC, 1.0, 0.999)
+    keep = (ok.ravel() > 0) if ok is not None else inliers.ravel() > 0
+    p = cv2.perspectiveTransform(a[keep].reshape(-1, 1, 2), H).reshape(-1, 2)
+    return float(np.percentile(np.linalg.norm(p - b[keep], axis=1), 90))
+
+
+def check_parallax(images_bgr: list[np.ndarray], names: list[str]) -> None:
+    """Refuse, within seconds, a set where no photo shows parallax against the reference (copies,
+    crops or turns of one view): structure from motion would work for minutes to place them."""
+    cv2.setRNGSeed(0)  # OpenCV's RANSAC: one answer every run
+    ref = _features(images_bgr[0])
+    measured = []
+    for other in images_bgr[1:]:
+        p = parallax_px(ref, _features(other))
+        if p is not None and p >= MIN_PARALLAX_PX:
+            return  # one photo with parallax is enough to go on
+        if p is not None:
+            measured.append(p)
+    if measured and max(measured) < MIN_PARALLAX_PX:
+        raise FabError(names[0], f"the photos show no parallax: all {len(images_bgr)} look like one view "
+                                 f"shifted, cropped or turned (at most {max(measured):.2f} px of depth "
+                                 f"difference); {NOT_PLACED_HINT}")
+
+
+def check_model(poses: "Poses", names: list[str]) -> "Poses":
+    """Drop photos the model turned further than a hand-held sweep does; refuse a model with too
+    few points or nothing left beside the reference (:class:`FabError` about the photos)."""
+    turned = {}
+    for j in poses.placed:
+        if j != 0:
+            R, _ = poses.relative(0, j)
+            turned[j] = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+    kept = [j for j, a in turned.items() if a <= MAX_TURN_DEG]
+    n_points = len(poses.points_world)
+    if n_points < MIN_MODEL_POINTS or not kept:
+        worst = max(turned, key=turned.get) if turned else None
+        what = f"{n_points} points" + (f", {turned[worst]:.0f}° between {names[0]} and {names[worst]}" if worst is not None else "")
+        raise FabError(names[0], f"structure from motion found no credible camera positions ({what}; a "
+                                 f"hand-held sweep turns a few degrees over a textured scene): photograph "
+                                 f"a textured scene and {NOT_PLACED_HINT}")
+    if len(kept) == len(turned):
+        return poses
+    rotations = tuple(r if (i == 0 or i in kept) else None for i, r in enumerate(poses.rotations))
+    translations = tuple(t if (i == 0 or i in kept) else None for i, t in enumerate(poses.translations))
+    return Poses(K=poses.K, rotations=rotations, translations=translations, points_world=poses.points_world,
+                 point_views=poses.point_views, size_px=poses.size_px, mapper=poses.mapper)
+
+
 def reconstruct(
     images_bgr: list[np.ndarray],
     names: list[str] | None = None,
@@ -143,6 +223,7 @@ def reconstruct(
     names = names or [f"photo {i + 1}" for i in range(n)]
     if n < 2:
         raise FabError(names[0] if names else None, "need at least 2 photos for depth from photos")
+    check_parallax(images_bgr, names)
     h, w = images_bgr[0].shape[:2]
     f0 = focal_prior_px(w, h, focal_35mm)
     pycolmap.set_random_seed(seed)
@@ -214,7 +295,7 @@ def reconstruct(
             if others >= 2:
                 raise FabError(names[0], f"{others} of {n} photos could be placed, but not this first one, the "
                                          "reference: put the photo you want the depth of first, taken like the others")
-        return _poses(best, files, names, (w, h), mapper)
+        return check_model(_poses(best, files, names, (w, h), mapper), names)
 
 
 def _registered_names(rec) -> set[str]:
