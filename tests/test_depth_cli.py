@@ -81,7 +81,8 @@ def test_demo_photo_depth_stage(tmp_path):
     from fab.demo import photo_depth_stage
 
     depth, paths = photo_depth_stage(tmp_path)
-    assert [p.name for p in paths] == ["photos-depth.png", "photos-depth-confidence.png", "photos-depth-image.png"]
+    assert [p.name for p in paths] == ["photos-depth.png", "photos-depth-confidence.png", "photos-depth-image.png",
+                                       "photos-depth-preview.png"]
     written = cv2.imread(str(tmp_path / "photos-depth.png"), cv2.IMREAD_UNCHANGED)
     gt = motorcycle().disparity_px
     ok = np.isfinite(gt)
@@ -101,7 +102,7 @@ def test_iphone_style_heic_to_depth(fab, tmp_path):
     # larger = nearer: on the depth image's own pixels the order follows 1/distance
     on_low = depth[1::3, 1::3].astype(float)
     assert np.corrcoef(on_low.ravel(), (1 / low).ravel())[0, 1] > 0.99
-    assert "HEIC depth (uniform disparity)" in r.stdout + r.stderr
+    assert "depth of the HEIC depth image (uniform disparity) of " in r.stdout + r.stderr
 
 
 def test_truncated_heic_is_one_line_and_writes_nothing(fab, tmp_path):

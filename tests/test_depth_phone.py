@@ -219,7 +219,7 @@ def test_heic_depth_round_trip(tmp_path, case):
                                                 mattes, tile_px=64 if case.get("apple") else None)
     depth = phone.read_phone_depth(path)
     assert depth.depth.shape == image.shape[:2]  # on the photo's grid
-    assert f"HEIC depth ({phone.HEIC_REPRESENTATIONS[kind]})" in depth.source and path.name in depth.source
+    assert f"the HEIC depth image ({phone.HEIC_REPRESENTATIONS[kind]}) of {path.name}" == depth.source
     on_low = depth.depth[scale // 2 :: scale, scale // 2 :: scale].astype(np.float64)
     assert on_low.shape == low.shape
     # tolerance: half a step of v (quantisation) plus the HEVC coding error at quality 95, measured at

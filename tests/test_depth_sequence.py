@@ -107,7 +107,7 @@ def test_background_fill_matches_a_slow_reference():
                 continue
             left = [d[y, i] for i in range(x - 1, -1, -1) if valid[y, i]][:1]
             right = [d[y, i] for i in range(x + 1, 30) if valid[y, i]][:1]
-            if not left or not right:  # a border run: one side says nothing about it
+            if not left and not right:
                 assert np.isnan(fast[y, x])
             else:
                 assert fast[y, x] == min(left + right)

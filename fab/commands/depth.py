@@ -1,7 +1,8 @@
 """`fab depth INPUTS... -o DEPTH.png`: the depth map of a phone depth photo or a photo sequence.
 
-Writes DEPTH.png (16-bit, larger = nearer), DEPTH-confidence.png (16-bit, 0 = none, 65535 = sure)
-and DEPTH-image.png (the reference photo on the same grid, for `fab relief IMAGE --depth DEPTH`).
+Writes DEPTH.png (16-bit, larger = nearer), DEPTH-confidence.png (16-bit, 0 = none, 65535 = sure),
+DEPTH-image.png (the reference photo on the same grid, for `fab relief IMAGE --depth DEPTH`) and
+DEPTH-preview.png (photo | depth | confidence side by side, filled pixels tinted red).
 """
 
 from __future__ import annotations
@@ -47,6 +48,8 @@ def run(args) -> int:
     written = write_depth(depth, out)
     h, w = depth.depth.shape
     print(f"depth of {depth.source}: {w}×{h} px, {100 * depth.valid_mask.mean():.1f} % measured")
+    if depth.views:
+        print("  measured by each photo: " + ", ".join(f"{name} {100 * share:.0f} %" for name, share in depth.views))
     for path in written:
         print(f"  {path}")
     return 0

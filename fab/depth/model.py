@@ -16,6 +16,8 @@ class Depth:
     ``valid_mask``: (rows, cols) bool, True where the depth was measured (not filled).
     ``confidence``: (rows, cols) float32 in [0, 1] (1 for a depth file with no confidence of its own).
     ``source``: a short human description ("motorcycle sample", "GDepth in IMG_1234.jpg", ...).
+    ``views``: for depth from photos, (photo name, share of the reference's pixels it measured) of
+    each neighbour the reference was matched against; empty otherwise.
     """
 
     image_gray: np.ndarray
@@ -23,6 +25,7 @@ class Depth:
     valid_mask: np.ndarray
     confidence: np.ndarray
     source: str = ""
+    views: tuple = ()
 
     def __post_init__(self):
         shapes = {a.shape for a in (self.image_gray, self.depth, self.valid_mask, self.confidence)}

@@ -349,7 +349,7 @@ def read_heic(path) -> Depth:
         what = HEIC_REPRESENTATIONS.get(kind, f"representation {kind}")
     else:
         what = "no representation info: values taken as disparity"
-    return _on_grid(image, depth, np.isfinite(depth), None, f"HEIC depth ({what}) in {name}")
+    return _on_grid(image, depth, np.isfinite(depth), None, f"the HEIC depth image ({what}) of {name}")
 
 
 # -- one entry point ---------------------------------------------------------------------------------

@@ -82,7 +82,8 @@ def depth_from_images(images_bgr: list[np.ndarray], names: list[str] | None = No
     if len(images_bgr) < 2:
         raise FabError(names[0] if names else None, "need at least 2 photos of the scene, taken a few centimetres apart")
     if len(images_bgr) > MAX_PHOTOS:
-        raise FabError(names[0], f"{len(images_bgr)} photos given; at most {MAX_PHOTOS} are used: pick fewer")
+        raise FabError(names[0], f"{len(images_bgr)} photos given: refused, depth from photos takes 2 to "
+                                 f"{MAX_PHOTOS} (more only slow structure from motion down): pick at most {MAX_PHOTOS}")
     sizes = {img.shape[:2] for img in images_bgr}
     if len(sizes) > 1:
         odd = next(n for n, img in zip(names, images_bgr) if img.shape[:2] != images_bgr[0].shape[:2])
@@ -106,12 +107,15 @@ def depth_from_images(images_bgr: list[np.ndarray], names: list[str] | None = No
     lo, hi = np.percentile(inverse_depth[measured], [0.1, 99.9])
     measured = measured & (inverse_depth >= lo) & (inverse_depth <= hi)
     inverse_depth = np.clip(inverse_depth, lo, hi)
+    confidence = stereo.confidence_map(measured, confidence)  # the clipped ones count as filled
     # SfM has no scale: 1.0 is the median depth of the measured pixels, larger = nearer.
     depth = (inverse_depth / np.median(inverse_depth[measured])).astype(np.float32)
     gray = cv2.cvtColor(small[0], cv2.COLOR_BGR2GRAY).astype(np.float32) / 255.0
     placed = len(poses.placed)
-    source = source or f"{placed} of {len(images_bgr)} photos, reference {names[0]}"
-    return Depth(image_gray=gray, depth=depth, valid_mask=measured, confidence=confidence, source=source)
+    source = source or f"{placed} of {len(images_bgr)} photos placed, reference {Path(names[0]).name}"
+    views = tuple((Path(names[j]).name, share) for j, share in coverage.items())
+    return Depth(image_gray=gray, depth=depth, valid_mask=measured, confidence=confidence, source=source,
+                 views=views)
 
 
 def _size(images, names, name):
@@ -155,5 +159,4 @@ def depth_from_photos(paths, progress: Progress = no_progress, max_side_px: int 
         raise FabError(files[0], "photos were taken at different zoom settings (EXIF focal lengths differ): "
                                  "keep the zoom fixed for the whole sequence")
     focal_35mm = focals[0] if focals[0] and all(f == focals[0] for f in focals) else None
-    return depth_from_images(images, [str(f) for f in files], focal_35mm, progress, max_side_px,
-                             source=f"{len(files)} photos from {files[0].name}")
+    return depth_from_images(images, [str(f) for f in files], focal_35mm, progress, max_side_px)

@@ -7,11 +7,14 @@ StereoSGBM both ways over a disparity range that is widened until no end of it i
 cleaned by a left-right check, and turned into inverse depth in the reference camera's own grid.
 
 Neighbours are fused per pixel: a weighted median (weight (f·B)², the inverse variance of an inverse
-depth seen over baseline B), then the weighted mean of the views within a pixel of it; where two or
-more views saw a pixel and fewer than two agree, nobody is trusted. Pixels nobody measured (borders
-only the reference sees, occlusions, blank walls) are filled edge-aware from their measured
-neighbours: a fast global smoother guided by the photo (cv2.ximgproc), normalised by the measured
-share, so filled depth follows the photo's outlines and never defaults to the far plane.
+depth seen over baseline B), then the weighted mean of the views within a pixel of disparity of it;
+where two or more views saw a pixel and fewer than two agree, nobody is trusted. Only pixels some
+neighbour measured (inside its view, past the left-right check) count as measured: borders only the
+reference sees never do. Holes along a rectified row take the farther of their matched ends (most
+are occlusions), or at a border their one matched end; what no row reaches is filled edge-aware
+from the measured neighbours (a fast global smoother guided by the photo, normalised by the
+measured share, cv2.ximgproc). A weighted median guided by the photo then cleans the whole map, so
+depth edges follow the photo's outlines. Confidence says which pixels were filled.
 
 All inverse depths are in 1 / (SfM units): the scale of a reconstruction is arbitrary.
 """
@@ -115,13 +118,12 @@ def left_right_check(d_left: np.ndarray, d_right: np.ndarray, max_diff_px: float
 
 
 def background_fill(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Fill each run of unmatched pixels between two matched ones on a rectified row with the
-    farther of its two ends; runs open at either end of the row stay unknown (NaN).
+    """Fill each run of unmatched pixels along a rectified row with the farther of its two ends.
 
-    Most holes inside a row are occlusions, and an occluded pixel belongs to the background behind
-    the occluding edge: the smaller disparity of the nearest matched pixels. A run that reaches the
-    row's end is a border only the reference sees: one side says nothing about it, so it is left to
-    the edge-aware fill, never given the far side's depth.
+    Most holes left by the left-right check are occlusions, and an occluded pixel belongs to the
+    background behind the occluding edge: the smaller disparity of the nearest matched pixels. A run
+    open at one end of the row (a border only the reference sees) takes its one matched end, the
+    scene beside it; rows with no match at all stay unknown (NaN) for the edge-aware fill.
     """
     h, w = disparity.shape
     cols = np.arange(w)[None, :]
@@ -130,7 +132,10 @@ def background_fill(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
     right = np.minimum.accumulate(np.where(valid, cols, w)[:, ::-1], axis=1)[:, ::-1]
     from_left = disparity[rows, np.clip(left, 0, w - 1)]
     from_right = disparity[rows, np.clip(right, 0, w - 1)]
-    far = np.where((left >= 0) & (right < w), np.minimum(from_left, from_right), np.nan)
+    from_left = np.where(left >= 0, from_left, np.inf)
+    from_right = np.where(right < w, from_right, np.inf)
+    far = np.minimum(from_left, from_right)
+    far = np.where(np.isfinite(far), far, np.nan)
     return np.where(valid, disparity, far).astype(np.float32)
 
 
@@ -187,14 +192,19 @@ def match_gain(left: np.ndarray, right: np.ndarray) -> np.ndarray:
 
 
 def saturated_ends(disparity: np.ndarray, lo_px: float, hi_px: float) -> tuple[bool, bool]:
-    """Whether the matches pile up at the low or the high end of the searched range."""
+    """Whether the matches pile up at the low or the high end of the searched range: more than
+    SATURATED_SHARE of them in its last pixel, and over twice as dense there as just inside it
+    (a scene that reaches further is flattened onto the end; one that stops there is not)."""
     d = disparity[np.isfinite(disparity)]
     if d.size == 0:
         return False, False
-    # A pile-up, not the scene's own density: the share in the last pixel against the mean per pixel.
-    limit = max(SATURATED_SHARE, 3.0 / max(hi_px - lo_px, 1.0))
-    at_lo = lo_px > 0 and float((d <= lo_px + 1.0).mean()) > limit
-    return at_lo, float((d >= hi_px - 1.0).mean()) > limit
+
+    def piled(end_share, inside_share):
+        return end_share > SATURATED_SHARE and end_share > 2.0 * inside_share / 3.0
+
+    at_lo = lo_px > 0 and piled(float((d <= lo_px + 1).mean()), float(((d > lo_px + 1) & (d <= lo_px + 4)).mean()))
+    at_hi = piled(float((d >= hi_px - 1).mean()), float(((d < hi_px - 1) & (d >= hi_px - 4)).mean()))
+    return at_lo, at_hi
 
 
 def inverse_depth_from_neighbour(ref_bgr, nb_bgr, K, R, t, disparity_range_px, block_px: int = 3,

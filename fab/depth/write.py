@@ -15,6 +15,30 @@ def sidecar_paths(out: Path) -> tuple[Path, Path]:
     return out.with_name(f"{out.stem}-confidence.png"), out.with_name(f"{out.stem}-image.png")
 
 
+def preview_path(out: Path) -> Path:
+    return out.with_name(f"{out.stem}-preview.png")
+
+
+def preview(depth: Depth) -> np.ndarray:
+    """Photo | depth | confidence side by side (8-bit BGR), for a look before making a relief:
+    depth brighter = nearer, confidence brighter = surer, pixels that were filled, not measured,
+    tinted red in the depth and confidence panels."""
+    import cv2
+
+    photo = np.round(np.clip(depth.image_gray, 0, 1) * 255).astype(np.uint8)
+    near = (depth_to_u16(depth.depth, depth.valid_mask) >> 8).astype(np.uint8)
+    sure = np.round(np.clip(depth.confidence, 0, 1) * 255).astype(np.uint8)
+    filled = ~depth.valid_mask
+
+    def tinted(gray):
+        bgr = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
+        bgr[filled] = (0.5 * bgr[filled] + np.array([0, 0, 127])).astype(np.uint8)
+        return bgr
+
+    gap = np.full((photo.shape[0], 4, 3), 255, np.uint8)
+    return np.hstack([cv2.cvtColor(photo, cv2.COLOR_GRAY2BGR), gap, tinted(near), gap, tinted(sure)])
+
+
 def depth_to_u16(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Full 16-bit range over the measured depths (filled pixels clipped into it); larger = nearer."""
     ref = depth[valid] if valid.any() else depth.ravel()
@@ -24,7 +48,7 @@ def depth_to_u16(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 
 def write_depth(depth: Depth, out: Path) -> list[Path]:
-    """Write the depth map, its confidence and its reference image, all or none."""
+    """Write the depth map, its confidence, its reference image and the preview, all or none."""
     import cv2
 
     from fab.outputs import OutputSet
@@ -35,6 +59,7 @@ def write_depth(depth: Depth, out: Path) -> list[Path]:
             (out.name, depth_to_u16(depth.depth, depth.valid_mask)),
             (conf_path.name, np.round(np.clip(depth.confidence, 0, 1) * 65535).astype(np.uint16)),
             (image_path.name, np.round(np.clip(depth.image_gray, 0, 1) * 255).astype(np.uint8)),
+            (preview_path(out).name, preview(depth)),
         ):
             tmp = outputs.path(name)
             if not cv2.imwrite(str(tmp), array):
