@@ -228,6 +228,7 @@ class Item:
     subtype: bytes = b""
     extra: list[bytes] = field(default_factory=list)  # further property boxes (e.g. irot)
     tiles: list[Item] = field(default_factory=list)  # a 'grid' item: its tiles, in rows
+    shown: bool = False  # a second image shown on its own (the right view of a stereo pair), not hidden
 
 
 def grid_item(image_bgr: np.ndarray, tile_px: int, quality: int = 95) -> Item:
@@ -242,9 +243,11 @@ def grid_item(image_bgr: np.ndarray, tile_px: int, quality: int = 95) -> Item:
     return Item(Coded([full_box("ispe", 0, 0, struct.pack(">II", w, h))], grid), tiles=tiles)
 
 
-def heif_file(items: list[Item]) -> bytes:
+def heif_file(items: list[Item], groups: tuple[tuple[str, tuple[int, ...]], ...] = ()) -> bytes:
     """ftyp + meta + mdat. items[0] is the primary image (an hvc1 item or a grid), the others are its
-    auxiliary images; a grid's ImageGrid goes in idat (iloc construction method 1), all else in mdat."""
+    auxiliary images or further shown images; a grid's ImageGrid goes in idat (iloc construction
+    method 1), all else in mdat. ``groups``: entity groups for grpl, (type, item indexes in
+    ``items``), e.g. ("ster", (0, 1)): a stereo pair, the left view first (ISO/IEC 23008-12)."""
     items = items + [t for t in items[0].tiles]
     ids = list(range(1, len(items) + 1))
     tile_ids = ids[len(items) - len(items[0].tiles) :]
@@ -262,7 +265,7 @@ def heif_file(items: list[Item]) -> bytes:
     iprp = box("iprp", box("ipco", b"".join(ipco)) + full_box("ipma", 0, 0, ipma))
     # flags 1: hidden (auxiliary images and tiles are not shown on their own)
     infes = b"".join(
-        full_box("infe", 2, int(i != ids[0]), struct.pack(">HH4s", i, 0, b"grid" if item.tiles else b"hvc1") + b"\0")
+        full_box("infe", 2, int(i != ids[0] and not item.shown), struct.pack(">HH4s", i, 0, b"grid" if item.tiles else b"hvc1") + b"\0")
         for i, item in zip(ids, items))
     iinf = full_box("iinf", 0, 0, struct.pack(">H", len(items)) + infes)
     refs = [box("auxl", struct.pack(">HHH", i, 1, ids[0])) for i, item in zip(ids, items) if item.aux_type]
@@ -270,6 +273,10 @@ def heif_file(items: list[Item]) -> bytes:
         refs.append(box("dimg", struct.pack(">HH", ids[0], len(tile_ids)) + struct.pack(f">{len(tile_ids)}H", *tile_ids)))
     iref = full_box("iref", 0, 0, b"".join(refs))
     hdlr = full_box("hdlr", 0, 0, struct.pack(">I4s12x", 0, b"pict") + b"\0")
+    # EntityToGroupBox: group_id, num_entities_in_group, entity_id each (ids after the items').
+    grpl = box("grpl", b"".join(
+        full_box(kind, 0, 0, struct.pack(">II", len(items) + 1 + g, len(members)) + b"".join(struct.pack(">I", ids[m]) for m in members))
+        for g, (kind, members) in enumerate(groups))) if groups else b""
     pitm = full_box("pitm", 0, 0, struct.pack(">H", ids[0]))
     ftyp = box("ftyp", b"heic" + struct.pack(">I", 0) + b"mif1heic")
     in_idat = [bool(item.tiles) for item in items]
@@ -279,7 +286,7 @@ def heif_file(items: list[Item]) -> bytes:
         iloc = struct.pack(">BBH", 0x44, 0x00, len(items)) + b"".join(  # 4-byte offsets and lengths, no base
             struct.pack(">HHHHII", i, int(idat_), 0, 1, off, len(item.coded.data))
             for i, item, off, idat_ in zip(ids, items, offsets, in_idat))
-        return full_box("meta", 0, 0, hdlr + pitm + full_box("iloc", 1, 0, iloc) + iinf + iref + iprp + idat)
+        return full_box("meta", 0, 0, hdlr + pitm + full_box("iloc", 1, 0, iloc) + iinf + iref + iprp + grpl + idat)
 
     start = len(ftyp) + len(meta([0] * len(items))) + 8  # the mdat payload
     offsets, pos, pos_idat = [], start, 0
@@ -300,3 +307,20 @@ def depth_heic(image_bgr: np.ndarray, stored: np.ndarray, urn: str = URN_HEVC_DE
     items = [primary, Item(encode(stored, depth_quality), urn, subtype)]
     items += [Item(encode(m, quality), u) for u, m in mattes]
     return heif_file(items)
+
+
+def cmex(position_um: tuple[int, int, int]) -> bytes:
+    """A camera extrinsic matrix property (ISO/IEC 23008-12 'cmex'): the camera's position in µm,
+    flags pos_x/pos_y/pos_z present (0x1, 0x2, 0x4), no orientation (the views are parallel)."""
+    return full_box("cmex", 0, 0x7, struct.pack(">iii", *position_um))
+
+
+def stereo_heic(left_bgr: np.ndarray, right_bgr: np.ndarray, baseline_um: int | None = 19_200,
+                quality: int = 95) -> bytes:
+    """A spatial photo as recent iPhones and Vision Pro store it: two shown images, the left one the
+    primary, grouped by a 'ster' entity group (left first), each with its camera position in a
+    'cmex' property (the right camera baseline_um to the right); no cmex with baseline_um None."""
+    extra = (lambda x: [cmex((x, 0, 0))]) if baseline_um is not None else (lambda x: [])
+    left = Item(encode(left_bgr, quality), extra=extra(0))
+    right = Item(encode(right_bgr, quality), extra=extra(baseline_um or 0), shown=True)
+    return heif_file([left, right], groups=(("ster", (0, 1)),))

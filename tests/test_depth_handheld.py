@@ -247,3 +247,43 @@ def test_renderer_moves_pixels_by_the_true_parallax(pair):
     best = min(range(-2, 3), key=lambda k: np.abs(moved[y - 3 : y + 4, xt + k - 3 : xt + k + 4] - patch).sum())
     assert best == 0
     assert not seen.all()  # disocclusions stay holes
+
+
+# -- spatial photos: a stereo pair in one HEIC --------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def spatial(pair, tmp_path_factory):
+    pytest.importorskip("pillow_heif")
+    from tests.heif_build import stereo_heic
+
+    depth_m = handheld.scene_depth_m(pair.disparity_px)
+    right, _ = handheld.render(pair.left_bgr, depth_m, np.eye(3), np.array([-0.05, 0.0, 0.0]))  # 5 cm to the right
+    folder = tmp_path_factory.mktemp("spatial")
+    (folder / "spatial.heic").write_bytes(stereo_heic(pair.left_bgr, right, baseline_um=50_000))
+    (folder / "no-baseline.heic").write_bytes(stereo_heic(pair.left_bgr, right, baseline_um=None))
+    return folder, depth_m
+
+
+def test_camera_positions_of_a_spatial_photo(spatial):
+    from fab.depth.spatial import camera_positions_um
+
+    folder, _ = spatial
+    assert camera_positions_um((folder / "spatial.heic").read_bytes()) == {1: (0.0, 0.0, 0.0), 2: (50000.0, 0.0, 0.0)}
+    assert camera_positions_um((folder / "no-baseline.heic").read_bytes()) == {}
+
+
+def test_spatial_photo_is_read_as_a_two_photo_sequence_with_its_baseline(fab, spatial, tmp_path):
+    from fab.depth.phone import read_phone_depth
+
+    folder, depth_m = spatial
+    depth = read_phone_depth(folder / "spatial.heic")
+    assert depth.source == "the stereo pair of spatial.heic (baseline 50.0 mm, depth in 1/m)"
+    m = depth.valid_mask
+    assert m.mean() > 0.8
+    assert np.corrcoef(depth.depth[m], 1 / depth_m[m])[0, 1] > 0.9
+    # In 1/m from the stored baseline (the focal length is SfM's guess without EXIF or cmin: ±20 %).
+    assert np.median(depth.depth[m]) == pytest.approx(np.median(1 / depth_m[m]), rel=0.2)
+    r = fab("depth", folder / "no-baseline.heic", "-o", tmp_path / "d.png")
+    assert r.returncode == 0, r.stderr
+    assert "depth of the stereo pair of no-baseline.heic (no stored baseline: depth unscaled)" in r.stdout

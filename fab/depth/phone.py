@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import dataclasses
 from pathlib import Path
 
 import cv2
@@ -333,6 +334,9 @@ def read_heic(path) -> Depth:
     except (ValueError, EOFError, SyntaxError, RuntimeError, OSError) as err:
         raise FabError(path, f"not a readable HEIC file, it is truncated or corrupted ({_one_line(err)})") from None
     if values is None:
+        pair = _stereo_pair(heif, path)
+        if pair is not None:
+            return pair
         aux_types = sorted(heif.info.get("aux") or {})
         if any(t in HEIC_DEPTH_TYPES for t in aux_types):
             raise FabError(path, "this pillow-heif cannot read the photo's depth image: pip install -U pillow-heif")
@@ -350,6 +354,21 @@ def read_heic(path) -> Depth:
     else:
         what = "no representation info: values taken as disparity"
     return _on_grid(image, depth, np.isfinite(depth), None, f"the HEIC depth image ({what}) of {name}")
+
+
+def _stereo_pair(heif, path) -> Depth | None:
+    """A spatial photo's left/right pair as a two-photo sequence, scaled by its stored baseline."""
+    from fab.depth.sequence import depth_from_images
+    from fab.depth.spatial import stereo_views
+
+    views = stereo_views(heif, Path(path).read_bytes(), path)
+    if views is None:
+        return None
+    left, right, baseline_m = views
+    name = Path(str(path)).name
+    depth = depth_from_images([left, right], [f"{name} (left)", f"{name} (right)"], baseline_m=baseline_m)
+    what = f"baseline {baseline_m * 1000:.1f} mm, depth in 1/m" if baseline_m else "no stored baseline: depth unscaled"
+    return dataclasses.replace(depth, source=f"the stereo pair of {name} ({what})")
 
 
 # -- one entry point ---------------------------------------------------------------------------------

@@ -76,8 +76,12 @@ def downscale(image: np.ndarray, max_side_px: int) -> np.ndarray:
 
 
 def depth_from_images(images_bgr: list[np.ndarray], names: list[str] | None = None, focal_35mm: float | None = None,
-                      progress: Progress = no_progress, max_side_px: int = 1600, source: str = "") -> Depth:
-    """Depth of ``images_bgr[0]`` from the sequence (arrays in, :class:`Depth` out, at ≤ max_side_px)."""
+                      progress: Progress = no_progress, max_side_px: int = 1600, source: str = "",
+                      baseline_m: float | None = None) -> Depth:
+    """Depth of ``images_bgr[0]`` from the sequence (arrays in, :class:`Depth` out, at ≤ max_side_px).
+
+    SfM has no scale: the depth is 1.0 at the median measured pixel, unless ``baseline_m`` (the
+    distance between the first two cameras, as a stereo camera stores it) makes it 1/m."""
     names = names or [f"photo {i + 1}" for i in range(len(images_bgr))]
     if len(images_bgr) < 2:
         raise FabError(names[0] if names else None, "need at least 2 photos of the scene, taken a few centimetres apart")
@@ -108,8 +112,11 @@ def depth_from_images(images_bgr: list[np.ndarray], names: list[str] | None = No
     measured = measured & (inverse_depth >= lo) & (inverse_depth <= hi)
     inverse_depth = np.clip(inverse_depth, lo, hi)
     confidence = stereo.confidence_map(measured, confidence)  # the clipped ones count as filled
-    # SfM has no scale: 1.0 is the median depth of the measured pixels, larger = nearer.
-    depth = (inverse_depth / np.median(inverse_depth[measured])).astype(np.float32)
+    if baseline_m and poses.rotations[1] is not None:  # 1/Z in metres = 1/Z in SfM units · B_sfm / B_m
+        scale = float(np.linalg.norm(poses.centre(1) - poses.centre(0))) / baseline_m
+    else:  # SfM has no scale: 1.0 is the median depth of the measured pixels, larger = nearer
+        scale = 1.0 / float(np.median(inverse_depth[measured]))
+    depth = (inverse_depth * scale).astype(np.float32)
     gray = cv2.cvtColor(small[0], cv2.COLOR_BGR2GRAY).astype(np.float32) / 255.0
     placed = len(poses.placed)
     source = source or f"{placed} of {len(images_bgr)} photos placed, reference {Path(names[0]).name}"
