@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fab.depth import spatial
+
 URN_HEVC_DEPTH = "urn:mpeg:hevc:2015:auxid:2"
 URN_MIAF_DEPTH = "urn:mpeg:mpegB:cicp:systems:auxiliary:depth"
 URN_APPLE_MATTE = "urn:com:apple:photo:2018:aux:portraiteffectsmatte"
@@ -46,18 +48,7 @@ def full_box(kind: str, version: int, flags: int, payload: bytes) -> bytes:
 
 def read_boxes(data: bytes, start: int = 0, end: int | None = None) -> list[tuple[str, int, int, int]]:
     """(type, box start, payload start, box end) of the boxes in data[start:end]."""
-    end = len(data) if end is None else end
-    out = []
-    while start < end:
-        size, kind = struct.unpack(">I4s", data[start : start + 8])
-        header = 8
-        if size == 1:
-            size, header = struct.unpack(">Q", data[start + 8 : start + 16])[0], 16
-        elif size == 0:
-            size = end - start
-        out.append((kind.decode("latin-1"), start, start + header, start + size))
-        start += size
-    return out
+    return list(spatial.read_boxes(data, start, end))
 
 
 def _child(data, start, end, kind):

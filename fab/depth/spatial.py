@@ -17,8 +17,9 @@ import numpy as np
 from fab.errors import FabError
 
 
-def _boxes(data: bytes, start: int, end: int):
-    """(type, payload start, box end) of the boxes in data[start:end]."""
+def read_boxes(data: bytes, start: int = 0, end: int | None = None):
+    """(type, box start, payload start, box end) of the ISOBMFF boxes in data[start:end]."""
+    end = len(data) if end is None else end
     while start + 8 <= end:
         size, kind = struct.unpack(">I4s", data[start : start + 8])
         header = 8
@@ -28,12 +29,12 @@ def _boxes(data: bytes, start: int, end: int):
             size = end - start
         if size < header or start + size > end:
             return
-        yield kind.decode("latin-1"), start + header, start + size
+        yield kind.decode("latin-1"), start, start + header, start + size
         start += size
 
 
 def _child(data: bytes, start: int, end: int, kind: str):
-    return next(((p, e) for k, p, e in _boxes(data, start, end) if k == kind), None)
+    return next(((p, e) for k, _, p, e in read_boxes(data, start, end) if k == kind), None)
 
 
 def camera_positions_um(data: bytes) -> dict[int, tuple[float, float, float]]:
@@ -49,7 +50,7 @@ def camera_positions_um(data: bytes) -> dict[int, tuple[float, float, float]]:
     if ipco is None or ipma is None:
         return {}
     positions = []  # per property index (1-based in ipma): a position, or None
-    for kind, p, e in _boxes(data, *ipco):
+    for kind, _, p, e in read_boxes(data, *ipco):
         pos = None
         if kind == "cmex" and e - p >= 4:
             flags = int.from_bytes(data[p + 1 : p + 4], "big")
