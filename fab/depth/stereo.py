@@ -2,7 +2,8 @@
 
 The reference is matched against every usable neighbour. For each, both photos are rotated to a
 common orientation whose x axis runs along the baseline (so the neighbour always sits to the right
-and rows are epipolar lines), brought to the same exposure and white balance, matched by OpenCV's
+and rows are epipolar lines), brought to the same exposure and white balance (from the colours at
+their shared sparse points), matched by OpenCV's
 StereoSGBM both ways over a disparity range that is widened until no end of it is saturated,
 cleaned by a left-right check, and turned into inverse depth in the reference camera's own grid.
 
@@ -161,6 +162,9 @@ def guided_median(values: np.ndarray, guide_bgr: np.ndarray, radius_px: int = 7,
 
 # A disparity range is saturated when more than this share of a view's matches sit at one end of it.
 SATURATED_SHARE = 0.005
+# Ranges up to SHORT_RANGE_PX are matched on images STRETCH times as wide.
+SHORT_RANGE_PX = 48
+STRETCH = 2
 # Views within this many of their own pixels of disparity of the fused value agree with it.
 AGREE_PX = 1.0
 
@@ -176,19 +180,30 @@ class ViewDepth:
     range_px: tuple  # the disparity range searched in the end
 
 
-def match_gain(left: np.ndarray, right: np.ndarray) -> np.ndarray:
-    """``right`` with each channel scaled to ``left``'s median (exposure and white balance differ
-    between hand-held shots; SGBM's cost compares raw intensities)."""
-    out = right.astype(np.float32)
-    for c in range(right.shape[2] if right.ndim == 3 else 1):
-        a = left[..., c] if left.ndim == 3 else left
-        b = right[..., c] if right.ndim == 3 else right
-        ma, mb = np.median(a[a > 0]) if (a > 0).any() else 1.0, np.median(b[b > 0]) if (b > 0).any() else 1.0
-        if right.ndim == 3:
-            out[..., c] *= ma / max(mb, 1.0)
-        else:
-            out *= ma / max(mb, 1.0)
-    return np.clip(out, 0, 255).astype(np.uint8)
+def exposure_gain(ref_bgr: np.ndarray, nb_bgr: np.ndarray, poses, ref: int, nb: int, patch_px: int = 5) -> np.ndarray:
+    """Per-channel gain that brings photo ``nb`` to the reference's exposure and white balance,
+    from the colours both photos see at their shared sparse points (the median ratio of 5×5 means).
+    Hand-held shots differ by several per cent; SGBM's cost compares raw intensities. Whole-image
+    medians would not do: the two photos frame different content."""
+    both = np.array([ref in v and nb in v for v in poses.point_views], bool)
+    if both.sum() < 20:
+        return np.ones(3, np.float32)
+    X = poses.points_world[both]
+    blur = [cv2.blur(im.astype(np.float32), (patch_px, patch_px)) for im in (ref_bgr, nb_bgr)]
+    samples = []
+    for i, img in zip((ref, nb), blur):
+        cam = X @ poses.rotations[i].T + poses.translations[i]
+        p = cam @ poses.K.T
+        uv = p[:, :2] / p[:, 2:3]
+        h, w = img.shape[:2]
+        ok = (cam[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] < h - 1)
+        samples.append((img[np.clip(np.rint(uv[:, 1]).astype(int), 0, h - 1), np.clip(np.rint(uv[:, 0]).astype(int), 0, w - 1)], ok))
+    (a, oka), (b, okb) = samples
+    ok = oka & okb & (b > 8).all(axis=1) & (a > 8).all(axis=1) & (a < 250).all(axis=1) & (b < 250).all(axis=1)
+    if ok.sum() < 20:
+        return np.ones(3, np.float32)
+    ratios = np.median(a[ok] / b[ok], axis=0)
+    return ratios.astype(np.float32)
 
 
 def saturated_ends(disparity: np.ndarray, lo_px: float, hi_px: float) -> tuple[bool, bool]:
@@ -215,13 +230,19 @@ def inverse_depth_from_neighbour(ref_bgr, nb_bgr, K, R, t, disparity_range_px, b
     rect = rectify_pair(K, R, t, (w, h))
     size = rect.size_px
     left = cv2.warpPerspective(ref_bgr, rect.H_ref, size, flags=cv2.INTER_LINEAR)
-    right = match_gain(left, cv2.warpPerspective(nb_bgr, rect.H_nb, size, flags=cv2.INTER_LINEAR))
+    right = cv2.warpPerspective(nb_bgr, rect.H_nb, size, flags=cv2.INTER_LINEAR)
     lo, hi = float(np.floor(disparity_range_px[0])), float(np.ceil(disparity_range_px[1]))
     # Rectified reference pixels outside the rectified neighbour have nothing to match.
     inside = cv2.warpPerspective(np.ones(nb_bgr.shape[:2], np.uint8), rect.H_nb, size, flags=cv2.INTER_NEAREST) > 0
     cols = np.arange(size[0])[None, :]
+    # Short baselines give a few pixels of disparity over the whole scene, and SGBM's sub-pixel
+    # estimate is coarse: match at twice the width along the rows, where a pixel is half of one.
+    stretch = STRETCH if hi <= SHORT_RANGE_PX else 1
+    wide_l, wide_r = ((cv2.resize(im, (size[0] * stretch, size[1]), interpolation=cv2.INTER_CUBIC) for im in (left, right))
+                      if stretch > 1 else (left, right))
     for attempt in range(max_widenings + 1):
-        d_left, d_right = sgbm(left, right, int(lo), int(hi - lo) + 1, block_px)
+        d_left, d_right = sgbm(wide_l, wide_r, int(lo) * stretch, (int(hi - lo) + 1) * stretch, block_px)
+        d_left, d_right = d_left[:, ::stretch] / stretch, d_right[:, ::stretch] / stretch
         good = left_right_check(d_left, d_right)
         x_nb = np.rint(cols - np.nan_to_num(d_left, nan=0.0)).astype(int)
         good &= (x_nb >= 0) & inside[np.arange(size[1])[:, None], np.clip(x_nb, 0, size[0] - 1)]
@@ -344,7 +365,9 @@ def reference_depth(images_bgr, poses, ref: int = 0, max_neighbours: int = 7, bl
     for k, j in enumerate(neighbours):
         progress("dense matching", k / len(neighbours))
         R, t = poses.relative(ref, j)
-        views.append(inverse_depth_from_neighbour(ref_bgr, images_bgr[j], poses.K, R, t,
+        gain = exposure_gain(ref_bgr, images_bgr[j], poses, ref, j)
+        nb_bgr = np.clip(images_bgr[j].astype(np.float32) * gain, 0, 255).astype(np.uint8)
+        views.append(inverse_depth_from_neighbour(ref_bgr, nb_bgr, poses.K, R, t,
                                                   disparity_range_px(poses, ref, j), block_px))
     progress("dense matching", 1.0)
     progress("fusing and filling holes", None)
