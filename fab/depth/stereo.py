@@ -240,19 +240,34 @@ def inverse_depth_from_neighbour(ref_bgr, nb_bgr, K, R, t, disparity_range_px, b
     stretch = STRETCH if hi <= SHORT_RANGE_PX else 1
     wide_l, wide_r = ((cv2.resize(im, (size[0] * stretch, size[1]), interpolation=cv2.INTER_CUBIC) for im in (left, right))
                       if stretch > 1 else (left, right))
-    for attempt in range(max_widenings + 1):
+    def match(lo, hi):
         d_left, d_right = sgbm(wide_l, wide_r, int(lo) * stretch, (int(hi - lo) + 1) * stretch, block_px)
         d_left, d_right = d_left[:, ::stretch] / stretch, d_right[:, ::stretch] / stretch
         good = left_right_check(d_left, d_right)
         x_nb = np.rint(cols - np.nan_to_num(d_left, nan=0.0)).astype(int)
         good &= (x_nb >= 0) & inside[np.arange(size[1])[:, None], np.clip(x_nb, 0, size[0] - 1)]
+        return d_left, good
+
+    d_left, good = match(lo, hi)
+    for _ in range(max_widenings):
         d = np.where(good, d_left, np.nan)
         at_lo, at_hi = saturated_ends(d, lo, hi)
-        if attempt == max_widenings or not (at_lo or at_hi):
+        if not (at_lo or at_hi):
             break
-        # The scene reaches beyond the range the sparse points gave: widen the saturated end.
+        # Matches piled on an end: the scene may reach beyond the range the sparse points gave.
         span = max(16.0, 0.5 * (hi - lo))
-        lo, hi = (max(0.0, lo - span) if at_lo else lo), (hi + span if at_hi else hi)
+        lo2, hi2 = (max(0.0, lo - span) if at_lo else lo), (hi + span if at_hi else hi)
+        d_left2, good2 = match(lo2, hi2)
+        d2 = d_left2[good2]
+        piled = (at_hi and (d[np.isfinite(d)] >= hi - 1).mean()) or (d[np.isfinite(d)] <= lo + 1).mean()
+        beyond = float(((d2 > hi) | (d2 < lo)).sum()) / max(1, int(np.isfinite(d).sum()))
+        if beyond < 0.5 * piled:
+            break  # nothing much lies beyond: the pile was SGBM's unmatched pixels, not the scene
+        lo, hi, d_left, good = lo2, hi2, d_left2, good2
+    d = np.where(good, d_left, np.nan)
+    # Matches on an end of the range are saturated, not measured: the scene may go on past it.
+    with np.errstate(invalid="ignore"):
+        d = np.where((d >= hi - 0.5) | ((lo > 0) & (d <= lo + 0.5)), np.nan, d)
     # Depth along the reference axis of the point seen at rectified pixel (u, v) with disparity d:
     # Z_rect = f·B/d, and Z_ref = Z_rect · (R_rectᵀ K⁻¹ [u, v, 1])_z.
     u, v = np.meshgrid(np.arange(size[0], dtype=np.float64), np.arange(size[1], dtype=np.float64))
