@@ -141,7 +141,7 @@ def test_fusion_trusts_the_long_baseline_and_drops_disagreement():
 def test_every_photo_is_matched_and_its_coverage_reported(pair):
     views = handheld.handheld_views(pair.left_bgr, pair.disparity_px, n_views=4, seed=3)
     depth = depth_from_images([v.image_bgr for v in views], [f"IMG_{k}.jpg" for k in range(4)],
-                              focal_35mm=handheld.focal_35mm())
+                              focal_35mm=handheld.focal_35mm(), max_side_px=480)
     assert "4 of 4 photos placed" in depth.source
     assert [name for name, _ in depth.views] and {name for name, _ in depth.views} <= {"IMG_1.jpg", "IMG_2.jpg", "IMG_3.jpg"}
     assert len(depth.views) >= 2 and all(0.3 < share <= 1.0 for _, share in depth.views)
@@ -158,7 +158,7 @@ def test_same_photos_same_bytes_with_one_or_two_cores(pair, tmp_path):
     for cores, threads in (({0}, "1"), (None, "2")):
         out = tmp_path / f"run{threads}" / "d.png"
         env = dict(os.environ, PYTHONPATH=str(REPO), OPENCV_FOR_THREADS_NUM=threads)
-        r = subprocess.run([sys.executable, "-m", "fab", "depth", *map(str, paths), "-o", str(out)],
+        r = subprocess.run([sys.executable, "-m", "fab", "depth", *map(str, paths), "-o", str(out), "--max-side-px", "480"],
                            capture_output=True, text=True, env=env, cwd=REPO, timeout=600,
                            preexec_fn=(lambda: os.sched_setaffinity(0, cores)) if cores else None)
         assert r.returncode == 0, r.stderr
