@@ -370,7 +370,7 @@ def edge_aware_fill(values: np.ndarray, known: np.ndarray, guide_bgr: np.ndarray
     return np.where(known, values, filled).astype(np.float32)
 
 
-def reference_depth(images_bgr, poses, ref: int = 0, max_neighbours: int = 7, block_px: int = 5,
+def reference_depth(images_bgr, poses, ref: int = 0, max_neighbours: int = 7, block_px: int = 3,
                     progress: Progress = no_progress):
     """Fused inverse depth of photo ``ref`` (filled), the measured mask, a confidence in [0, 1], and
     the share of the reference each neighbour measured (index → fraction), or None if nothing matched."""
