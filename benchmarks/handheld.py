@@ -14,7 +14,9 @@ Used by ``python -m benchmarks depth`` and the tests (they render fewer, smaller
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -156,17 +158,13 @@ def focal_35mm(width_px: int = 741) -> int:
 
 def write_views(views: list[View], folder, make: str = "Synthetic", model: str = "Hand-held") -> list:
     """The views as JPEG files (with EXIF Make, Model and FocalLengthIn35mmFilm) in ``folder``."""
-    from pathlib import Path
-
-    from PIL import Image
+    from PIL import Image  # Pillow comes with scikit-image
 
     folder = Path(folder)
     paths = []
     w = views[0].image_bgr.shape[1]
     for k, view in enumerate(views):
         path = folder / f"IMG_{k + 1:04d}.jpg"
-        import io
-
         with Image.open(io.BytesIO(view.jpeg)) as im:
             exif = Image.Exif()
             exif[0x010F], exif[0x0110] = make, model

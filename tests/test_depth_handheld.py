@@ -14,7 +14,7 @@ from fab.depth import sfm, stereo
 from fab.depth.sequence import depth_from_images
 from fab.errors import FabError
 from fab.sample import motorcycle
-from tests.conftest import REPO, assert_one_line_error
+from tests.conftest import REPO
 
 
 @pytest.fixture(scope="module")

@@ -3,9 +3,11 @@
 The reference is matched against every usable neighbour. For each, both photos are rotated to a
 common orientation whose x axis runs along the baseline (so the neighbour always sits to the right
 and rows are epipolar lines), brought to the same exposure and white balance (from the colours at
-their shared sparse points), matched by OpenCV's
-StereoSGBM both ways over a disparity range that is widened until no end of it is saturated,
-cleaned by a left-right check, and turned into inverse depth in the reference camera's own grid.
+their shared sparse points), and matched by OpenCV's StereoSGBM both ways (at twice the width when
+the whole scene spans few pixels of disparity). The search range starts from the sparse points
+with a margin of their spread; where matches pile up on an end of it and more lie beyond once it
+is widened, it is widened, and matches left on an end count as saturated, not measured. A
+left-right check cleans the result, which is turned into inverse depth in the reference's grid.
 
 Neighbours are fused per pixel: a weighted median (weight (f·B)², the inverse variance of an inverse
 depth seen over baseline B), then the weighted mean of the views within a pixel of disparity of it;
@@ -22,7 +24,6 @@ All inverse depths are in 1 / (SfM units): the scale of a reconstruction is arbi
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import cv2
