@@ -19,7 +19,9 @@ _WORD = re.compile(r"([A-Za-z])\s*([-+]?(?:\d+\.?\d*|\.\d+))")
 _LAYER = re.compile(r"^;\s*LAYER\s*:\s*(-?\d+)", re.I)
 _TIME_ELAPSED = re.compile(r"^;\s*TIME_ELAPSED\s*:\s*([\d.]+)", re.I)
 _TIME_TOTAL = re.compile(r"^;\s*TIME\s*:\s*([\d.]+)", re.I)
-_FLAVOR = re.compile(r"^;\s*FLAVOR\s*:\s*(\S+)", re.I)
+# Cura's ";FLAVOR:UltiGCode" (in its header) and PrusaSlicer's "; gcode_flavor = marlin2" (in the
+# config block it writes at the end of the file)
+_FLAVOR = re.compile(r"^;\s*(?:FLAVOR\s*:|gcode_flavor\s*=)\s*(\S+)", re.I)
 
 
 def strip(line: str) -> str:
@@ -59,7 +61,7 @@ class JobLine:
 @dataclass(frozen=True)
 class Job:
     lines: tuple  # of JobLine
-    flavor: Optional[str]  # from ";FLAVOR:" in the first lines, else None
+    flavor: Optional[str]  # the file's first flavour comment (";FLAVOR:", "; gcode_flavor ="), else None
     total_s: Optional[float]  # from ";TIME:" if the file has it
     size_bytes: int
 
@@ -85,11 +87,15 @@ def read_job(text_lines: Iterable[str]) -> Job:
     offset = 0
     for number, raw in enumerate(text_lines, start=1):
         line = raw.rstrip("\r\n")
+        if number == 1:
+            line = line.lstrip("\ufeff")  # a byte-order mark is not part of the first line
         start = offset
         offset += len(raw.encode("utf-8", "replace")) + (0 if raw.endswith("\n") else 1)
         s = line.strip()
         if s.startswith(";") or s.startswith("("):
-            if number <= 2 and flavor is None and (m := _FLAVOR.match(s)):
+            # anywhere, not only lines 1-2 as the UM2's own SD reader: a byte-order mark or a blank
+            # line first must not make an UltiGCode file look like one to stream
+            if flavor is None and (m := _FLAVOR.match(s)):
                 flavor = m.group(1)
             elif m := _LAYER.match(s):
                 layer = int(m.group(1))
