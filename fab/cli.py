@@ -1,6 +1,7 @@
 """The `fab` command: one subcommand per step, each in its own module under fab/commands/.
 
-Exit status: 0 success, 2 bad input (one line naming the file and the problem), 1 internal error.
+Exit status: 0 success, 2 bad input (one line naming the file and the problem), 1 internal error;
+a print that did not finish: 3 cancelled or stopped on purpose, 4 a printer fault (fab.errors).
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ def main(argv=None) -> int:
         return int(args.func(args) or 0)
     except FabError as err:
         print(f"fab: error: {err}", file=sys.stderr)
-        return 2
+        return err.exit_status
     except KeyboardInterrupt:
         print("fab: interrupted", file=sys.stderr)
         return 130

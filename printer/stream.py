@@ -142,6 +142,7 @@ class PrintJob:
         if self._thread is not None and self._thread.is_alive():
             raise RuntimeError("the job is running already")
         self._next = from_line
+        self._first_line = from_line  # "done" counts the lines sent, not the file's
         self._final_sync = False
         self.acked_index = from_line - 1
         self._finished.clear()
@@ -324,7 +325,7 @@ class PrintJob:
                     return
             if proto.idle:
                 if self.state == "printing" and self._next >= self.total:
-                    self._set_state("done", f"{self.total} lines in {time.monotonic() - self.started_s:.1f} s")
+                    self._set_state("done", f"{self.total - self._first_line} lines in {time.monotonic() - self.started_s:.1f} s")
                     return
                 if self.state == "pausing":
                     self._set_state("paused", "parked" if self._parked_state is not None else "")

@@ -3,6 +3,12 @@
 Pre-flight checks the file against the profile first (build volume, temperatures, USB flavour).
 A live line on the terminal shows lines, percent, layer, ETA and temperatures. Ctrl-C cancels the
 job (heaters off, head lifted); a second Ctrl-C sends an emergency stop.
+
+A print the printer interrupted (reset, disconnect, its own stop, no reply) is kept on disk
+(fab.print_state); ``--resume`` goes on from there and ``--resume-layer N`` from the start of layer N
+(1-based, as the progress line counts), both with the re-home, heat and restore sequence of
+``PrintJob.resume_from``. Exit status: 0 done, 2 bad input, 3 cancelled or stopped by the user,
+4 a printer fault.
 """
 
 from __future__ import annotations
@@ -11,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from fab.errors import FabError
+from fab.errors import EXIT_CANCELLED, EXIT_PRINTER_FAULT, FabError, PrintStopped
 
 
 def register(sub) -> None:
@@ -24,6 +30,14 @@ def register(sub) -> None:
     p.add_argument("--time-scale", type=float, default=20.0,
                    help="with --simulate: how much faster than real time the printer moves and heats (default: %(default)s)")
     p.add_argument("--log", help="write the session's serial traffic to this file")
+    resume = p.add_mutually_exclusive_group()
+    resume.add_argument("--resume-layer", type=int, metavar="N",
+                        help="start at layer N (1-based), after re-homing XY, heating and restoring Z and E")
+    resume.add_argument("--resume", action="store_true",
+                        help="go on where the printer interrupted this file's last print (kept on disk)")
+    from fab.commands.simulate import add_fault_arguments
+
+    add_fault_arguments(p)  # with --simulate
     p.set_defaults(func=run)
 
 
@@ -44,13 +58,16 @@ def run(args) -> int:
     if not job.lines:
         raise FabError(path, "no G-code commands in the file")
     preflight.require_ok(job, profile, path)
+    start_line = _resume_line(args, job, path)
 
     sim = None
     port = args.port
     if args.simulate:
+        from fab.commands.simulate import faults_from
         from printer.simulator import Simulator
 
-        sim = Simulator(profile, time_scale=args.time_scale)
+        sim = Simulator(profile, time_scale=args.time_scale, faults=faults_from(args),
+                        marlin_resend_ok=not args.no_resend_ok)
         port = sim.start()
         print(f"simulated {profile.printer.display_name} on {port} (time scale {args.time_scale:g})", file=sys.stderr)
 
@@ -67,7 +84,13 @@ def run(args) -> int:
             bar.message(f"{event.state}{': ' + event.reason if event.reason else ''}")  # the end says itself
 
     pj = PrintJob(port, profile, job, on_event=on_event)
-    pj.start()
+    if start_line is None:
+        pj.start()
+    else:
+        layer = job.lines[start_line].layer
+        bar.message(f"resuming at line {start_line + 1} of {pj.total} (layer {max(layer, 0) + 1}/{job.layer_count}): "
+                    "re-homing XY, heating, restoring Z and E")
+        pj.resume_from(line=start_line)
     interrupts = 0
     while True:
         try:
@@ -90,13 +113,66 @@ def run(args) -> int:
         time.sleep(0.05)
         sim.stop()
         print(f"the simulated printer executed {len(sim.executed)} commands", file=sys.stderr)
+    return _outcome(args, pj, state, path, start_line or 0, port if not args.simulate else "simulated printer")
+
+
+# How a print that did not finish ends: its exit status and whether it can be resumed.
+_ENDINGS = {
+    "cancelled": EXIT_CANCELLED,
+    "stopped": EXIT_CANCELLED,  # the emergency stop
+    "reset": EXIT_PRINTER_FAULT,
+    "disconnected": EXIT_PRINTER_FAULT,
+    "halted": EXIT_PRINTER_FAULT,
+    "failed": EXIT_PRINTER_FAULT,
+}
+
+
+def _outcome(args, pj, state: str, path: Path, start_line: int, where: str) -> int:
+    """Exit 0 when done; else say how it ended, keep a resume point that this run made progress to
+    (one that made none leaves the kept one as it was), and raise with the ending's exit status."""
+    from fab import print_state
+
     if state == "done":
+        print_state.clear(path)
         print(f"printed {path.name}: {pj.reason}")
         return 0
-    where = port if not args.simulate else "simulated printer"
-    if state == "reset" and pj.resume_layer is not None:
-        raise FabError(where, f"{pj.reason} (the job stopped at line {pj.acked_index + 1} of {pj.total})")
-    raise FabError(where, f"print {state}: {pj.reason}")
+    # the stream's reset reason counts layers from 0: say it here, counted as people read them
+    why = "the printer reset" if state == "reset" else f"print {state}: {pj.reason}"
+    stopped_at = f"{pj.acked_index + 1} of {pj.total} lines acknowledged"
+    if _ENDINGS.get(state) == EXIT_PRINTER_FAULT and pj.resume_line is not None and pj.acked_index >= start_line:
+        print_state.save(print_state.Interrupted(
+            file=str(path.resolve()), sha256=print_state.file_sha256(path), profile=args.profile,
+            resume_line=pj.resume_line, resume_layer=pj.resume_layer, state=state, reason=pj.reason,
+            lines_acked=pj.acked_index + 1, lines_total=pj.total))
+        raise PrintStopped(where, f"{why} ({stopped_at}); to go on from layer {pj.resume_layer + 1}: "
+                                  f"fab print {path} --resume (or --resume-layer N)", EXIT_PRINTER_FAULT)
+    raise PrintStopped(where, f"{why} ({stopped_at})", _ENDINGS.get(state, EXIT_PRINTER_FAULT))
+
+
+def _resume_line(args, job, path: Path):
+    """The job command to start at for --resume-layer / --resume (None: from the beginning)."""
+    from fab import print_state
+
+    if args.resume_layer is not None:
+        if job.layer_count == 0:
+            raise FabError(path, "has no ;LAYER: comments, so there is no layer to resume at")
+        if not 1 <= args.resume_layer <= job.layer_count:
+            raise FabError("--resume-layer", f"{path.name} has layers 1 to {job.layer_count}, not {args.resume_layer}")
+        return job.layer_start(args.resume_layer - 1)
+    if not args.resume:
+        return None
+    kept = print_state.load()
+    if kept is None:
+        raise FabError(path, f"no interrupted print is kept ({print_state.state_path()}): "
+                             "use --resume-layer N to choose the layer")
+    if kept.file != str(path.resolve()):
+        raise FabError(path, f"the interrupted print kept is of {kept.file}, not this file; "
+                             "resume that one, or use --resume-layer N")
+    if kept.sha256 != print_state.file_sha256(path) or kept.lines_total != len(job.lines):
+        raise FabError(path, "has changed since its print was interrupted: use --resume-layer N to choose the layer")
+    if kept.profile != args.profile:
+        raise FabError("--profile", f"the interrupted print ran with --profile {kept.profile}, not {args.profile}")
+    return kept.resume_line
 
 
 class _Bar:
