@@ -250,7 +250,8 @@ def test_no_layers_no_resume_layer(tmp_path, state_env):
                           "flat.gcode", "no ;LAYER: comments")
 
 
-def test_ctrl_c_cancels_with_its_own_exit_status(tmp_path, state_env):
+@pytest.mark.parametrize("presses, words", [(1, ["print cancelled", "heaters off"]), (2, ["print stopped", "emergency stop"])])
+def test_ctrl_c_cancels_with_its_own_exit_status(tmp_path, state_env, presses, words):
     f = tmp_path / "long.gcode"
     f.write_text("\n".join(relief_job(moves=4000, per_layer=400)) + "\n")
     proc = subprocess.Popen([sys.executable, "-m", "fab", "print", str(f), "--simulate", "--time-scale", "20"],
@@ -261,14 +262,16 @@ def test_ctrl_c_cancels_with_its_own_exit_status(tmp_path, state_env):
         while "printing" not in seen and time.monotonic() < deadline:
             seen += proc.stderr.readline()
         time.sleep(0.5)
-        proc.send_signal(signal.SIGINT)
+        for _ in range(presses):
+            proc.send_signal(signal.SIGINT)
+            time.sleep(0.05)
         out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == EXIT_CANCELLED, (proc.returncode, err)
     last = err.strip().splitlines()[-1]
-    assert "print cancelled" in last and "heaters off" in last and "Traceback" not in err, err
+    assert all(w in last for w in words) and "Traceback" not in err, err
     assert not (tmp_path / "state" / "fab" / "print-job.json").exists()  # nothing to resume: the user stopped it
 
 

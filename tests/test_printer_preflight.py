@@ -23,7 +23,7 @@ def problems_of(text: str, profile=UM2):
     "\ufeff;FLAVOR:UltiGCode\n",  # a byte-order mark before it
     "\n\n;FLAVOR:UltiGCode\n",  # two blank lines first
     ";Generated with Cura_SteamEngine\n;some comment\n;FLAVOR:UltiGCode\n",
-    "\ufeff\n; FLAVOR: UltiGCode\n",
+    "\ufeff\n\n; FLAVOR: UltiGCode\n",  # a mark, then a blank line: line 3
 ])
 def test_ultigcode_is_found_anywhere_in_the_header(header):
     problems = problems_of(header + ";TIME:100\nG1 X10 E5\n")
