@@ -283,3 +283,19 @@ def test_exit_statuses_are_documented_in_the_readme():
         assert words in rows.get(str(status), ""), (status, words, rows)
     for flag in ("--resume-layer", "--resume", "--executed-log"):
         assert flag in printing, flag
+
+
+def test_done_after_resume_from_counts_the_lines_sent():
+    """PrintJob itself (what the TUI shows): "done" after a resume counts the lines it sent."""
+    import profiles
+    from printer.simulator import Simulator
+    from printer.stream import PrintJob
+
+    profile = profiles.load_printer("ultimaker2")
+    lines = relief_job(moves=160, per_layer=40)
+    with Simulator(profile, time_scale=500) as sim:
+        job = PrintJob(sim.path, profile, lines, timeout_s=0.5)
+        start = job.job.layer_start(2)
+        job.resume_from(line=start)
+        assert job.wait(60) == "done", job.reason
+    assert job.reason.startswith(f"{job.total - start} lines in "), job.reason
