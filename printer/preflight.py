@@ -34,22 +34,24 @@ TEXT_CODES = frozenset(["M16", "M23", "M28", "M30", "M32", "M33", "M117", "M118"
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)"
 # a word: letter and number (or quoted string, as in Prusa's M862.3 P "MK3S"), or a bare letter
 # (G28 X Y; capitals may run together: G28 XY)
-_WORD = rf'(?:[A-Za-z]\s*(?:{_NUMBER}|"[^"]*")|[A-Z](?=[A-Z\s]|$)|[a-z](?=\s|$))'
-_CODE = r"(?:N\d+\s*)?[GMTgmt]\s*\d+(?:\.\d+)?"
-_COMMAND = re.compile(rf"{_CODE}(?:\s*{_WORD})*\s*(?:\*\d+)?")
-_TEXT_COMMAND = re.compile(rf"{_CODE}(?:\s.*)?")
+_WORD = rf'(?:[A-Za-z][ \t]*(?:{_NUMBER}|"[^"]*")|[A-Z](?=[A-Z \t]|$)|[a-z](?=[ \t]|$))'
+_CODE = r"(?:N\d+[ \t]*)?[GMTgmt][ \t]*\d+(?:\.\d+)?"
+_COMMAND = re.compile(rf"{_CODE}(?:[ \t]*{_WORD})*[ \t]*(?:\*\d+)?")
+_TEXT_COMMAND = re.compile(rf"{_CODE}(?:[ \t].*)?")
 _BINARY = re.compile(r"[\x00-\x08\x0b-\x1f\x7f\ufffd]")  # control bytes, or bytes that are not UTF-8
 LONGEST_CHECKED = 1024  # longer lines are not G-code for any firmware; no need to parse them
 
 
 def not_gcode(command: str) -> str:
     """Why a stripped command is not G-code ("" if it is)."""
+    if len(command) > LONGEST_CHECKED:
+        return "binary data" if _BINARY.search(command) else "not G-code"
+    if _COMMAND.fullmatch(command):
+        return ""
     if _BINARY.search(command):
         return "binary data"
-    if len(command) <= LONGEST_CHECKED:
-        grammar = _TEXT_COMMAND if gcode.code(command) in TEXT_CODES else _COMMAND
-        if grammar.fullmatch(command):
-            return ""
+    if gcode.code(command) in TEXT_CODES and _TEXT_COMMAND.fullmatch(command):
+        return ""
     return "not G-code"
 
 
@@ -72,7 +74,9 @@ def _text_problems(job: gcode.Job, profile) -> list:
     # prelude): allow for numbers well past the job's length.
     limit = profile.link.max_command_bytes - 1  # the buffer keeps one byte for the terminating NUL
     longest_n = 10 * len(job.lines) + 1000
-    long_lines = [jl for jl in job.lines if framed_bytes(jl.command, longest_n) > limit]
+    frame = framed_bytes("", longest_n)  # bytes ≥ characters: only long or non-ASCII lines need framing
+    long_lines = [jl for jl in job.lines if (len(jl.command) + frame > limit or not jl.command.isascii())
+                  and framed_bytes(jl.command, longest_n) > limit]
     if long_lines:
         jl = long_lines[0]
         more = f" (and {len(long_lines) - 1} more such lines)" if len(long_lines) > 1 else ""

@@ -57,7 +57,7 @@ def test_good_lines_pass_and_g_code_grammar_accepts_real_dialects():
                     "M73 P0 R10", "M84 X Y E", "M117 Ünïcode message"]:
         assert preflight.not_gcode(command) == "", command
     for command in ["SGVsbG8gd29ybGQ=", "G9sbG8gd29ybGQ", "EXCLUDE_OBJECT_DEFINE NAME=x", "hello", "G1 X1 ;",
-                    "G1 X\x00", "M104 S200 =5"]:
+                    "G1 X\x00", "G1\x1cX1", "M117 a\x01b", "M104 S200 =5"]:
         assert preflight.not_gcode(command) != "", command
 
 
