@@ -116,9 +116,11 @@ def test_each_fault_flag_sets_its_fault():
         assert faults_from(args) == Faults(**{field: value}), flag
 
 
-def test_fab_simulate_faults_reach_the_printer_and_the_executed_log_is_exact(tmp_path, job_file, state_env):
+def test_fab_simulate_faults_reach_the_printer_and_the_executed_log_is_exact(tmp_path, state_env):
     """Corrupted bytes from the shell (the fault quickest to recover from): the print ends done,
     and the executed log holds every job line once, in order, numbered."""
+    job_file = tmp_path / "short.gcode"
+    job_file.write_text("\n".join(relief_job(moves=200, per_layer=40)) + "\n")
     log = tmp_path / "executed.log"
     sim = SimulateProcess("--profile", "ultimaker2", *FAST, "--executed-log", log, "--seed", "5",
                           "--corrupt-rate", "0.003")
