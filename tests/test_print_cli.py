@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -301,3 +302,15 @@ def test_done_after_resume_from_counts_the_lines_sent():
         job.resume_from(line=start)
         assert job.wait(60) == "done", job.reason
     assert job.reason.startswith(f"{job.total - start} lines in "), job.reason
+
+
+def test_a_resume_that_cannot_reach_the_printer_keeps_the_kept_print(job_file, state_env):
+    first = run_fab("print", job_file, "--simulate", *FAST, "--reset-after", "250", timeout=120, env=state_env)
+    assert first.returncode == EXIT_PRINTER_FAULT, first.stderr
+    kept_path = Path(state_env["XDG_STATE_HOME"]) / "fab" / "print-job.json"
+    kept = kept_path.read_text()
+    again = run_fab("print", job_file, "--port", "/dev/fab-no-such-port", "--resume", timeout=60, env=state_env)
+    assert again.returncode == EXIT_PRINTER_FAULT, again.stderr
+    last = again.stderr.strip().splitlines()[-1]
+    assert "cannot open the port" in last and "to try again: fab print" in last and "--resume" in last, last
+    assert kept_path.read_text() == kept

@@ -146,7 +146,12 @@ def _outcome(args, pj, state: str, path: Path, start_line: int, where: str) -> i
             lines_acked=pj.acked_index + 1, lines_total=pj.total))
         raise PrintStopped(where, f"{why} ({stopped_at}); to go on from layer {pj.resume_layer + 1}: "
                                   f"fab print {path} --resume (or --resume-layer N)", EXIT_PRINTER_FAULT)
-    raise PrintStopped(where, f"{why} ({stopped_at})", _ENDINGS.get(state, EXIT_PRINTER_FAULT))
+    status = _ENDINGS.get(state, EXIT_PRINTER_FAULT)
+    if status == EXIT_PRINTER_FAULT and start_line > 0:  # a resume that got nowhere: the same again
+        again = "--resume" if args.resume else f"--resume-layer {args.resume_layer}"
+        raise PrintStopped(where, f"{why} before any line of the resumed job; to try again: "
+                                  f"fab print {path} {again}", status)
+    raise PrintStopped(where, f"{why} ({stopped_at})", status)
 
 
 def _resume_line(args, job, path: Path):
