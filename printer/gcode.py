@@ -93,7 +93,7 @@ def read_job(text_lines: Iterable[str]) -> Job:
         offset += len(raw.encode("utf-8", "replace")) + (0 if raw.endswith("\n") else 1)
         s = line.strip()
         if s.startswith(";") or s.startswith("("):
-            # anywhere, not only lines 1-2 as the UM2's own SD reader: a byte-order mark or a blank
+            # anywhere (the UM2 reads lines 1-2 only, of its own SD card): a byte-order mark or a blank
             # line first must not make an UltiGCode file look like one to stream
             if flavor is None and (m := _FLAVOR.match(s)):
                 flavor = m.group(1)

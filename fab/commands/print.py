@@ -116,7 +116,7 @@ def run(args) -> int:
     return _outcome(args, pj, state, path, start_line or 0, port if not args.simulate else "simulated printer")
 
 
-# How a print that did not finish ends: its exit status and whether it can be resumed.
+# The exit status of each way a print can end before its last line.
 _ENDINGS = {
     "cancelled": EXIT_CANCELLED,
     "stopped": EXIT_CANCELLED,  # the emergency stop
