@@ -39,10 +39,12 @@ pty in a thread.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import pty
 import random
+import re
 import select
 import threading
 import time
@@ -74,8 +76,92 @@ class Faults:
 class Executed:
     line_number: Optional[int]  # None for a line sent without N
     command: str
-    state: gcode.MachineState  # the planned position and targets after the command
+    state: "Planned"  # where the planner has the head after the command, and the modes
     t_s: float
+
+
+_NUMBER = re.compile(r"\s*([-+]?(?:\d+\.?\d*|\.\d+))")
+_COMMAND = re.compile(r"\s*([GM])\s*(\d+)", re.I)
+
+
+def _seen(command: str, letter: str) -> Optional[float]:
+    """Marlin's ``code_seen``/``code_value``: the number after the first ``letter`` anywhere in the
+    command, None if the letter is not there (a letter without a number reads as 0, as strtod does)."""
+    i = command.find(letter)
+    if i < 0:
+        return None
+    m = _NUMBER.match(command, i + 1)
+    return float(m.group(1)) if m else 0.0
+
+
+@dataclass(frozen=True)
+class Planned:
+    """The firmware's own idea of position and modes (Marlin's ``current_position``,
+    ``relative_mode`` and the extruder's relative flag), kept apart from the host's reading in
+    ``printer.gcode`` so that a wrong rule on either side shows. Marlin 1.0 (the UM2) keeps G90/G91
+    and M82/M83 apart: E moves relative after G91 *or* M83, and G90 leaves an M83 in force. Marlin 2's
+    G90/G91 set E's mode too, and the later of them and M82/M83 wins. G92 sets the axes it names and
+    nothing else (a bare G92 does nothing); G28 puts the axes it names (all if none) at 0."""
+
+    marlin1: bool
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    e: float = 0.0
+    f: float = 1500.0  # mm/min, Marlin's start-up feed rate
+    relative_mode: bool = False  # G91
+    relative_e: bool = False  # M83 (Marlin 2: also G91, cleared by G90)
+
+    @property
+    def absolute_xyz(self) -> bool:
+        return not self.relative_mode
+
+    @property
+    def absolute_e(self) -> bool:
+        return not (self.relative_e or (self.marlin1 and self.relative_mode))
+
+    def after(self, command: str) -> "Planned":
+        m = _COMMAND.match(command)
+        rule = _PLANNED_RULES.get(f"{m.group(1).upper()}{int(m.group(2))}") if m else None
+        return rule(self, command[m.end():]) if rule else self
+
+    def _move(self, command: str) -> "Planned":
+        changes = {}
+        for axis in "XYZ":
+            v = _seen(command, axis)
+            if v is not None:
+                changes[axis.lower()] = getattr(self, axis.lower()) + v if self.relative_mode else v
+        v = _seen(command, "E")
+        if v is not None:
+            changes["e"] = self.e + v if not self.absolute_e else v
+        v = _seen(command, "F")
+        if v is not None and v > 0:  # F0 is ignored
+            changes["f"] = v
+        return dataclasses.replace(self, **changes)
+
+    def _home(self, command: str) -> "Planned":
+        named = [a for a in "XYZ" if _seen(command, a) is not None] or list("XYZ")
+        return dataclasses.replace(self, **{a.lower(): 0.0 for a in named})
+
+    def _set_position(self, command: str) -> "Planned":
+        return dataclasses.replace(self, **{a.lower(): v for a in "XYZE" if (v := _seen(command, a)) is not None})
+
+    def _absolute(self, command: str) -> "Planned":
+        return dataclasses.replace(self, relative_mode=False, relative_e=self.relative_e if self.marlin1 else False)
+
+    def _relative(self, command: str) -> "Planned":
+        return dataclasses.replace(self, relative_mode=True, relative_e=self.relative_e if self.marlin1 else True)
+
+    def _e_absolute(self, command: str) -> "Planned":
+        return dataclasses.replace(self, relative_e=False)
+
+    def _e_relative(self, command: str) -> "Planned":
+        return dataclasses.replace(self, relative_e=True)
+
+
+_PLANNED_RULES = {"G0": Planned._move, "G1": Planned._move, "G2": Planned._move, "G3": Planned._move,
+                  "G28": Planned._home, "G92": Planned._set_position, "G90": Planned._absolute,
+                  "G91": Planned._relative, "M82": Planned._e_absolute, "M83": Planned._e_relative}
 
 
 class Firmware:
@@ -113,7 +199,7 @@ class Firmware:
         self.ring: deque = deque()  # (line_number, command)
         self.planner: deque = deque()  # durations_s (real time)
         self.head_end_s = 0.0
-        self.state = gcode.MachineState()
+        self.state = Planned(marlin1=self.um2)
         self.last_n = 0
         self.stopped = False
         self.blocked = None  # (kind, data) while a command blocks the main loop
@@ -124,8 +210,6 @@ class Firmware:
         self._next_report_s = None
         self._next_busy_s = None
         self._last_thermal_s = now_s
-        self._line_corrupted_rx = False
-        self._line_corrupted_tx = False
 
     def reset(self, now_s: float, boot_s: float = 0.3) -> None:
         """The board reboots (DTR on open, a reset fault): everything volatile is gone."""
@@ -223,10 +307,12 @@ class Firmware:
                 times.append(now_s + 0.02)
             elif kind == "dwell":
                 times.append(self.blocked[1])
-        for t in (self._next_report_s, self._next_busy_s, self._next_autoreport_s):
+        # only Marlin 2 says busy, and only in the waits that say it (a full planner does not)
+        busy_s = self._next_busy_s if self.blocked and self.blocked[0] != "move" and not self.um2 else None
+        for t in (self._next_report_s, busy_s, self._next_autoreport_s):
             if t is not None:
                 times.append(t)
-        if self.ring:
+        if self.ring and self.blocked is None:
             times.append(now_s)
         return min(times)
 
@@ -345,13 +431,11 @@ class Firmware:
                     self.hotend_target_c = target
                 else:
                     self.bed_target_c = target
-                self.state = self.state.after(command)
             self.blocked = ("heat", (n, command, acked, c, "R" in w, None))
             self._next_report_s = now_s + 1.0 / self.time_scale
             self._next_busy_s = now_s + 2.0 / self.time_scale
             return
         self._log(n, command, now_s)
-        self.state = self.state.after(command)
         if c == "M104" and "S" in w:
             self.hotend_target_c = w["S"]
         elif c == "M140" and "S" in w:
@@ -505,6 +589,18 @@ class Firmware:
 
     pending_fault: Optional[str] = None
 
+    def fire_fault(self, now_s: float, boot_s: float) -> Optional[str]:
+        """Fire the once-only fault flagged after the last command. Returns "disconnect", which only
+        the transport can do (the cable is pulled), or None."""
+        name, self.pending_fault = self.pending_fault, None
+        if name == "reset":
+            self.reset(now_s, boot_s)
+        elif name == "kill":
+            self._kill()
+        elif name == "thermal":
+            self.thermal_runaway()
+        return name if name == "disconnect" else None
+
     def _kill(self) -> None:
         self._say("Error:Printer halted. kill() called!")
         self.killed = True
@@ -592,7 +688,6 @@ class Simulator:
         self.boot_s = boot_s if boot_s is not None else max(1.5 / time_scale, 0.05)
         self.path: Optional[str] = None
         self.disconnects = 0
-        self.wire_idle_s = 0.0  # time the line to the printer stood idle (between bursts of the host)
         self._master: Optional[int] = None
         self._thread: Optional[threading.Thread] = None
         self._running = False
@@ -691,7 +786,6 @@ class Simulator:
                         # we wrote late by reply_credit_s: our lateness is not the host's (a real
                         # printer answers within microseconds of a line's last byte).
                         start = max(in_clock, last_look_s - reply_credit_s)
-                        self.wire_idle_s += start - in_clock if in_clock else 0.0
                         in_clock = start
                     wire_in += data
             with self._lock:
@@ -743,18 +837,7 @@ class Simulator:
 
     def _faults(self, now: float) -> bool:
         """Fire a once-only fault the firmware flagged; True if the pty was replaced."""
-        fw = self.firmware
-        name = fw.pending_fault
-        if name is None:
-            return False
-        fw.pending_fault = None
-        if name == "reset":
-            fw.reset(now, self.boot_s)
-        elif name == "kill":
-            fw._kill()
-        elif name == "thermal":
-            fw.thermal_runaway()
-        elif name == "disconnect":
+        if self.firmware.fire_fault(now, self.boot_s) == "disconnect":
             # The cable is pulled: the port vanishes; a new one appears (reset on the next open).
             self.disconnects += 1
             old = self._master
