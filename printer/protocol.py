@@ -42,10 +42,19 @@ What it does (facts in shared/reference/marlin-protocol.md):
   nothing more is sent. Any other ``Error:`` is a ``Message`` and the print goes on; a ``Resend:``
   right after one is obeyed, whatever its wording.
 - Unknown lines become ``Message`` events, undecodable ones ``Garbage``; nothing raises.
-- No reply for ``timeout_s`` while lines are in flight: sends a numbered ``M105`` probe (every Marlin
-  answers it; a printer still waiting for a lost line answers with a Resend instead); the lines in
-  flight stay counted until the probe's reply settles them (a slow printer still acks them), and after
-  ``max_timeouts`` silent probes in a row gives up with ``LinkLost``.
+- Progress is lines acknowledged, not bytes received: no ``ok`` for ``timeout_s`` while lines are in
+  flight sends a numbered ``M105`` probe (every Marlin answers it; a printer still waiting for a lost
+  line answers with a Resend instead), whatever else the printer says (``wait``, ``echo:busy``,
+  temperatures: a printer can talk and still be stuck). Only while a command that waits
+  (``WAITING_COMMANDS``: M109, M190, G28, ...) is the oldest line in flight does its talk count, for
+  at most ``wait_limit_s``. The lines in flight stay counted until the probe's reply settles them (a
+  slow printer still acks them), and after ``max_timeouts`` probes in a row without an ``ok`` it gives
+  up with ``LinkLost``.
+- An ``Error:`` that names the printer's last line (``Last Line: k``, Marlin and Prusa wordings) says
+  which line was rejected: a ``Resend:`` after it for a line never sent is taken for k+1 (its number
+  was garbled), so the rejected line is sent again and never counted as acknowledged.
+- One line rejected more than ``max_resends_per_line`` times (too long for the printer's buffer,
+  garbled on every try) gives up with ``LinkLost`` naming the line: every retry loop has a bound.
 """
 
 from __future__ import annotations
@@ -172,6 +181,9 @@ _ADV_OK = re.compile(r"\b([NPB])(-?\d+)")
 # Prusa-Firmware): the job cannot go on. Any other ``Error:`` is shown and the print goes on; one
 # followed at once by a ``Resend:`` is about a line, whatever its wording (other firmware and
 # emulators word them differently: ``Error: Missing checksum``, ``Error: expected line 99 got 100``).
+# Commands the firmware takes long to acknowledge while it says busy or reports temperatures.
+WAITING_COMMANDS = ("M109", "M190", "M191", "G28", "G29", "G4", "M400", "M303", "M600")
+_LAST_LINE = re.compile(r"last line:?\s*(\d+)", re.I)
 HALTING_ERRORS = ("halted", "kill()", "stopped due to errors", "system stopped", "thermal runaway",
                   "mintemp", "maxtemp", "heating failed")
 
@@ -207,6 +219,7 @@ class _Recovery:
     oks_not_ours: int = 0  # oks still to come for lines that lost their N (Marlin 2 ran them unnumbered)
     halt_text: Optional[str] = None  # UM2 "Error:0": its next line says what halted it
     never_sent: Optional[int] = None  # the last request was for this line, beyond any sent
+    error_last_line: Optional[int] = None  # the Error just seen said "Last Line: k"
     recent_resends: deque = field(default_factory=deque)  # next new line at each resend: the fallback
 
 
@@ -233,6 +246,8 @@ class Protocol:
         max_in_flight: Optional[int] = None,
         timeout_s: float = 5.0,
         max_timeouts: int = 12,
+        wait_limit_s: float = 1800.0,
+        max_resends_per_line: int = 10,
         history_lines: int = 4096,
         fallback_resends: int = 8,
         fallback_window_lines: int = 200,
@@ -244,6 +259,8 @@ class Protocol:
         self.bytes_per_s = (baud / 10.0) if baud else None  # 8N1: ten bits a byte
         self.timeout_s = timeout_s
         self.max_timeouts = max_timeouts
+        self.wait_limit_s = wait_limit_s
+        self.max_resends_per_line = max_resends_per_line
         self.history_lines = history_lines
         self.fallback_resends = fallback_resends
         self.fallback_window_lines = fallback_window_lines
@@ -263,8 +280,10 @@ class Protocol:
         self._urgent = bytearray()
         self._rx = bytearray()
         self._last_was_resend = False
-        self._last_heard_s: Optional[float] = None
+        self._last_heard_s: Optional[float] = None  # the reply clock: the last ok (or talk while waiting)
+        self._last_ok_s = 0.0
         self._timeouts = 0
+        self._resends_of: dict = {}  # line number -> times it was resent (until it is acknowledged)
         self._recovery = _Recovery()
         self._now_s = 0.0
 
@@ -281,7 +300,8 @@ class Protocol:
         self._settle(new_session=True)
         self._timeouts = 0
         self._last_was_resend = False
-        self._last_heard_s = now_s
+        self._last_heard_s = self._last_ok_s = now_s
+        self._resends_of.clear()
         self._urgent += frame(0, "M110 N0")
         # M110's own ok: counted like a line so the window stays honest
         self._push_in_flight(_InFlight(0, "M110 N0", None, len(frame(0, "M110 N0")), False))
@@ -477,8 +497,8 @@ class Protocol:
         if after_resend and not (text == "ok" or text.startswith("ok ")) and self.resend_ok is None:
             self.resend_ok = False  # something else came right after a Resend: Marlin 2.0.x, no ok
         low = text.lower()
-        self._last_heard_s = now_s
-        self._timeouts = 0
+        if self._waiting(now_s):  # M109's reports, busy: it is working on the command that waits
+            self._last_heard_s = now_s
 
         if low == "start":
             self._reset(events)
@@ -550,7 +570,15 @@ class Protocol:
         if self._in_flight:
             self._ack(self._in_flight[0], events)
 
+    def _waiting(self, now_s: float) -> bool:
+        """The oldest line in flight is one that waits, and not for longer than ``wait_limit_s``."""
+        return (bool(self._in_flight) and now_s - self._last_ok_s < self.wait_limit_s
+                and self._in_flight[0].command.split(" ", 1)[0].upper() in WAITING_COMMANDS)
+
     def _ack(self, entry: _InFlight, events: list) -> None:
+        self._last_heard_s = self._last_ok_s = self._now_s
+        self._timeouts = 0
+        self._resends_of.pop(entry.line_number, None)
         self._in_flight.popleft()
         self._in_flight_bytes -= entry.nbytes
         if entry.tag is not None or entry.line_number > 0:
@@ -559,6 +587,10 @@ class Protocol:
     def _resend(self, n: int, error_seen: bool, now_s: float, events: list) -> None:
         rec = self._recovery
         never_sent, rec.never_sent = rec.never_sent, None
+        last_line, rec.error_last_line = rec.error_last_line, None
+        if error_seen and last_line is not None and n >= self._next_n and last_line + 1 in self._history \
+                and any(f.line_number == last_line + 1 for f in self._in_flight):
+            n = last_line + 1  # the error names the line it rejected: the Resend's number was garbled
         if self.state != "ready":
             events.append(ResendRequested(n, True, "not printing"))
             return
@@ -591,6 +623,16 @@ class Protocol:
             events.append(ResendRequested(n, True, "repeat caused by lines already in flight"))
             return
         self.stats.resends += 1
+        tries = self._resends_of[n] = self._resends_of.get(n, 0) + 1
+        if tries > self.max_resends_per_line:
+            command = self._history[n][0]
+            self.state = "lost"
+            self._pending.clear()
+            self._resend_from = None
+            events.append(LinkLost(
+                f"the printer rejected line {n} ({command[:40]!r}) {tries} times: it may be longer than the "
+                "printer takes, or the link garbles it every time; check the file, the cable and the baud rate"))
+            return
         behind = [f for f in self._in_flight if f.line_number > n]
         self._drop_in_flight_from(n)
         self._resend_from = n
@@ -649,6 +691,8 @@ class Protocol:
             events.append(self._halt(line))
             return
         self._recovery.error_seen = True
+        m = _LAST_LINE.search(line)
+        self._recovery.error_last_line = int(m.group(1)) if m else None
         if "no line number" in low:  # UM2: a line that lost its N, dropped with no Resend: probe
             self._recovery.probe_due = True
         events.append(Message(line))

@@ -282,3 +282,86 @@ def test_arbitrary_bytes_never_raise_and_never_send_out_of_order(script):
                 highest = 0
                 sent.clear()
                 resend_allowed.clear()
+
+
+# -- issue 19: progress is lines acknowledged; every retry has a bound ---------------------------------
+
+
+def test_a_resend_for_a_line_never_sent_after_an_error_resends_the_rejected_line():
+    """The issue's no-I/O sequence: the Error names line 0 as the last good one, the Resend's number
+    (3) is garbled. The rejected line goes out again and only that retransmission's ok counts."""
+    p = Protocol(128, 4, baud=250000, max_in_flight=1)
+    p.begin(0.0)
+    p.data_to_send(0.0)
+    p.receive_data(b"ok\n", 0.0)
+    p.queue("G1 X1", "job1")
+    assert sent_lines(p.data_to_send(0.0)) == [(1, "G1 X1")]
+    p.receive_data(b"Error:checksum mismatch, Last Line: 0\nResend: 3\nok\n", 0.01)
+    assert sent_lines(p.data_to_send(0.01)) == [(1, "G1 X1")]  # sent again, not renumbered past it
+    acked = [e for e in p.receive_data(b"ok\n", 0.02) if isinstance(e, P.Acked)]
+    assert [(e.line_number, e.tag) for e in acked] == [(1, "job1")]
+    assert p.in_flight == 0
+
+
+def test_a_printer_that_talks_but_acknowledges_nothing_is_probed_then_given_up_on():
+    """The rest of the issue's sequence: `wait` every second for 600 s, no ok. The reply timeout
+    fires on the lines acknowledged, not on bytes received: probes, then LinkLost."""
+    p = Protocol(128, 4, baud=250000, max_in_flight=1, timeout_s=5.0, max_timeouts=12)
+    p.begin(0.0)
+    p.data_to_send(0.0)
+    p.receive_data(b"ok\n", 0.0)
+    p.queue("G1 X2", "job2")
+    p.data_to_send(0.0)
+    events, sent, t = [], b"", 0.0
+    while t < 600 and p.state == "ready":
+        t += 1.0
+        events += p.receive_data(b"wait\necho:busy: processing\n T:20.0 /0.0 B:20.0 /0.0 @:0 B@:0\n", t)
+        events += p.tick(t)
+        sent += p.data_to_send(t)
+    lost = [e for e in events if isinstance(e, P.LinkLost)]
+    assert p.state == "lost" and len(lost) == 1 and t <= 5.0 * 14 + 1
+    probes = [c for _, c in sent_lines(sent)]
+    assert probes and set(probes) == {"M105"} and len(probes) <= 13
+    assert not any(isinstance(e, P.Acked) for e in events)
+
+
+def test_a_heating_wait_that_reports_is_not_a_hang_within_its_limit():
+    p = Protocol(128, 4, timeout_s=5.0, max_timeouts=3, wait_limit_s=300.0)
+    p.begin(0.0)
+    p.data_to_send(0.0)
+    p.receive_data(b"ok\n", 0.0)
+    p.queue("M109 S210", 1)
+    p.data_to_send(0.0)
+    events, t = [], 0.0
+    while t < 200:
+        t += 1.0
+        events += p.receive_data(b"T:180.3 E:0 W:?\n", t) + p.tick(t)
+    assert p.state == "ready" and not any(isinstance(e, P.Timeout) for e in events)
+    assert [e.tag for e in p.receive_data(b"ok\n", 201.0) if isinstance(e, P.Acked)] == [1]
+    # beyond the limit its talk no longer counts: a printer stuck in a wait is given up on
+    p.queue("M190 S60", 2)
+    p.data_to_send(201.0)
+    events = []
+    while t < 1000 and p.state == "ready":
+        t += 1.0
+        events += p.receive_data(b"T:20.00 E:0 B:20.0\n", t) + p.tick(t)
+    assert p.state == "lost" and 201 + 300 < t < 201 + 300 + 5 * 5
+
+
+def test_one_line_rejected_again_and_again_gives_up_naming_it():
+    """Marlin cuts a line longer than its buffer: every try is a checksum error. Capped."""
+    long_line = "M117 " + "0" * 115
+    p = Protocol(128, 4, max_in_flight=1, max_resends_per_line=10)
+    p.begin(0.0)
+    p.data_to_send(0.0)
+    p.receive_data(b"ok\n", 0.0)
+    p.queue(long_line, 1)
+    events, t, tries = [], 0.0, 0
+    while p.state == "ready" and tries < 1000:
+        t += 0.01
+        tries += len(sent_lines(p.data_to_send(t)))
+        events += p.receive_data(b"Error:checksum mismatch, Last Line: 0\nResend: 1\nok\n", t)
+    lost = [e.text for e in events if isinstance(e, P.LinkLost)]
+    assert p.state == "lost" and tries == 11, tries
+    assert len(lost) == 1 and "line 1" in lost[0] and "11 times" in lost[0]
+    assert p.data_to_send(t + 1) == b""
