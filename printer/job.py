@@ -29,8 +29,18 @@ from printer.protocol import (Acked, Busy, FallbackToSingleLine, Garbage, HostAc
                               Timeout)
 
 ACTIVE = ("printing", "pausing", "paused", "cancelling")  # lines go to the printer
+# A job that stopped on a printer that may still answer makes it safe first (heaters off, head
+# lifted), then ends "halted" (the printer stopped itself) or "failed" (the link failed).
+SECURING = ("halting", "failing")
 TERMINAL = ("done", "cancelled", "stopped", "halted", "reset", "disconnected", "failed")
-RESUMABLE = ("reset", "disconnected", "failed", "halted")  # these offer a layer to resume from
+RESUMABLE = ("reset", "disconnected", "failed", "halted")  # these offer a line to resume from
+SECURE_WAIT_S = 15.0  # the safe sequence's oks are awaited this long after a stop
+# Heater faults are hardware faults: no resume is offered after one, and the operator is told what to check.
+HEATER_FAULTS = ("thermal runaway", "mintemp", "maxtemp", "heating failed")
+HEATER_FAULT_ADVICE = ("a heater fault is a hardware fault, so no resume is offered: check the thermistor and "
+                       "heater cartridge wiring and connectors, that the heater block is tight and the part-cooling "
+                       "fan does not blow on it, then start the print again")
+HEAT_RATE_GUESS_C_S = 2.0  # the heating rate assumed before two temperature reports have come
 ESTOP_GRACE_S = 2.0  # M112 is repeated this long until the printer says it halted
 ESTOP_REPEAT_S = 0.25
 FEED_AHEAD_LINES = 4  # job lines queued in the protocol beyond what is on the wire
@@ -125,9 +135,9 @@ TRANSITIONS = {
     ("printing", "estop"):                     ("stopping", "_estop"),
     ("printing", "manual"):                    ("printing", "_manual"),
     ("printing", "printer reset"):             ("reset", "_printer_reset"),
-    ("printing", "printer halted"):            ("halted", "_printer_halted"),
-    ("printing", "link lost"):                 ("failed", "_say"),
-    ("printing", "port lost"):                 ("disconnected", "_say"),
+    ("printing", "printer halted"):            ("halting", "_printer_halted"),
+    ("printing", "link lost"):                 ("failing", "_link_lost"),
+    ("printing", "port lost"):                 ("disconnected", "_port_lost"),
     ("printing", "error"):                     ("failed", "_say"),
 
     ("pausing", "all acknowledged"):           ("paused", "_paused"),           # the pause's M400: the head stopped
@@ -136,9 +146,9 @@ TRANSITIONS = {
     ("pausing", "estop"):                      ("stopping", "_estop"),
     ("pausing", "manual"):                     ("pausing", "_manual"),
     ("pausing", "printer reset"):              ("reset", "_printer_reset"),
-    ("pausing", "printer halted"):             ("halted", "_printer_halted"),
-    ("pausing", "link lost"):                  ("failed", "_say"),
-    ("pausing", "port lost"):                  ("disconnected", "_say"),
+    ("pausing", "printer halted"):             ("halting", "_printer_halted"),
+    ("pausing", "link lost"):                  ("failing", "_link_lost"),
+    ("pausing", "port lost"):                  ("disconnected", "_port_lost"),
     ("pausing", "error"):                      ("failed", "_say"),
 
     ("paused", "resume"):                      ("printing", "_resume"),
@@ -146,18 +156,18 @@ TRANSITIONS = {
     ("paused", "estop"):                       ("stopping", "_estop"),
     ("paused", "manual"):                      ("paused", "_manual"),
     ("paused", "printer reset"):               ("reset", "_printer_reset"),
-    ("paused", "printer halted"):              ("halted", "_printer_halted"),
-    ("paused", "link lost"):                   ("failed", "_say"),
-    ("paused", "port lost"):                   ("disconnected", "_say"),
+    ("paused", "printer halted"):              ("halting", "_printer_halted"),
+    ("paused", "link lost"):                   ("failing", "_link_lost"),
+    ("paused", "port lost"):                   ("disconnected", "_port_lost"),
     ("paused", "error"):                       ("failed", "_say"),
 
     ("cancelling", "all acknowledged"):        ("cancelled", "_cancelled"),
     ("cancelling", "estop"):                   ("stopping", "_estop"),
     ("cancelling", "manual"):                  ("cancelling", "_manual"),
     ("cancelling", "printer reset"):           ("reset", "_printer_reset"),
-    ("cancelling", "printer halted"):          ("halted", "_printer_halted"),
-    ("cancelling", "link lost"):               ("failed", "_say"),
-    ("cancelling", "port lost"):               ("disconnected", "_say"),
+    ("cancelling", "printer halted"):          ("halting", "_printer_halted"),
+    ("cancelling", "link lost"):               ("failing", "_link_lost"),
+    ("cancelling", "port lost"):               ("disconnected", "_port_lost"),
     ("cancelling", "error"):                   ("failed", "_say"),
 
     ("stopping", "printer halted"):            ("stopped", "_stop_confirmed"),
@@ -165,7 +175,21 @@ TRANSITIONS = {
     ("stopping", "grace over"):                ("stopped", "_stop_unconfirmed"),  # ESTOP_GRACE_S without a word
     ("stopping", "manual"):                    ("stopping", "_manual"),
     ("stopping", "link lost"):                 ("failed", "_say"),
-    ("stopping", "port lost"):                 ("disconnected", "_say"),
+    ("stopping", "port lost"):                 ("disconnected", "_port_lost"),
+
+    # a stopped job on a printer that may still answer: heaters off, head lifted, then say which
+    ("halting", "all acknowledged"):           ("halted", "_secured"),
+    ("halting", "secure wait over"):           ("halted", "_not_secured"),
+    ("halting", "link lost"):                  ("halted", "_not_secured"),
+    ("halting", "printer reset"):              ("halted", "_secured_by_reset"),
+    ("halting", "port lost"):                  ("disconnected", "_port_lost"),
+    ("halting", "estop"):                      ("stopping", "_estop"),
+    ("failing", "all acknowledged"):           ("failed", "_secured"),
+    ("failing", "secure wait over"):           ("failed", "_not_secured"),
+    ("failing", "link lost"):                  ("failed", "_not_secured"),
+    ("failing", "printer reset"):              ("failed", "_secured_by_reset"),
+    ("failing", "port lost"):                  ("disconnected", "_port_lost"),
+    ("failing", "estop"):                      ("stopping", "_estop"),
     ("stopping", "error"):                     ("failed", "_say"),
 
     # an ended job only opens again (resume from a line, or print again)
@@ -187,6 +211,7 @@ class JobSettings:
     poll_s: float = 2.0  # M105 this often
     max_in_flight: Optional[int] = None  # 1: one line at a time (default: the printer's slots)
     park_lift_mm: float = 10.0  # Z lift of a park, a cancel and a resume
+    secure_wait_s: float = SECURE_WAIT_S  # after a stop, the safe sequence's oks are awaited this long
 
 
 class JobControl:
@@ -217,6 +242,14 @@ class JobControl:
         self._next_poll_s = 0.0
         self._estop_deadline_s = 0.0
         self._estop_next_s = 0.0
+        self._estop_heard = False  # the printer said something after the M112 (so it had not stopped)
+        self._secure_deadline_s = 0.0
+        self._secure_why = ""  # the reason of the stop that the safe sequence follows
+        self._acked_steps: set = set()  # which of the safe sequence's steps the printer acknowledged
+        self._secure_steps: list = []
+        self._moves_refused = False  # the firmware said it is stopped (UM2): it ignores moves
+        self._heat_samples: list = []  # (t_s, hotend_c, bed_c) of the last two reports
+        self._hardware_fault = False  # a heater fault: no resume is offered
 
     @property
     def total(self) -> int:
@@ -236,6 +269,8 @@ class JobControl:
             times.append(self._next_poll_s)
         if self.state == "stopping":
             times += [self._estop_next_s, self._estop_deadline_s]
+        if self.state in SECURING:
+            times.append(self._secure_deadline_s)
         times = [t for t in times if t is not None]
         return min(times) if times else None
 
@@ -269,6 +304,8 @@ class JobControl:
             return self._fire("boot wait over", now_s)
         if self.state == "stopping" and now_s >= self._estop_deadline_s:
             return self._fire("grace over", now_s)
+        if self.state in SECURING and now_s >= self._secure_deadline_s:
+            return self._fire("secure wait over", now_s)
         if self.state == "stopping" and now_s >= self._estop_next_s:
             # Marlin reads M112 only when it reads serial at all (not while its queue is full)
             self._estop_next_s = now_s + ESTOP_REPEAT_S
@@ -278,7 +315,7 @@ class JobControl:
     def data_to_send(self, now_s: float) -> bytes:
         if self.state == "printing":
             self._feed()
-        if self.state in ACTIVE + ("stopping",) and now_s >= self._next_poll_s:
+        if self.state in ACTIVE + ("stopping",) + SECURING and now_s >= self._next_poll_s:
             self._next_poll_s = now_s + self.settings.poll_s
             if not self.protocol.is_queued("M105"):
                 self.protocol.queue("M105", None)
@@ -307,7 +344,7 @@ class JobControl:
         if state == self.state:
             return []
         self.state, self.reason = state, reason or ""
-        if state in RESUMABLE:
+        if state in RESUMABLE and not self._hardware_fault:
             self.resume_line, self.resume_layer = self._resume_point()
         else:
             self.resume_line = self.resume_layer = None
@@ -316,12 +353,17 @@ class JobControl:
     def _on_protocol_event(self, ev, now_s: float) -> list:
         if self.state == "connecting" and not isinstance(ev, (Received, PrinterReset)):
             return []  # the boot banner: only its `start` matters
+        if self.state == "stopping" and isinstance(ev, Received):
+            self._estop_heard = True
         return getattr(self, _ON_EVENT[type(ev)])(ev, now_s)
 
     def _on_received(self, ev: Received, now_s) -> list:
         return [TrafficLine("<-", ev.text)]
 
     def _on_acked(self, ev: Acked, now_s) -> list:
+        if isinstance(ev.tag, str) and self.state in SECURING:
+            self._acked_steps.add(ev.tag)  # a step of the safe sequence
+            return []
         if not (isinstance(ev.tag, int) and ev.tag > self.acked_index):
             return []  # the protocol's own lines, the job's sequences, a late ok
         self.acked_index = ev.tag
@@ -329,6 +371,7 @@ class JobControl:
 
     def _on_temperatures(self, ev: Temperatures, now_s) -> list:
         self.temperatures = _merged(self.temperatures, ev)
+        self._heat_samples = (self._heat_samples + [(now_s, self.temperatures.hotend_c, self.temperatures.bed_c)])[-2:]
         return [self.temperatures]
 
     def _on_reset(self, ev: PrinterReset, now_s) -> list:
@@ -346,6 +389,8 @@ class JobControl:
         return self.command(command, now_s) if command is not None else []
 
     def _on_message(self, ev, now_s) -> list:
+        if self.state in SECURING and "stopped due to errors" in ev.text.lower():
+            self._moves_refused = True  # the UM2 while stopped: moves are acknowledged and ignored
         return [PrinterMessage(ev.text)]
 
     def _on_fallback(self, ev: FallbackToSingleLine, now_s) -> list:
@@ -423,6 +468,7 @@ class JobControl:
         self.acked_index = from_line - 1
         self._final_sync_queued = False
         self._parked_state = None
+        self._hardware_fault = False
         self._boot_deadline_s = now_s + self.settings.boot_wait_s
         return f"opening {port}"
 
@@ -472,10 +518,38 @@ class JobControl:
         self._final_sync_queued = True
         for line in sequences.cancel(self._state_at(self.acked_index + 1), self.profile, self.settings.park_lift_mm):
             self.protocol.queue(line, None)
-        return ""
+        return self._break_heating_wait(now_s)
+
+    def _break_heating_wait(self, now_s) -> str:
+        """A cancel while M109/M190 waits: the heaters-off queued behind it would wait for the target."""
+        waiting = self.protocol.oldest_in_flight or ""
+        code = waiting.split(" ", 1)[0].upper()
+        if code not in ("M109", "M190"):
+            return ""
+        eta = self._heat_eta_s(code)
+        wait = f"about {eta:.0f} s" if eta is not None else "until it reaches its target"
+        if self.profile.link.dialect == "um2":
+            return (f"the UM2 firmware cannot break off {waiting} (it has no M108): the heaters go off when it "
+                    f"has reached the target, {wait} from now")
+        self.protocol.send_now("M108")  # Marlin 2's emergency parser ends the wait at once
+        return (f"M108 sent to break off {waiting}; firmware built without EMERGENCY_PARSER finishes the wait "
+                f"first ({wait})")
+
+    def _heat_eta_s(self, code: str) -> Optional[float]:
+        """Seconds until the heater M109/M190 waits for reaches its target, by the last two reports."""
+        t = self.temperatures
+        now_c, target_c, i = (t.hotend_c, t.hotend_target_c, 1) if code == "M109" else (t.bed_c, t.bed_target_c, 2)
+        if now_c is None or not target_c:
+            return None
+        rate = HEAT_RATE_GUESS_C_S
+        if len(self._heat_samples) == 2 and None not in (self._heat_samples[0][i], self._heat_samples[1][i]):
+            (t0, *c0), (t1, *c1) = self._heat_samples
+            if t1 > t0 and c1[i - 1] > c0[i - 1]:
+                rate = (c1[i - 1] - c0[i - 1]) / (t1 - t0)
+        return max(target_c - now_c, 0.0) / rate
 
     def _cancelled(self, now_s, arg):
-        return "heaters off"
+        return "heaters off, head lifted"
 
     def _estop(self, now_s, command: EmergencyStop):
         self.protocol.abandon()
@@ -490,19 +564,77 @@ class JobControl:
                 self.protocol.queue(line, None)
         self._estop_deadline_s = now_s + ESTOP_GRACE_S
         self._estop_next_s = now_s + ESTOP_REPEAT_S
+        self._estop_heard = False
         return reason
 
     def _stop_confirmed(self, now_s, text):
         return self.reason + (f"; the printer: {text}" if text else "; the printer restarted")
 
     def _stop_unconfirmed(self, now_s, arg):
-        return self.reason
+        if self._estop_heard:
+            return (self.reason + f"; the printer kept answering for {ESTOP_GRACE_S:.0f} s and never said it "
+                    "stopped: it may still be heating and moving — switch it off at its power switch")
+        return self.reason + f"; the printer stopped answering ({ESTOP_GRACE_S:.0f} s without a word)"
 
     def _printer_reset(self, now_s, arg):
-        return f"printer reset — offer resume from layer {self._resume_point()[1]}"
+        line, layer = self._resume_point()
+        return f"printer reset — offer resume at line {line + 1}, layer {layer + 1}"
 
     def _printer_halted(self, now_s, text):
-        return f"the printer stopped itself: {text}"
+        reason = f"the printer stopped itself: {text}"
+        if any(k in text.lower() for k in HEATER_FAULTS):
+            self._hardware_fault = True
+            reason += f"; {HEATER_FAULT_ADVICE}"
+        return self._secure(now_s, reason)
+
+    def _link_lost(self, now_s, text):
+        return self._secure(now_s, text)
+
+    def _port_lost(self, now_s, reason):
+        return (f"{reason}; until then the printer may still be heating and running the lines it holds: "
+                "switch it off if you do not reconnect soon")
+
+    def _secure(self, now_s, why: str) -> str:
+        """Whatever stopped the job, a printer that still answers gets its heaters off and its head
+        lifted off the part; halting errors no longer stop the sending (the UM2 answers while
+        "stopped"; a killed Marlin answers nothing, and the wait for it is bounded)."""
+        self._secure_why = why
+        self._acked_steps = set()
+        self._moves_refused = False
+        self._next = self.total
+        self._final_sync_queued = True
+        self._secure_steps = sequences.make_safe(self._state_at(self.acked_index + 1), self.profile,
+                                                 self.settings.park_lift_mm)
+        self.protocol.clear_queue()
+        if self.protocol.state == "halted":
+            self.protocol.go_on_after_halt()  # its numbering goes on: oks still due are the old lines'
+        else:
+            self.protocol.halts = False
+            self.protocol.begin(now_s)  # the link failed: numbering afresh (M110) reaches a printer that lost track
+        for line in self._secure_steps:
+            self.protocol.queue(line, line)
+        self._secure_deadline_s = now_s + self.settings.secure_wait_s
+        return f"{why}; turning the heaters off and lifting the head"
+
+    def _secured(self, now_s, arg):
+        heaters = {"M104 S0", "M140 S0"} <= self._acked_steps
+        lift = next((c for c in self._secure_steps if c.startswith("G1 Z")), None)
+        said = "the printer answered: " + ("heaters off" if heaters else "heaters may still be on")
+        if lift is None:
+            said += "; the head is at the top already"
+        elif self._moves_refused:
+            said += "; its firmware is stopped and ignores moves, so the head stays on the part: keep clear of it"
+        elif lift in self._acked_steps:
+            said += f", head lifted {lift.split()[1][1:]} mm"
+        return f"{self._secure_why}; {said}"
+
+    def _not_secured(self, now_s, arg):
+        return (f"{self._secure_why}; the printer no longer answers, so its heaters could not be turned off from "
+                "here (Marlin turns them off when it halts itself, but that cannot be confirmed): switch the "
+                "printer off at its power switch and let it cool, then check the cable and the port")
+
+    def _secured_by_reset(self, now_s, arg):
+        return f"{self._secure_why}; the printer restarted, which turns its heaters off"
 
 
 _ON_EVENT = {

@@ -265,6 +265,7 @@ class Protocol:
         self.fallback_resends = fallback_resends
         self.fallback_window_lines = fallback_window_lines
         self.echo_lines = echo_lines  # a Received event before each line's own events
+        self.halts = True  # a halting error stops sending (False: a Message, for the safe sequence after a stop)
         self.stats = _Stats()
 
         self.state = "idle"  # idle (before begin) | ready | reset | halted | lost
@@ -307,6 +308,14 @@ class Protocol:
         self._push_in_flight(_InFlight(0, "M110 N0", None, len(frame(0, "M110 N0")), False))
         self._next_n = 1
 
+    def go_on_after_halt(self) -> None:
+        """Send again after a halting error (the safe sequence: a printer that still answers gets
+        its heaters off): the numbering and the lines in flight stay as they were, so oks still to
+        come for them are not taken for new lines, and halting errors are Messages from now on."""
+        self.halts = False
+        if self.state == "halted":
+            self.state = "ready"
+
     def queue(self, command: str, tag: Any = None) -> None:
         """Append a stripped command to the outgoing queue (sent in order, numbered when sent)."""
         self._pending.append((command, tag))
@@ -316,6 +325,17 @@ class Protocol:
         dropped = list(self._pending)
         self._pending.clear()
         return dropped
+
+    def send_now(self, command: str) -> None:
+        """A numbered line sent before anything queued, past the window (M108: the firmware's
+        emergency parser reads it in the receive path, while the command slots are full)."""
+        if self.state == "ready":
+            self._urgent += self._send_new(command, None)
+
+    @property
+    def oldest_in_flight(self) -> Optional[str]:
+        """The command of the oldest line not acknowledged yet (what the printer is busy with)."""
+        return next((f.command for f in self._in_flight if f.line_number > 0), None)
 
     def send_immediately(self, command: str) -> None:
         """Bytes sent before anything else, unnumbered and outside flow control (M112)."""
@@ -517,7 +537,7 @@ class Protocol:
         if self._recovery.halt_text is not None:  # the line after UM2's "Error:0" says what happened
             events.append(self._halt(f"{self._recovery.halt_text}{text}"))
             return
-        if low.startswith("printer stopped due to errors") or "kill() called" in low:
+        if (low.startswith("printer stopped due to errors") or "kill() called" in low) and self.halts:
             events.append(self._halt(text))
             return
         if low.startswith("echo:busy:"):
@@ -687,7 +707,7 @@ class Protocol:
         if line[6:].strip().isdigit():  # UM2: "Error:0" then ": Extruder switched off. MAXTEMP triggered !"
             self._recovery.halt_text = line
             return
-        if any(k in low for k in HALTING_ERRORS):
+        if any(k in low for k in HALTING_ERRORS) and self.halts:
             events.append(self._halt(line))
             return
         self._recovery.error_seen = True
@@ -697,8 +717,10 @@ class Protocol:
             self._recovery.probe_due = True
         events.append(Message(line))
 
-    def _halt(self, text: str) -> PrinterHalted:
+    def _halt(self, text: str):
         self._recovery.halt_text = None
+        if not self.halts:
+            return Message(text)
         self.state = "halted"
         self._pending.clear()
         self._resend_from = None

@@ -57,6 +57,15 @@ def cancel(st: gcode.MachineState, profile, lift_mm: float) -> list:
     return out + ["G90", "M84"]
 
 
+def make_safe(st: gcode.MachineState, profile, lift_mm: float) -> list:
+    """After a stop the printer survived: heaters off first (what matters most), then lift."""
+    lift = max(min(lift_mm, profile.machine.height_mm - st.z), 0.0)
+    out = ["M104 S0", "M140 S0"]
+    if lift > 0:
+        out += ["G91", f"G1 Z{_f(lift)} F{_f(profile.speeds.z_mm_s * 60)}", "G90"]
+    return out
+
+
 def resume_after_reset(st: gcode.MachineState, profile, lift_mm: float) -> list:
     """After a reset: the printer's position is lost but Z has not moved. Heat, take Z as it was,
     lift clear, home XY only (homing Z could drive into the part), wait for heat, go back."""

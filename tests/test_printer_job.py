@@ -10,7 +10,7 @@ import pytest
 
 import profiles
 from printer import gcode
-from printer.job import (ACTIVE, TERMINAL, TRANSITIONS, Cancel, EmergencyStop, JobControl, JobProgress, Manual,
+from printer.job import (ACTIVE, SECURING, TERMINAL, TRANSITIONS, Cancel, EmergencyStop, JobControl, JobProgress, Manual,
                          Pause, Resume, StateChanged)
 from printer.simulator import Faults
 from tests.link_pair import LinkPair
@@ -146,16 +146,54 @@ def test_reset_or_disconnect_then_resume_from_the_offered_layer(kind, dialect):
 @pytest.mark.parametrize("dialect", ["um2", "marlin2"])
 @pytest.mark.parametrize("kind, words", [("kill", "kill() called"), ("thermal_runaway", None)])
 def test_kill_and_thermal_runaway_halt_the_job(kind, words, dialect):
+    """The printer stopped itself. One that still answers (the UM2 while "stopped") gets heaters off
+    and the lift, and the reason says what happened; a killed Marlin answers nothing, and the reason
+    says what to do. A heater fault offers no resume and says what to check."""
     words = words or ("MAXTEMP" if dialect == "um2" else "Thermal Runaway")
+    answers = dialect == "um2" and kind == "thermal_runaway"
     for seed in SEEDS:
         lines, _ = known_job(seed=seed)
         after = 30 + 11 * seed
         pair, state = run_pair(dialect, Faults(seed=seed, corrupt_byte_rate=0.002, **{f"{kind}_after": after}), lines)
-        assert state == "halted" and words in pair.control.reason, (seed, pair.control.reason)
+        reason = pair.control.reason
+        assert state == "halted" and words in reason, (seed, reason)
+        states = [e.state for e in pair.events if isinstance(e, StateChanged)]
+        assert states[-2:] == ["halting", "halted"]
         ran = numbered_job_log(pair.executed)
-        assert ran == file_commands(lines)[: len(ran)] and len(ran) < len(file_commands(lines))
+        safe = ["M104 S0", "M140 S0", "G91", "G90"]  # and "G1 Z10 F900", which a stopped UM2 ignores
+        if answers:
+            assert ran[-len(safe):] == safe, seed  # the safe sequence ran, after the job's lines
+            ran = ran[:-len(safe)]
+            assert "the printer answered: heaters off" in reason and "ignores moves" in reason, reason
+            left = iter(file_commands(lines))  # stopped, it skipped the job's moves still in its slots
+            assert all(any(c == f for f in left) for c in ran), seed
+        else:
+            assert "no longer answers" in reason and "switch the printer off" in reason, reason
+            assert ran == file_commands(lines)[: len(ran)]
+        assert len(ran) < len(file_commands(lines))
         assert len(pair.executed) >= after
         assert pair.firmware.hotend_target_c == 0
+        if kind == "thermal_runaway":
+            assert pair.control.resume_line is None and "check the thermistor" in reason
+        else:
+            assert pair.control.resume_line is not None
+
+
+def test_a_misread_halt_on_a_live_printer_turns_the_heaters_off_and_lifts_the_head():
+    """The printer did not stop: an Error the host takes for a halt (here a reply the firmware
+    prints as it goes on). A stopped job on a printer that still answers makes it safe and says so."""
+    lines, _ = known_job(moves=120)
+    for dialect in ("um2", "marlin2"):
+        pair = LinkPair(PROFILES[dialect], lines)
+        pair.open()
+        pair.run(until=lambda p: p.control.acked_index >= 40)
+        z = pair.firmware.state.z
+        pair.firmware._say("Error:MINTEMP triggered, system stopped! Heater_ID: bed")  # and it goes on
+        assert pair.run() == "halted"
+        reason = pair.control.reason
+        assert "the printer answered: heaters off, head lifted 10 mm" in reason, reason
+        assert pair.firmware.hotend_target_c == 0 and pair.firmware.bed_target_c == 0
+        assert pair.firmware.state.z == pytest.approx(z + 10)
 
 
 # -- job control on the virtual clock ---------------------------------------------------------------
@@ -231,7 +269,7 @@ def test_cancel_and_estop_while_connecting():
 
 def test_the_table():
     states = {s for s, _ in TRANSITIONS} | {t for t, _ in TRANSITIONS.values()}
-    assert states == {"new", "connecting", "stopping", *ACTIVE, *TERMINAL}
+    assert states == {"new", "connecting", "stopping", *ACTIVE, *SECURING, *TERMINAL}
     for (state, what), (target, action) in TRANSITIONS.items():
         assert callable(getattr(JobControl, action)), action
     for state in TERMINAL:  # an ended job only opens again
