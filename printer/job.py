@@ -20,6 +20,7 @@ row for is ignored in it (a pause while paused, a line typed while connecting).
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from typing import NamedTuple, Optional
 
@@ -40,6 +41,7 @@ HEATER_FAULTS = ("thermal runaway", "mintemp", "maxtemp", "heating failed")
 HEATER_FAULT_ADVICE = ("a heater fault is a hardware fault, so no resume is offered: check the thermistor and "
                        "heater cartridge wiring and connectors, that the heater block is tight and the part-cooling "
                        "fan does not blow on it, then start the print again")
+M108_REPEAT_S = 1.0  # a cancel's M108 again while a heating wait still holds the printer
 HEAT_RATE_GUESS_C_S = 2.0  # the heating rate assumed before two temperature reports have come
 ESTOP_GRACE_S = 2.0  # M112 is repeated this long until the printer says it halted
 ESTOP_REPEAT_S = 0.25
@@ -250,6 +252,8 @@ class JobControl:
         self._moves_refused = False  # the firmware said it is stopped (UM2): it ignores moves
         self._heat_samples: list = []  # (t_s, hotend_c, bed_c) of the last two reports
         self._hardware_fault = False  # a heater fault: no resume is offered
+        self._m108_next_s = 0.0  # while a cancel waits on M109/M190 (Marlin 2): M108 again then
+        self._heat_report_s = -1e9  # when the printer last printed a heating wait's report
 
     @property
     def total(self) -> int:
@@ -358,6 +362,8 @@ class JobControl:
         return getattr(self, _ON_EVENT[type(ev)])(ev, now_s)
 
     def _on_received(self, ev: Received, now_s) -> list:
+        if _WAIT_REPORT.search(ev.text):
+            self._heat_report_s = now_s
         return [TrafficLine("<-", ev.text)]
 
     def _on_acked(self, ev: Acked, now_s) -> list:
@@ -372,6 +378,10 @@ class JobControl:
     def _on_temperatures(self, ev: Temperatures, now_s) -> list:
         self.temperatures = _merged(self.temperatures, ev)
         self._heat_samples = (self._heat_samples + [(now_s, self.temperatures.hotend_c, self.temperatures.bed_c)])[-2:]
+        if self.state == "cancelling" and self._m108_next_s and now_s >= self._m108_next_s \
+                and now_s - self._heat_report_s < 1.5:
+            self.protocol.send_now("M108")  # a second wait queued behind the first (M190 then M109)
+            self._m108_next_s = now_s + M108_REPEAT_S
         return [self.temperatures]
 
     def _on_reset(self, ev: PrinterReset, now_s) -> list:
@@ -469,6 +479,7 @@ class JobControl:
         self._final_sync_queued = False
         self._parked_state = None
         self._hardware_fault = False
+        self._m108_next_s = 0.0
         self._boot_deadline_s = now_s + self.settings.boot_wait_s
         return f"opening {port}"
 
@@ -522,31 +533,48 @@ class JobControl:
 
     def _break_heating_wait(self, now_s) -> str:
         """A cancel while M109/M190 waits: the heaters-off queued behind it would wait for the target."""
-        waiting = self.protocol.oldest_in_flight or ""
-        code = waiting.split(" ", 1)[0].upper()
-        if code not in ("M109", "M190"):
+        waiting = self._heating_wait(now_s)
+        if waiting is None:
             return ""
-        eta = self._heat_eta_s(code)
+        eta = self._heat_eta_s(waiting)
         wait = f"about {eta:.0f} s" if eta is not None else "until it reaches its target"
         if self.profile.link.dialect == "um2":
             return (f"the UM2 firmware cannot break off {waiting} (it has no M108): the heaters go off when it "
                     f"has reached the target, {wait} from now")
         self.protocol.send_now("M108")  # Marlin 2's emergency parser ends the wait at once
-        return (f"M108 sent to break off {waiting}; firmware built without EMERGENCY_PARSER finishes the wait "
-                f"first ({wait})")
+        self._m108_next_s = now_s + M108_REPEAT_S
+        return (f"M108 sent to break off {waiting}; a firmware built without EMERGENCY_PARSER finishes the "
+                f"wait first ({wait})")
 
-    def _heat_eta_s(self, code: str) -> Optional[float]:
-        """Seconds until the heater M109/M190 waits for reaches its target, by the last two reports."""
+    def _heating_wait(self, now_s) -> Optional[str]:
+        """The M109/M190 the printer waits in: its wait reports came lately (``W:``; the UM2's
+        ``E:0``), and of the waits sent lately the first whose target the reports say is not reached.
+        (Which line is oldest in flight cannot say: the UM2 acknowledges moves before the M109.)"""
+        if now_s - self._heat_report_s > 2.5:
+            return None
         t = self.temperatures
-        now_c, target_c, i = (t.hotend_c, t.hotend_target_c, 1) if code == "M109" else (t.bed_c, t.bed_target_c, 2)
-        if now_c is None or not target_c:
+        start = max(self._first_line, self.acked_index - 2 * self.unexecuted_margin_lines)
+        sent = [jl.command for jl in self.file.lines[start: self._next] if gcode.code(jl.command) in ("M109", "M190")]
+        for command in sent:
+            target_c = gcode.words(command).get("S", gcode.words(command).get("R", 0.0))
+            now_c = t.hotend_c if gcode.code(command) == "M109" else t.bed_c
+            if now_c is not None and now_c < target_c - 2.0:
+                return command
+        return sent[-1] if sent else None
+
+    def _heat_eta_s(self, waiting: str) -> Optional[float]:
+        """Seconds until the heater that ``waiting`` (M109/M190) waits for reaches its target, at the
+        rate of the last two reports (or a guess)."""
+        target_c = gcode.words(waiting).get("S", gcode.words(waiting).get("R"))
+        i = 1 if gcode.code(waiting) == "M109" else 2
+        if target_c is None or not self._heat_samples or self._heat_samples[-1][i] is None:
             return None
         rate = HEAT_RATE_GUESS_C_S
-        if len(self._heat_samples) == 2 and None not in (self._heat_samples[0][i], self._heat_samples[1][i]):
+        if len(self._heat_samples) == 2 and self._heat_samples[0][i] is not None:
             (t0, *c0), (t1, *c1) = self._heat_samples
             if t1 > t0 and c1[i - 1] > c0[i - 1]:
                 rate = (c1[i - 1] - c0[i - 1]) / (t1 - t0)
-        return max(target_c - now_c, 0.0) / rate
+        return max(target_c - self._heat_samples[-1][i], 0.0) / rate
 
     def _cancelled(self, now_s, arg):
         return "heaters off, head lifted"
@@ -645,6 +673,9 @@ _ON_EVENT = {
 }
 _HOST_ACTIONS = {"pause": Pause(park=False), "paused": Pause(park=False), "resume": Resume(),
                  "resumed": Resume(), "cancel": Cancel()}
+
+
+_WAIT_REPORT = re.compile(r"T:\s*-?[\d.]+.*(?:\bW:|\bE:0\b)")  # M109/M190 reports, both dialects
 
 
 def _merged(old: Temperatures, new: Temperatures) -> Temperatures:

@@ -242,10 +242,14 @@ class Firmware:
 
     # -- wire ---------------------------------------------------------------------------------------
 
+    emergency_parser = False  # Marlin 2's EMERGENCY_PARSER (off by default): M108/M112 caught as they arrive
+
     def feed(self, data: bytes, now_s: float) -> None:
         """Bytes arriving at the UART: into the receive ring, dropped when it is full."""
         if self.killed or self.booting_until is not None:
             return  # nobody listens (halted) or the bootloader eats them
+        if self.emergency_parser and not self.um2:
+            self._emergency_parse(data)
         for i in range(len(data)):
             if len(self.rx) >= self.rx_size - 1:
                 self._read_lines(now_s)  # the main loop may have a free slot
@@ -256,6 +260,16 @@ class Firmware:
             self.rx.append(b)
             if b == 10 or b == 13:
                 self._read_lines(now_s)  # the AVR main loop takes a line as soon as it is complete
+
+    def _emergency_parse(self, data: bytes) -> None:
+        """The receive path's parser: M108 ends a heating wait, M112 kills, before any queue."""
+        if b"M112" in data:
+            self._say("echo:M112 Shutdown")
+            self._kill()
+        elif b"M108" in data and self.blocked is not None and self.blocked[0] == "heat":
+            self.blocked = None
+            self._next_report_s = self._next_busy_s = None
+            self._ok()
 
     def take_output(self) -> bytes:
         out = bytes(self._out)
@@ -460,7 +474,7 @@ class Firmware:
                     "PROTOCOL_VERSION:1.0 MACHINE_TYPE:fab simulator EXTRUDER_COUNT:1 UUID:00000000-0000-0000-0000-000000000000"
                 )
                 for cap in ("SERIAL_XON_XOFF:0", "EEPROM:1", "AUTOREPORT_TEMP:1", "PROGRESS:0", "PRINT_JOB:1",
-                            "EMERGENCY_PARSER:0", "THERMAL_PROTECTION:1", "ARCS:1"):
+                            f"EMERGENCY_PARSER:{int(self.emergency_parser)}", "THERMAL_PROTECTION:1", "ARCS:1"):
                     self._say(f"Cap:{cap}")
         elif c == "M155" and not self.um2:
             self.autoreport_s = w.get("S", 0.0)

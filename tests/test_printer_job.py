@@ -289,3 +289,61 @@ def test_resume_point_comes_from_the_profile():
         control.acked_index = 100
         line, layer = control._resume_point()
         assert job.lines[line].layer == layer == job.lines[100 - slots - blocks].layer
+
+
+# -- issue 19: stops that make the printer safe, and say only what happened ------------------------------
+
+
+def heating(command):
+    return lambda p: p.firmware.blocked is not None and p.firmware.blocked[0] == "heat" \
+        and p.firmware.blocked[1][1] == command
+
+
+@pytest.mark.parametrize("dialect, parser", [("marlin2", True), ("marlin2", False), ("um2", False)])
+def test_cancel_during_heat_up(dialect, parser):
+    """Marlin 2 with EMERGENCY_PARSER breaks off M109 on M108; without it (and on the UM2, which
+    has no M108) the cancel waits for the target, and says about how long, here within 40 %."""
+    lines = [c for c in known_job(moves=60)[0] if c not in ("M104 S210", "M140 S60", "M190 S60")]  # M109 from cold
+    pair = LinkPair(PROFILES[dialect], lines)
+    pair.firmware.emergency_parser = parser
+    pair.open()
+    pair.run(until=lambda p: heating("M109 S210")(p) and p.firmware.hotend_c > 80)  # reports: a rate to go by
+    cancelled_s = pair.now_s
+    pair.command(Cancel())
+    reason = next(e.reason for e in pair.events if isinstance(e, StateChanged) and e.state == "cancelling")
+    assert pair.run() == "cancelled"
+    took_s = pair.now_s - cancelled_s
+    assert pair.firmware.hotend_target_c == 0 and pair.firmware.bed_target_c == 0
+    assert "M108" in reason and "M109 S210" in reason, reason
+    if parser:
+        assert took_s < 0.5 and pair.firmware.hotend_c < 150, took_s
+    else:
+        said_s = float(reason.split("about ")[1].split(" s")[0])
+        heat_s = next(e.t_s for e in pair.executed if e.command == "M104 S0") - cancelled_s
+        assert said_s == pytest.approx(heat_s, rel=0.4), (said_s, heat_s, reason)
+
+
+def test_an_emergency_stop_the_printer_never_read_says_it_may_still_be_heating():
+    """Marlin 2 without EMERGENCY_PARSER reads no serial while M109 waits: M112 stays unread and
+    the printer keeps reporting. The job must not say it stopped."""
+    lines = [c for c in known_job(moves=60)[0] if c not in ("M104 S210", "M140 S60", "M190 S60")]  # M109 from cold
+    pair = LinkPair(M2, lines, time_scale=1.0)  # at real time, as the issue saw it
+    pair.open()
+    pair.run(until=heating("M109 S210"))
+    pair.command(EmergencyStop())
+    assert pair.run() == "stopped"
+    reason = pair.control.reason
+    assert "may still be heating" in reason and "switch it off" in reason, reason
+    assert not pair.firmware.killed and pair.firmware.hotend_target_c == 210  # it was indeed still heating
+
+
+def test_an_emergency_stop_read_at_once_says_the_printer_halted():
+    lines, _ = known_job(moves=60)
+    pair = LinkPair(M2, lines)
+    pair.firmware.emergency_parser = True
+    pair.open()
+    pair.run(until=heating("M109 S210"))
+    pair.command(EmergencyStop())
+    assert pair.run() == "stopped"
+    assert "kill() called" in pair.control.reason and "may still" not in pair.control.reason
+    assert pair.firmware.killed
