@@ -436,11 +436,14 @@ class JobControl:
         return gcode.state_after((jl.command for jl in self.file.lines[: max(index, 0)]), start)
 
     def _resume_point(self):
+        """The oldest job line the printer may have acknowledged without executing it, and its layer.
+        A resume goes on there, within the layer: it lays again at most the lines the printer can
+        hold (``unexecuted_margin_lines``), where going back to the layer's start would lay the whole
+        layer's part over itself again."""
         if not self.file.lines:
             return 0, 0
         i = max(min(self.acked_index - self.unexecuted_margin_lines, self.total - 1), 0)
-        layer = self.file.lines[i].layer
-        return (self.file.layer_start(layer) if layer >= 0 else 0), max(layer, 0)
+        return i, max(self.file.lines[i].layer, 0)
 
     def _progress(self, now_s: float) -> JobProgress:
         i = self.acked_index

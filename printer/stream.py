@@ -22,10 +22,13 @@
   pausing, paused (the head has stopped, parked if asked), cancelling, cancelled, done (the last
   move has been made: the job ends with M400), stopping/stopped (emergency stop: M112 repeated for
   up to 2 s until the printer says it halted), halted (the printer stopped itself: kill, heater
-  fault), reset (the printer rebooted: ``reason`` says "printer reset — offer resume from layer
-  N"), disconnected, failed (no reply: gave up). ``resume_line``/``resume_layer`` are set for
-  reset, disconnected, halted and failed: the start of the layer holding the oldest line the
-  printer may have acknowledged without executing (its command slots + planner blocks).
+  fault; first "halting": heaters off and the head lifted if the printer still answers, and the
+  reason says whether it did), reset (the printer rebooted: ``reason`` says "printer reset — offer
+  resume at line L, layer N", both counted from 1), disconnected, failed (no reply, or one line
+  rejected again and again: gave up; first "failing", as "halting"). ``resume_line``/``resume_layer``
+  are set for reset, disconnected, halted and failed (not after a heater fault: a hardware fault):
+  the oldest line the printer may have acknowledged without executing (its command slots + planner
+  blocks), within its layer.
 
 The session's traffic (``t_s direction text``: ``->`` every line sent, ``<-`` every line received,
 ``··`` what the host made of them: resends, timeouts) goes to ``log_file`` as it happens, flushed

@@ -172,7 +172,8 @@ def test_disconnect_then_resume_from_the_kept_print_on_the_new_port(tmp_path, jo
         assert "disconnected" in message and "--resume" in message, message
         kept = json.loads((tmp_path / "state" / "fab" / "print-job.json").read_text())
         assert kept["file"] == str(job_file.resolve()) and kept["state"] == "disconnected"
-        assert f"from layer {kept['resume_layer'] + 1}:" in message, message  # 1-based, as the bar counts
+        # 1-based, as the bar counts; the line the printer may not have run, within its layer
+        assert f"from line {kept['resume_line'] + 1} (layer {kept['resume_layer'] + 1}):" in message, message
         before = len(executed_log(log))
         new_port = sim.next_path()
         assert new_port.startswith("/dev/") and new_port != sim.paths[0]
@@ -182,7 +183,7 @@ def test_disconnect_then_resume_from_the_kept_print_on_the_new_port(tmp_path, jo
         sim.stop()
     commands = commands_of(job_file)
     line = kept["resume_line"]
-    assert line == gcode.read_job(job_file.read_text().splitlines()).layer_start(kept["resume_layer"])
+    assert gcode.read_job(job_file.read_text().splitlines()).lines[line].layer == kept["resume_layer"]
     assert f"printed job.gcode: {len(commands) - line} lines" in second.stdout  # the lines sent, not the file's
     assert f"layer {kept['resume_layer'] + 1}/10" in second.stderr
     after = executed_log(log)[before:]
@@ -203,10 +204,11 @@ def test_reset_then_resume_in_one_line_each(job_file, state_env):
     message = first.stderr.strip().splitlines()[-1]
     assert message.startswith("fab: error: simulated printer: the printer reset"), message
     assert "offer resume from layer" not in message  # the stream's 0-based count does not reach the user
-    layer = int(re.search(r"go on from layer (\d+)", message).group(1))
+    line, layer = map(int, re.search(r"go on from line (\d+) \(layer (\d+)\)", message).groups())
     second = run_fab("print", job_file, "--simulate", *FAST, "--resume", timeout=120, env=state_env)
     assert second.returncode == 0, second.stderr
-    start = gcode.read_job(job_file.read_text().splitlines()).layer_start(layer - 1)
+    start = line - 1
+    assert gcode.read_job(job_file.read_text().splitlines()).lines[start].layer == layer - 1
     assert f"resuming at line {start + 1} of 420 (layer {layer}/10)" in second.stderr
     assert f"printed job.gcode: {420 - start} lines" in second.stdout
 

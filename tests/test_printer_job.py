@@ -124,14 +124,14 @@ def test_reset_or_disconnect_then_resume_from_the_offered_layer(kind, dialect):
         pair, state = run_pair(dialect, Faults(seed=seed, **{f"{kind}_after": after}), lines)
         assert state == ("reset" if kind == "reset" else "disconnected"), (seed, pair.control.reason)
         ctl = pair.control
-        assert ctl.resume_line == ctl.file.layer_start(ctl.resume_layer)
+        # the first line the printer may not have run, within its layer (not the layer's start)
+        assert ctl.resume_line == max(ctl.acked_index - ctl.unexecuted_margin_lines, 0)
+        assert max(ctl.file.lines[ctl.resume_line].layer, 0) == ctl.resume_layer
         ran = numbered_job_log(pair.executed)
         assert ran == want[: len(ran)] and len(ran) >= after - 12
-        # the layer offered starts no later than the oldest line the printer may not have run
-        assert ctl.resume_line <= max(ctl.acked_index - ctl.unexecuted_margin_lines, 0)
         n_before = len(pair.executed)
         start = ctl.resume_line
-        pair.resume_from(layer=ctl.resume_layer)
+        pair.resume_from()
         assert pair.run() == "done", (seed, ctl.reason)
         tail = [e.command for e in pair.executed[n_before:] if e.line_number is not None]
         assert "G28 X0 Y0" in tail and "M109 S210" in tail and "M190 S60" in tail
@@ -139,7 +139,8 @@ def test_reset_or_disconnect_then_resume_from_the_offered_layer(kind, dialect):
         first = pair.executed.index(numbered_job_entries(pair.executed)[-(len(want) - start)])
         before = pair.executed[first - 1].state
         assert position(before) == pytest.approx(at[start - 1]), seed
-        assert before.absolute_xyz and before.absolute_e
+        modes = [c for c in want[:start] if c in ("G90", "G91")]  # the file's mode there (it may be mid-layer)
+        assert before.absolute_xyz == (modes[-1] == "G90"), seed
         assert position(pair.firmware.state) == pytest.approx(at[-1]), seed
 
 
@@ -288,7 +289,7 @@ def test_resume_point_comes_from_the_profile():
         assert control.unexecuted_margin_lines == slots + blocks
         control.acked_index = 100
         line, layer = control._resume_point()
-        assert job.lines[line].layer == layer == job.lines[100 - slots - blocks].layer
+        assert line == 100 - slots - blocks and job.lines[line].layer == layer
 
 
 # -- issue 19: stops that make the printer safe, and say only what happened ------------------------------

@@ -135,7 +135,17 @@ def test_kill_and_thermal_runaway_stop_safely_and_say_why(fault, state, words):
     try:
         assert got == state and words in job.reason, job.reason
         done = job_log(sim)
+        if fault == "thermal_runaway_after":  # the UM2 still answers while "stopped": made safe, and said
+            assert "the printer answered: heaters off" in job.reason and "check the thermistor" in job.reason
+            assert job.resume_line is None  # a hardware fault: no resume
+            done = done[: done.index("M104 S0", 55)]  # then the safe sequence
+            left = iter(file_commands(lines))  # stopped, it ignored the moves still in its slots
+            assert all(any(c == f for f in left) for c in done)
+            done = done[:55]
+        else:  # killed: nothing answers any more, and the reason says what to do
+            assert "no longer answers" in job.reason and "switch the printer off" in job.reason, job.reason
         assert done == file_commands(lines)[: len(done)] and 55 <= len(done) < len(file_commands(lines))
+        assert sim.firmware.hotend_target_c == 0 and sim.firmware.bed_target_c == 0
     finally:
         sim.stop()
 
@@ -154,8 +164,9 @@ def test_reset_mid_print_offers_resume_and_resume_from_layer_completes():
     want = file_commands(lines)
     sim, job, state, events = run(UM2, lines, Faults(reset_after=120))
     try:
-        assert state == "reset" and "printer reset — offer resume from layer" in job.reason
-        assert job.resume_layer is not None and job.resume_line == job.job.layer_start(job.resume_layer)
+        assert state == "reset" and f"printer reset — offer resume at line {job.resume_line + 1}, layer " \
+            f"{job.resume_layer + 1}" in job.reason  # counted from 1, as people read them
+        assert job.resume_line == max(job.acked_index - job.control.unexecuted_margin_lines, 0)
         before = job_log(sim)
         assert before == want[: len(before)]
         n_before = len(sim.executed)
@@ -292,7 +303,9 @@ def test_no_reply_gives_up_with_a_clear_error():
         job.start()
         assert job.wait(WAIT_S) == "failed"
         assert "no reply from the printer" in job.reason and "cable" in job.reason
-        assert job.protocol.stats.timeouts == 4
+        # then the safe sequence is tried, and the reason says that it could not be, and what to do
+        assert "no longer answers" in job.reason and "switch the printer off" in job.reason, job.reason
+        assert job.protocol.stats.timeouts == 4 + 4
     finally:
         os.close(slave)
         os.close(master)

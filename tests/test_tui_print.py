@@ -100,7 +100,7 @@ async def test_after_a_reset_the_print_resumes_from_the_last_layer(isolated, sma
         step = await connect_at_print_step(pilot, small_gcode, until="reset", timeout_s=60)
         layer = step.resume_layer
         assert layer is not None and layer > 0
-        assert f"press r to resume from layer {layer}" in screen_text(app)
+        assert f"press r to resume in layer {layer + 1}" in screen_text(app)  # counted from 1
         await pilot.press("r")
         await wait_for(pilot, lambda: step.state == "done", timeout_s=60)
         assert "DONE" in screen_text(app)

@@ -145,7 +145,8 @@ def _outcome(args, pj, state: str, path: Path, start_line: int, where: str) -> i
             file=str(path.resolve()), sha256=print_state.file_sha256(path), profile=args.profile,
             resume_line=pj.resume_line, resume_layer=pj.resume_layer, state=state, reason=pj.reason,
             lines_acked=pj.acked_index + 1, lines_total=pj.total))
-        raise PrintStopped(where, f"{why} ({stopped_at}); to go on from layer {pj.resume_layer + 1}: "
+        raise PrintStopped(where, f"{why} ({stopped_at}); to go on from line {pj.resume_line + 1} "
+                                  f"(layer {pj.resume_layer + 1}): "
                                   f"fab print {path} --resume (or --resume-layer N)", EXIT_PRINTER_FAULT)
     status = _ENDINGS.get(state, EXIT_PRINTER_FAULT)
     if status == EXIT_PRINTER_FAULT and start_line > 0:  # a resume that got nowhere: the same again

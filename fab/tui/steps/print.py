@@ -155,7 +155,7 @@ class PrintStep(Step):
         self.progress_fraction = 0.0
         self._write(f"connecting to {port}")
         if from_layer is not None and self.job is not None:
-            self.job.resume_from(layer=from_layer, port=port)
+            self.job.resume_from(port=port)  # at the line offered (within layer from_layer)
             return
         self.job = PrintJob(port, profile, self.gcode_job, on_event=self._post)
         self.job.start()
@@ -298,8 +298,8 @@ class PrintStep(Step):
 
     def offer_resume(self, layer: int, why: str) -> None:
         self.resume_layer = layer
-        self.query_one("#pr-offer", Label).update(f"{why}: press r to resume from layer {layer}")
-        self.show_info(f"{why}: press r to resume from layer {layer}")
+        self.query_one("#pr-offer", Label).update(f"{why}: press r to resume in layer {layer + 1}")
+        self.show_info(f"{why}: press r to resume in layer {layer + 1}")
 
     def stop_everything(self) -> None:
         """On quit: a running print is cancelled (heaters off), the simulator stopped."""
