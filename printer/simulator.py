@@ -407,12 +407,16 @@ class Firmware:
         else:
             self.ring.append((n, command, False))
 
+    error_wording = "marlin"  # a key of ERROR_WORDINGS: how a rejected line is reported
+
     def _reject(self, error: str) -> None:
-        self._say(f"Error:{error}")
+        words = ERROR_WORDINGS[self.error_wording]
+        kind = next(k for k in ("checksum", "Line Number", "No Checksum") if k in error)
+        self._say("Error:" + words[kind].format(last=self.last_n, want=self.last_n + 1))
         self.rx.clear()  # FlushSerialRequestResend / flush_and_request_resend
         times = 2 if self.faults.duplicate_resend_rate and self.rng.random() < self.faults.duplicate_resend_rate else 1
         for _ in range(times):
-            self._say(f"Resend: {self.last_n + 1}")
+            self._say(words["resend"].format(want=self.last_n + 1))
             if self.um2 or self.marlin_resend_ok:
                 self._say("ok")
 
@@ -662,6 +666,19 @@ class Firmware:
             self._next_autoreport_s = now_s + self.autoreport_s / self.time_scale
             self._say(" " + self._temps_text())
 
+
+# How firmware words a rejected line (the kind, as Marlin says it, -> the words) and its request.
+# Marlin 1.0/2 and Prusa-Firmware name the last good line; OctoPrint's virtual printer does not,
+# and "terse" stands for firmware that words it its own way and asks with "rs".
+ERROR_WORDINGS = {
+    "marlin": {"checksum": "checksum mismatch, Last Line: {last}",
+               "Line Number": "Line Number is not Last Line Number+1, Last Line: {last}",
+               "No Checksum": "No Checksum with line number, Last Line: {last}", "resend": "Resend: {want}"},
+    "virtual": {"checksum": " Checksum mismatch", "Line Number": " expected line {want} got another",
+                "No Checksum": " Missing checksum", "resend": "Resend:{want}"},
+    "terse": {"checksum": "the line was not to my liking", "Line Number": "the line was not to my liking",
+              "No Checksum": "the line was not to my liking", "resend": "rs {want}"},
+}
 
 _STOPPED_TEXT = ("Printer stopped due to errors. Fix the error and use M999 to restart. "
                  "(Temperature is reset. Set it after restarting)")
