@@ -563,7 +563,7 @@ class JobControl:
             now_c = t.hotend_c if gcode.code(command) == "M109" else t.bed_c
             if now_c is not None and now_c < target_c - 2.0:
                 return command
-        return sent[-1] if sent else None
+        return None  # at the target: what is left of the wait is its residency (seconds)
 
     def _heat_eta_s(self, waiting: str) -> Optional[float]:
         """Seconds until the heater that ``waiting`` (M109/M190) waits for reaches its target, at the

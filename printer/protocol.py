@@ -370,9 +370,15 @@ class Protocol:
         """Give up the queue and any retransmission in progress (cancel): the printer is renumbered
         with M110 so that whatever is queued next is accepted. Returns the dropped (command, tag)."""
         dropped = self.clear_queue()
-        if self._resend_from is not None:
-            dropped = [self._history[n] for n in range(self._resend_from, self._next_n) if n in self._history] + dropped
+        # a line the printer has rejected and not taken since: it runs nothing after it until it has it
+        rejected = [f.line_number for f in self._in_flight if f.line_number in self._resends_of]
+        owed = [n for n in [self._resend_from] + rejected[:1] if n is not None]
+        if owed:
+            first = min(owed)
+            dropped = [self._history[n] for n in range(first, self._next_n) if n in self._history] + dropped
+            self._drop_in_flight_from(first)
             self._resend_from = None
+            self._recovery.rewind = None
             self._renumber(self._next_n)
         return dropped
 

@@ -345,6 +345,9 @@ class Firmware:
                     i = 95
                     raw = bytes(self.rx[:i])
                     del self.rx[:i]
+                elif len(self.rx) > 95:  # Marlin 2 ignores what a line has beyond MAX_CMD_SIZE-1
+                    del self.rx[95:]
+                    return
                 else:
                     return
             else:

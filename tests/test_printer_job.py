@@ -348,3 +348,31 @@ def test_an_emergency_stop_read_at_once_says_the_printer_halted():
     assert pair.run() == "stopped"
     assert "kill() called" in pair.control.reason and "may still" not in pair.control.reason
     assert pair.firmware.killed
+
+
+def long_line_job():
+    lines, _ = known_job(moves=40)
+    lines.insert(20, "M117 " + "0" * 115)  # pre-flight refuses it: streamed anyway here
+    return lines
+
+
+def test_a_line_rejected_every_time_stops_after_ten_resends_and_makes_the_printer_safe():
+    pair = LinkPair(M2, long_line_job())
+    pair.open()
+    assert pair.run(max_s=600) == "failed"
+    reason = pair.control.reason
+    assert "rejected line" in reason and "M117 000" in reason and "11 times" in reason, reason
+    assert "the printer answered: heaters off, head lifted 10 mm" in reason, reason
+    assert pair.control.protocol.stats.resends == 11
+    assert pair.firmware.hotend_target_c == 0 and pair.firmware.bed_target_c == 0
+
+
+def test_cancel_ends_a_resend_storm():
+    """Ctrl-C is a Cancel: it must end the job whatever the link is doing."""
+    pair = LinkPair(M2, long_line_job())
+    pair.open()
+    pair.run(until=lambda p: p.control.protocol.stats.resends >= 3)
+    pair.command(Cancel())
+    assert pair.run(max_s=600) == "cancelled"
+    assert pair.control.protocol.stats.resends < 11
+    assert pair.firmware.hotend_target_c == 0 and pair.firmware.bed_target_c == 0

@@ -360,3 +360,110 @@ def test_fab_simulate_prints_its_pty_path():
     result = run_fab("simulate", "--duration", "0.3", timeout=60)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip().startswith("/dev/pts/")
+
+
+# -- issue 19 end to end: never hung, never left hot, never claiming a stop that did not happen ------------
+
+
+def test_a_printer_that_talks_but_never_acknowledges_is_given_up_on():
+    """The other end of the pty answers `start` and M110, then only says `wait`, busy and
+    temperatures: bytes arrive, nothing is acknowledged. The job gives up within its bound and
+    says what to do, since the printer could not be made safe."""
+    master, slave = pty.openpty()
+    path = os.ttyname(slave)
+    stop = threading.Event()
+
+    def chatter():
+        os.write(master, b"start\n")
+        while not stop.wait(0.05):
+            data = b""
+            try:
+                while True:
+                    ready = __import__("select").select([master], [], [], 0)[0]
+                    if not ready:
+                        break
+                    data += os.read(master, 4096)
+            except OSError:
+                return
+            if b"M110 N0" in data:
+                os.write(master, b"ok\n")
+            os.write(master, b"wait\necho:busy: processing\n T:20.0 /0.0 B:20.0 /0.0 @:0 B@:0\n")
+
+    talker = threading.Thread(target=chatter, daemon=True)
+    talker.start()
+    try:
+        job = PrintJob(path, UM2, relief_job(moves=5), timeout_s=0.2, max_timeouts=3, boot_wait_s=0.5,
+                       secure_wait_s=2.0)
+        job.start()
+        assert job.wait(WAIT_S) == "failed", job.reason
+        assert "no reply from the printer" in job.reason and "switch the printer off" in job.reason, job.reason
+        assert job.acked_index == -1
+    finally:
+        stop.set()
+        talker.join(2)
+        os.close(slave)
+        os.close(master)
+
+
+def test_a_line_the_printer_cuts_is_resent_ten_times_then_the_job_stops_and_makes_it_safe():
+    """Marlin 2 cuts a line longer than its buffer (pre-flight refuses such a file; here it is
+    streamed anyway): every try is a checksum error. The resends stop at 10, the reason names the
+    line, and the printer, which still answers, gets its heaters off and the head lifted."""
+    lines = relief_job(moves=30, heat=False)
+    lines.insert(20, "M117 " + "0" * 115)
+    sim, job, state, events = run(M2, lines)
+    try:
+        assert state == "failed", job.reason
+        assert "rejected line" in job.reason and "11 times" in job.reason, job.reason
+        assert "the printer answered: heaters off, head lifted 10 mm" in job.reason, job.reason
+        assert job.protocol.stats.resends == 11
+        assert sim.firmware.hotend_target_c == 0 and sim.firmware.bed_target_c == 0
+        assert [s.state for s in events if isinstance(s, StateChanged)][-2:] == ["failing", "failed"]
+    finally:
+        sim.stop()
+
+
+@pytest.mark.parametrize("profile, words", [(UM2, "has no M108"), (M2, "M108 sent")])
+def test_cancel_during_heat_up_says_how_long_or_breaks_the_wait(profile, words):
+    lines = [c for c in relief_job(moves=40) if c not in ("M104 S210", "M140 S60", "M190 S60")]  # M109 from cold
+    sim = Simulator(profile, time_scale=20.0)
+    sim.firmware.emergency_parser = True
+    path = sim.start()
+    events = []
+    job = PrintJob(path, profile, lines, on_event=events.append, timeout_s=0.5)
+    try:
+        job.start()
+        for _ in range(1000):
+            if sim.firmware.blocked and sim.firmware.blocked[0] == "heat" and sim.firmware.hotend_c > 60:
+                break
+            threading.Event().wait(0.005)
+        job.cancel()
+        assert job.wait(WAIT_S) == "cancelled", job.reason
+        said = next(e.reason for e in events if isinstance(e, StateChanged) and e.state == "cancelling")
+        assert words in said, said
+        assert sim.firmware.hotend_target_c == 0 and sim.firmware.bed_target_c == 0
+        if profile is M2:
+            assert sim.firmware.hotend_c < 200  # the wait was broken off before the target
+        else:
+            assert "about" in said and sim.firmware.hotend_c > 205  # it heated to the target first
+    finally:
+        sim.stop()
+
+
+def test_an_emergency_stop_the_printer_never_reads_is_not_called_a_stop():
+    """Marlin 2 without EMERGENCY_PARSER at real time: stuck in M109 it reads no M112."""
+    lines = [c for c in relief_job(moves=40) if c not in ("M104 S210", "M140 S60", "M190 S60")]
+    sim = Simulator(M2, time_scale=1.0)
+    path = sim.start()
+    job = PrintJob(path, M2, lines, timeout_s=0.5)
+    try:
+        job.start()
+        for _ in range(1000):
+            if sim.firmware.blocked and sim.firmware.blocked[0] == "heat":
+                break
+            threading.Event().wait(0.005)
+        job.emergency_stop()
+        assert job.wait(WAIT_S) == "stopped"
+        assert "may still be heating" in job.reason and not sim.firmware.killed, job.reason
+    finally:
+        sim.stop()

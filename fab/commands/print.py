@@ -83,7 +83,8 @@ def run(args) -> int:
         elif isinstance(event, Temperatures):
             bar.temps = event
             bar.draw()
-        elif isinstance(event, StateChanged) and event.state in ("printing", "pausing", "paused", "cancelling"):
+        elif isinstance(event, StateChanged) and event.state in ("printing", "pausing", "paused", "cancelling",
+                                                                   "halting", "failing"):
             bar.message(f"{event.state}{': ' + event.reason if event.reason else ''}")  # the end says itself
 
     pj = PrintJob(port, profile, job, on_event=on_event, log_file=log_file)
