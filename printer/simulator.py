@@ -242,10 +242,14 @@ class Firmware:
 
     # -- wire ---------------------------------------------------------------------------------------
 
+    emergency_parser = False  # Marlin 2's EMERGENCY_PARSER (off by default): M108/M112 caught as they arrive
+
     def feed(self, data: bytes, now_s: float) -> None:
         """Bytes arriving at the UART: into the receive ring, dropped when it is full."""
         if self.killed or self.booting_until is not None:
             return  # nobody listens (halted) or the bootloader eats them
+        if self.emergency_parser and not self.um2:
+            self._emergency_parse(data)
         for i in range(len(data)):
             if len(self.rx) >= self.rx_size - 1:
                 self._read_lines(now_s)  # the main loop may have a free slot
@@ -256,6 +260,16 @@ class Firmware:
             self.rx.append(b)
             if b == 10 or b == 13:
                 self._read_lines(now_s)  # the AVR main loop takes a line as soon as it is complete
+
+    def _emergency_parse(self, data: bytes) -> None:
+        """The receive path's parser: M108 ends a heating wait, M112 kills, before any queue."""
+        if b"M112" in data:
+            self._say("echo:M112 Shutdown")
+            self._kill()
+        elif b"M108" in data and self.blocked is not None and self.blocked[0] == "heat":
+            self.blocked = None
+            self._next_report_s = self._next_busy_s = None
+            self._ok()
 
     def take_output(self) -> bytes:
         out = bytes(self._out)
@@ -331,6 +345,9 @@ class Firmware:
                     i = 95
                     raw = bytes(self.rx[:i])
                     del self.rx[:i]
+                elif len(self.rx) > 95:  # Marlin 2 ignores what a line has beyond MAX_CMD_SIZE-1
+                    del self.rx[95:]
+                    return
                 else:
                     return
             else:
@@ -393,12 +410,16 @@ class Firmware:
         else:
             self.ring.append((n, command, False))
 
+    error_wording = "marlin"  # a key of ERROR_WORDINGS: how a rejected line is reported
+
     def _reject(self, error: str) -> None:
-        self._say(f"Error:{error}")
+        words = ERROR_WORDINGS[self.error_wording]
+        kind = next(k for k in ("checksum", "Line Number", "No Checksum") if k in error)
+        self._say("Error:" + words[kind].format(last=self.last_n, want=self.last_n + 1))
         self.rx.clear()  # FlushSerialRequestResend / flush_and_request_resend
         times = 2 if self.faults.duplicate_resend_rate and self.rng.random() < self.faults.duplicate_resend_rate else 1
         for _ in range(times):
-            self._say(f"Resend: {self.last_n + 1}")
+            self._say(words["resend"].format(want=self.last_n + 1))
             if self.um2 or self.marlin_resend_ok:
                 self._say("ok")
 
@@ -460,7 +481,7 @@ class Firmware:
                     "PROTOCOL_VERSION:1.0 MACHINE_TYPE:fab simulator EXTRUDER_COUNT:1 UUID:00000000-0000-0000-0000-000000000000"
                 )
                 for cap in ("SERIAL_XON_XOFF:0", "EEPROM:1", "AUTOREPORT_TEMP:1", "PROGRESS:0", "PRINT_JOB:1",
-                            "EMERGENCY_PARSER:0", "THERMAL_PROTECTION:1", "ARCS:1"):
+                            f"EMERGENCY_PARSER:{int(self.emergency_parser)}", "THERMAL_PROTECTION:1", "ARCS:1"):
                     self._say(f"Cap:{cap}")
         elif c == "M155" and not self.um2:
             self.autoreport_s = w.get("S", 0.0)
@@ -648,6 +669,19 @@ class Firmware:
             self._next_autoreport_s = now_s + self.autoreport_s / self.time_scale
             self._say(" " + self._temps_text())
 
+
+# How firmware words a rejected line (the kind, as Marlin says it, -> the words) and its request.
+# Marlin 1.0/2 and Prusa-Firmware name the last good line; OctoPrint's virtual printer does not,
+# and "terse" stands for firmware that words it its own way and asks with "rs".
+ERROR_WORDINGS = {
+    "marlin": {"checksum": "checksum mismatch, Last Line: {last}",
+               "Line Number": "Line Number is not Last Line Number+1, Last Line: {last}",
+               "No Checksum": "No Checksum with line number, Last Line: {last}", "resend": "Resend: {want}"},
+    "virtual": {"checksum": " Checksum mismatch", "Line Number": " expected line {want} got another",
+                "No Checksum": " Missing checksum", "resend": "Resend:{want}"},
+    "terse": {"checksum": "the line was not to my liking", "Line Number": "the line was not to my liking",
+              "No Checksum": "the line was not to my liking", "resend": "rs {want}"},
+}
 
 _STOPPED_TEXT = ("Printer stopped due to errors. Fix the error and use M999 to restart. "
                  "(Temperature is reset. Set it after restarting)")

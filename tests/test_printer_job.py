@@ -10,7 +10,7 @@ import pytest
 
 import profiles
 from printer import gcode
-from printer.job import (ACTIVE, TERMINAL, TRANSITIONS, Cancel, EmergencyStop, JobControl, JobProgress, Manual,
+from printer.job import (ACTIVE, SECURING, TERMINAL, TRANSITIONS, Cancel, EmergencyStop, JobControl, JobProgress, Manual,
                          Pause, Resume, StateChanged)
 from printer.simulator import Faults
 from tests.link_pair import LinkPair
@@ -124,14 +124,14 @@ def test_reset_or_disconnect_then_resume_from_the_offered_layer(kind, dialect):
         pair, state = run_pair(dialect, Faults(seed=seed, **{f"{kind}_after": after}), lines)
         assert state == ("reset" if kind == "reset" else "disconnected"), (seed, pair.control.reason)
         ctl = pair.control
-        assert ctl.resume_line == ctl.file.layer_start(ctl.resume_layer)
+        # the first line the printer may not have run, within its layer (not the layer's start)
+        assert ctl.resume_line == max(ctl.acked_index - ctl.unexecuted_margin_lines, 0)
+        assert max(ctl.file.lines[ctl.resume_line].layer, 0) == ctl.resume_layer
         ran = numbered_job_log(pair.executed)
         assert ran == want[: len(ran)] and len(ran) >= after - 12
-        # the layer offered starts no later than the oldest line the printer may not have run
-        assert ctl.resume_line <= max(ctl.acked_index - ctl.unexecuted_margin_lines, 0)
         n_before = len(pair.executed)
         start = ctl.resume_line
-        pair.resume_from(layer=ctl.resume_layer)
+        pair.resume_from()
         assert pair.run() == "done", (seed, ctl.reason)
         tail = [e.command for e in pair.executed[n_before:] if e.line_number is not None]
         assert "G28 X0 Y0" in tail and "M109 S210" in tail and "M190 S60" in tail
@@ -139,23 +139,62 @@ def test_reset_or_disconnect_then_resume_from_the_offered_layer(kind, dialect):
         first = pair.executed.index(numbered_job_entries(pair.executed)[-(len(want) - start)])
         before = pair.executed[first - 1].state
         assert position(before) == pytest.approx(at[start - 1]), seed
-        assert before.absolute_xyz and before.absolute_e
+        modes = [c for c in want[:start] if c in ("G90", "G91")]  # the file's mode there (it may be mid-layer)
+        assert before.absolute_xyz == (modes[-1] == "G90"), seed
         assert position(pair.firmware.state) == pytest.approx(at[-1]), seed
 
 
 @pytest.mark.parametrize("dialect", ["um2", "marlin2"])
 @pytest.mark.parametrize("kind, words", [("kill", "kill() called"), ("thermal_runaway", None)])
 def test_kill_and_thermal_runaway_halt_the_job(kind, words, dialect):
+    """The printer stopped itself. One that still answers (the UM2 while "stopped") gets heaters off
+    and the lift, and the reason says what happened; a killed Marlin answers nothing, and the reason
+    says what to do. A heater fault offers no resume and says what to check."""
     words = words or ("MAXTEMP" if dialect == "um2" else "Thermal Runaway")
+    answers = dialect == "um2" and kind == "thermal_runaway"
     for seed in SEEDS:
         lines, _ = known_job(seed=seed)
         after = 30 + 11 * seed
         pair, state = run_pair(dialect, Faults(seed=seed, corrupt_byte_rate=0.002, **{f"{kind}_after": after}), lines)
-        assert state == "halted" and words in pair.control.reason, (seed, pair.control.reason)
+        reason = pair.control.reason
+        assert state == "halted" and words in reason, (seed, reason)
+        states = [e.state for e in pair.events if isinstance(e, StateChanged)]
+        assert states[-2:] == ["halting", "halted"]
         ran = numbered_job_log(pair.executed)
-        assert ran == file_commands(lines)[: len(ran)] and len(ran) < len(file_commands(lines))
+        safe = ["M104 S0", "M140 S0", "G91", "G90"]  # and "G1 Z10 F900", which a stopped UM2 ignores
+        if answers:
+            assert ran[-len(safe):] == safe, seed  # the safe sequence ran, after the job's lines
+            ran = ran[:-len(safe)]
+            assert "the printer answered: heaters off" in reason and "ignores moves" in reason, reason
+            left = iter(file_commands(lines))  # stopped, it skipped the job's moves still in its slots
+            assert all(any(c == f for f in left) for c in ran), seed
+        else:
+            assert "no longer answers" in reason and "switch the printer off" in reason, reason
+            assert ran == file_commands(lines)[: len(ran)]
+        assert len(ran) < len(file_commands(lines))
         assert len(pair.executed) >= after
         assert pair.firmware.hotend_target_c == 0
+        if kind == "thermal_runaway":
+            assert pair.control.resume_line is None and "check the thermistor" in reason
+        else:
+            assert pair.control.resume_line is not None
+
+
+def test_a_misread_halt_on_a_live_printer_turns_the_heaters_off_and_lifts_the_head():
+    """The printer did not stop: an Error the host takes for a halt (here a reply the firmware
+    prints as it goes on). A stopped job on a printer that still answers makes it safe and says so."""
+    lines, _ = known_job(moves=120)
+    for dialect in ("um2", "marlin2"):
+        pair = LinkPair(PROFILES[dialect], lines)
+        pair.open()
+        pair.run(until=lambda p: p.control.acked_index >= 40)
+        z = pair.firmware.state.z
+        pair.firmware._say("Error:MINTEMP triggered, system stopped! Heater_ID: bed")  # and it goes on
+        assert pair.run() == "halted"
+        reason = pair.control.reason
+        assert "the printer answered: heaters off, head lifted 10 mm" in reason, reason
+        assert pair.firmware.hotend_target_c == 0 and pair.firmware.bed_target_c == 0
+        assert pair.firmware.state.z == pytest.approx(z + 10)
 
 
 # -- job control on the virtual clock ---------------------------------------------------------------
@@ -231,7 +270,7 @@ def test_cancel_and_estop_while_connecting():
 
 def test_the_table():
     states = {s for s, _ in TRANSITIONS} | {t for t, _ in TRANSITIONS.values()}
-    assert states == {"new", "connecting", "stopping", *ACTIVE, *TERMINAL}
+    assert states == {"new", "connecting", "stopping", *ACTIVE, *SECURING, *TERMINAL}
     for (state, what), (target, action) in TRANSITIONS.items():
         assert callable(getattr(JobControl, action)), action
     for state in TERMINAL:  # an ended job only opens again
@@ -250,4 +289,90 @@ def test_resume_point_comes_from_the_profile():
         assert control.unexecuted_margin_lines == slots + blocks
         control.acked_index = 100
         line, layer = control._resume_point()
-        assert job.lines[line].layer == layer == job.lines[100 - slots - blocks].layer
+        assert line == 100 - slots - blocks and job.lines[line].layer == layer
+
+
+# -- issue 19: stops that make the printer safe, and say only what happened ------------------------------
+
+
+def heating(command):
+    return lambda p: p.firmware.blocked is not None and p.firmware.blocked[0] == "heat" \
+        and p.firmware.blocked[1][1] == command
+
+
+@pytest.mark.parametrize("dialect, parser", [("marlin2", True), ("marlin2", False), ("um2", False)])
+def test_cancel_during_heat_up(dialect, parser):
+    """Marlin 2 with EMERGENCY_PARSER breaks off M109 on M108; without it (and on the UM2, which
+    has no M108) the cancel waits for the target, and says about how long, here within 40 %."""
+    lines = [c for c in known_job(moves=60)[0] if c not in ("M104 S210", "M140 S60", "M190 S60")]  # M109 from cold
+    pair = LinkPair(PROFILES[dialect], lines)
+    pair.firmware.emergency_parser = parser
+    pair.open()
+    pair.run(until=lambda p: heating("M109 S210")(p) and p.firmware.hotend_c > 80)  # reports: a rate to go by
+    cancelled_s = pair.now_s
+    pair.command(Cancel())
+    reason = next(e.reason for e in pair.events if isinstance(e, StateChanged) and e.state == "cancelling")
+    assert pair.run() == "cancelled"
+    took_s = pair.now_s - cancelled_s
+    assert pair.firmware.hotend_target_c == 0 and pair.firmware.bed_target_c == 0
+    assert "M108" in reason and "M109 S210" in reason, reason
+    if parser:
+        assert took_s < 0.5 and pair.firmware.hotend_c < 150, took_s
+    else:
+        said_s = float(reason.split("about ")[1].split(" s")[0])
+        heat_s = next(e.t_s for e in pair.executed if e.command == "M104 S0") - cancelled_s
+        assert said_s == pytest.approx(heat_s, rel=0.4), (said_s, heat_s, reason)
+
+
+def test_an_emergency_stop_the_printer_never_read_says_it_may_still_be_heating():
+    """Marlin 2 without EMERGENCY_PARSER reads no serial while M109 waits: M112 stays unread and
+    the printer keeps reporting. The job must not say it stopped."""
+    lines = [c for c in known_job(moves=60)[0] if c not in ("M104 S210", "M140 S60", "M190 S60")]  # M109 from cold
+    pair = LinkPair(M2, lines, time_scale=1.0)  # at real time, as the issue saw it
+    pair.open()
+    pair.run(until=heating("M109 S210"))
+    pair.command(EmergencyStop())
+    assert pair.run() == "stopped"
+    reason = pair.control.reason
+    assert "may still be heating" in reason and "switch it off" in reason, reason
+    assert not pair.firmware.killed and pair.firmware.hotend_target_c == 210  # it was indeed still heating
+
+
+def test_an_emergency_stop_read_at_once_says_the_printer_halted():
+    lines, _ = known_job(moves=60)
+    pair = LinkPair(M2, lines)
+    pair.firmware.emergency_parser = True
+    pair.open()
+    pair.run(until=heating("M109 S210"))
+    pair.command(EmergencyStop())
+    assert pair.run() == "stopped"
+    assert "kill() called" in pair.control.reason and "may still" not in pair.control.reason
+    assert pair.firmware.killed
+
+
+def long_line_job():
+    lines, _ = known_job(moves=40)
+    lines.insert(20, "M117 " + "0" * 115)  # pre-flight refuses it: streamed anyway here
+    return lines
+
+
+def test_a_line_rejected_every_time_stops_after_ten_resends_and_makes_the_printer_safe():
+    pair = LinkPair(M2, long_line_job())
+    pair.open()
+    assert pair.run(max_s=600) == "failed"
+    reason = pair.control.reason
+    assert "rejected line" in reason and "M117 000" in reason and "11 times" in reason, reason
+    assert "the printer answered: heaters off, head lifted 10 mm" in reason, reason
+    assert pair.control.protocol.stats.resends == 11
+    assert pair.firmware.hotend_target_c == 0 and pair.firmware.bed_target_c == 0
+
+
+def test_cancel_ends_a_resend_storm():
+    """Ctrl-C is a Cancel: it must end the job whatever the link is doing."""
+    pair = LinkPair(M2, long_line_job())
+    pair.open()
+    pair.run(until=lambda p: p.control.protocol.stats.resends >= 3)
+    pair.command(Cancel())
+    assert pair.run(max_s=600) == "cancelled"
+    assert pair.control.protocol.stats.resends < 11
+    assert pair.firmware.hotend_target_c == 0 and pair.firmware.bed_target_c == 0
