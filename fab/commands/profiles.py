@@ -6,6 +6,7 @@ Other commands take the same three options through ``add_arguments`` / ``from_ar
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 
 from fab.errors import FabError
@@ -40,15 +41,37 @@ def from_args(args):
 
 def register(sub) -> None:
     p = sub.add_parser("profiles", help="list the printer and material profiles, or show one")
-    p.add_argument("name", nargs="?", help="a printer or material to show in full (with any --set applied)")
+    p.add_argument("name", nargs="?", help="a printer or material to show in full (with any --set applied), "
+                   "or import-cura DEFINITION.def.json to make a printer profile from Cura's definition")
+    p.add_argument("definition", nargs="?", help=argparse.SUPPRESS)
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a value of the profile shown")
+    p.add_argument("--resources", metavar="DIR", help="import-cura: Cura's resources folder "
+                   "(default: beside the definition, $FAB_CURA_RESOURCES or /usr/share/cura/resources)")
+    p.add_argument("-o", "--out", metavar="FILE", help="import-cura: the profile file to write "
+                   "(default: the user profile folder, named after the definition)")
     p.set_defaults(func=run)
+
+
+def _import_cura(args) -> int:
+    from profiles import cura
+
+    if not args.definition:
+        raise FabError("fab profiles import-cura", "give the Cura definition, e.g. creality_ender3.def.json")
+    written, notes = cura.import_definition(args.definition, args.resources, args.out)
+    for note in notes:
+        print(f"note: {note}")
+    print(f"wrote {written} (use it with --profile {written})")
+    return 0
 
 
 def run(args) -> int:
     import profiles
 
+    if args.name == "import-cura":
+        return _import_cura(args)
+    if args.definition:
+        raise FabError(args.definition, "unexpected argument (only import-cura takes a second one)")
     if args.name:
         printer_overrides, material_overrides = profiles.parse_overrides(args.set)
         if _is_material(args.name):
