@@ -20,6 +20,10 @@ def register(sub) -> None:
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--port", help="serial port or pyserial URL, e.g. /dev/ttyACM0")
     where.add_argument("--simulate", action="store_true", help="start a simulated printer and print to it")
+    where.add_argument("--octoprint", metavar="URL", help="hand the job to OctoPrint at URL (needs --api-key)")
+    where.add_argument("--moonraker", metavar="URL", help="hand the job to Klipper's Moonraker at URL")
+    p.add_argument("--api-key", metavar="KEY", help="with --octoprint/--moonraker: the host's API key "
+                   "(remembered for the URL, in a file only you can read)")
     p.add_argument("--profile", default="ultimaker2", help="printer profile (default: %(default)s)")
     p.add_argument("--time-scale", type=float, default=20.0,
                    help="with --simulate: how much faster than real time the printer moves and heats (default: %(default)s)")
@@ -44,6 +48,10 @@ def run(args) -> int:
     if not job.lines:
         raise FabError(path, "no G-code commands in the file")
     preflight.require_ok(job, profile, path)
+    if args.octoprint or args.moonraker:
+        from fab.commands.print_host import run_on_host
+
+        return run_on_host(args, path, _Bar(sys.stderr))
 
     sim = None
     port = args.port
