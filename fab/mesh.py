@@ -212,6 +212,10 @@ def write_mesh(mesh: Mesh, out, name: str) -> Path:
     tmp = out.path(name)
     tm = mesh.to_trimesh()
     data = tm.export(file_type=fmt)
+    if fmt == "3mf":
+        from slicer.thumbnail import mesh_png, with_3mf_thumbnail
+
+        data = with_3mf_thumbnail(data, mesh_png(mesh.vertices, mesh.triangles))
     (tmp.write_bytes if isinstance(data, bytes) else tmp.write_text)(data)
     return tmp
 

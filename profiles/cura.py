@@ -43,6 +43,11 @@ HEATING_PLACEHOLDERS = {"material_print_temperature", "material_print_temperatur
                         "default_material_bed_temperature", "print_temperature", "print_bed_temperature"}
 HEATING_CODES = ("M104", "M109", "M140", "M190")
 
+# Machine facts worth a note when the definition does not set them itself.
+GENERIC_WATCH = ("machine_steps_per_mm_x", "machine_steps_per_mm_y", "machine_steps_per_mm_z", "machine_steps_per_mm_e",
+                 "machine_max_feedrate_e", "machine_max_acceleration_x", "machine_max_acceleration_y",
+                 "machine_max_jerk_xy", "machine_acceleration")
+
 _PLACEHOLDER = re.compile(r"\{([^{}]*)\}")
 
 
@@ -62,7 +67,9 @@ def default_resources() -> Path | None:
 class CuraSettings:
     """The settings of one machine definition and its first extruder, evaluated on demand."""
 
-    def __init__(self, machine: dict, extruder: dict, chain: list[Path], name: str, display_name: str):
+    def __init__(self, machine: dict, extruder: dict, chain: list[Path], name: str, display_name: str,
+                 fixed: dict | None = None):
+        self._fixed = dict(fixed or {})  # key -> value taken as given (see ``assuming``)
         self._machine = machine  # key -> merged properties (type, default_value, value, ...)
         self._extruder = extruder
         self.chain = chain  # the files read, leaf first
@@ -89,6 +96,18 @@ class CuraSettings:
         name = path.name.removesuffix(".def.json")
         return cls(machine, extruder, machine_files + extruder_files, name, display)
 
+    def assuming(self, **values) -> "CuraSettings":
+        """The same definitions with some settings taken as given (e.g. another G-code flavour)."""
+        view = CuraSettings(self._machine, self._extruder, self.chain, self.name, self.display_name,
+                            {**self._fixed, **values})
+        view.unreadable = self.unreadable
+        return view
+
+    def generic(self, key: str) -> bool:
+        """True when no file above fdmprinter/fdmextruder sets the key: Cura's generic default,
+        not the machine's own value."""
+        return self._spec(key).get("_from") in (None, "fdmprinter.def.json", "fdmextruder.def.json")
+
     def has(self, key: str) -> bool:
         return key in self._extruder or key in self._machine
 
@@ -105,6 +124,8 @@ class CuraSettings:
     def value(self, key: str):
         """The setting's value: its expression evaluated where that is plain arithmetic, else its
         default (the key is then listed in ``unreadable``)."""
+        if key in self._fixed:
+            return self._fixed[key]
         if key in self._memo:
             return self._memo[key]
         spec = self._spec(key)
@@ -323,7 +344,7 @@ def _merge(files: list[Path]) -> tuple[dict, dict]:
         metadata.update(data.get("metadata") or {})
         for key, props in (data.get("overrides") or {}).items():
             if isinstance(props, dict):
-                settings.setdefault(key, {}).update(props)
+                settings.setdefault(key, {}).update(props, _from=path.name)
     return settings, metadata
 
 
@@ -344,12 +365,14 @@ def _section_values(s: CuraSettings, notes: list[str]) -> dict:
     layer_max = s.evaluate(s.prop("layer_height", "maximum_value_warning") or 0.3)
     layer_min = s.evaluate(s.prop("layer_height", "minimum_value_warning") or 0.04)
     default_layer = v("layer_height")
-    start, end = (_gcode_lines(s, key, notes) for key in ("machine_start_gcode", "machine_end_gcode"))
-    if flavor == "ultigcode":
-        notes.append("UltiGCode: the printer heats and primes itself from the SD card; Cura's start and end "
-                     "code serve that, so the USB start and end code are fab's plain Marlin ones")
-        start = ["G21", "G90", "M82", "M107", "G28", "G92 E0"]
-        end = ["M104 S0", "M140 S0", "M107", "G91", "G1 E-1 F300", "G1 Z0.5 F9000", "G90", "M84"]
+    # fab streams Marlin G-code over USB: an UltiGCode printer's start and end code are the ones
+    # Cura's own formulas give for the Marlin flavour (the SD-card ones are near empty).
+    usb = s.assuming(machine_gcode_flavor="RepRap (Marlin/Sprinter)") if flavor == "ultigcode" else s
+    start, end = (_gcode_lines(usb, key, notes) for key in ("machine_start_gcode", "machine_end_gcode"))
+    generic = [k for k in GENERIC_WATCH if s.generic(k)]
+    if generic:
+        notes.append("the definition leaves these at Cura's generic defaults (check them against the "
+                     "printer's firmware): " + ", ".join(generic))
     hop = v("retraction_hop") if v("retraction_hop_enabled") else 0.0
     notes.append("Cura does not say: link.baud 115200, receive buffer 128 bytes and 4 command slots are "
                  "Marlin 2's defaults (BAUDRATE, RX_BUFFER_SIZE, BUFSIZE); limits.min_extrude_c 170 is "

@@ -22,7 +22,7 @@ import numpy as np
 
 from fab.errors import FabError
 from fab.outputs import write_atomic
-from slicer import estimate
+from slicer import estimate, thumbnail
 from slicer.paths import SKIRT, WALL_INNER, WALL_OUTER, SKIN, FILL
 
 FLAVORS = ("usb", "sd")
@@ -274,6 +274,7 @@ def render(result, flavor: str = "usb") -> tuple[str, GcodeStats]:
     for axis, b in (("X", hi[0]), ("Y", hi[1]), ("Z", hi[2])):
         w(f";MAX{axis}:{b:.3f}")
     w(f";Generated with fab (heightfield slicer) for {printer.printer.display_name}, {material.material.display_name}")
+    out.extend(thumbnail.gcode_lines(result))
     if not sd:
         m = material.material
         if printer.machine.heated_bed:
