@@ -35,7 +35,7 @@ def run_on_host(args, path: Path, bar) -> int:
         elif isinstance(event, TemperatureUpdate):
             bar.temps = event
             bar.draw()
-        elif isinstance(event, StateChanged) and event.state in ("connecting", "printing", "paused", "cancelling"):
+        elif isinstance(event, StateChanged) and event.state in ("printing", "paused", "cancelling"):
             bar.message(f"{host}: {event.state}{': ' + event.reason if event.reason else ''}")
 
     hj = HostJob(client, path.name, data, on_event=on_event)

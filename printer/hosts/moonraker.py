@@ -33,6 +33,8 @@ class Moonraker:
             return data.get("result") if isinstance(data, dict) and "result" in data else data
         said = reply.error_text()
         known = ERRORS.get(reply.status)
+        if reply.status == 401 and "X-Api-Key" in self.http.headers:
+            known = ERRORS[403].replace("403", "401")
         if known:
             raise HostError(self.url, known + (f" — it said: {said}" if said and reply.status == 503 else ""))
         raise HostError(self.url, f"Moonraker could not {doing} ({reply.status}{': ' + said if said else ''})")
@@ -56,7 +58,11 @@ class Moonraker:
 
     def status(self, name: str) -> HostStatus:
         query = {"print_stats": "", "virtual_sdcard": "", "extruder": "", "heater_bed": ""}
-        result = self._check(self.http.request("GET", "/printer/objects/query", query=query), "report the job") or {}
+        reply = self.http.request("GET", "/printer/objects/query", query=query)
+        if reply.status == 404:  # Moonraker adds the printer's endpoints once Klipper has connected
+            raise HostError(self.url, "Moonraker has no Klipper connected (404): start Klipper, and check "
+                                      "klippy_uds_address in moonraker.conf")
+        result = self._check(reply, "report the job") or {}
         s = result.get("status") or {}
         stats, sd = s.get("print_stats") or {}, s.get("virtual_sdcard") or {}
         ext, bed = s.get("extruder") or {}, s.get("heater_bed") or {}
