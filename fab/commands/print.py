@@ -34,7 +34,7 @@ def register(sub) -> None:
 def run(args) -> int:
     import profiles
     from printer import gcode, preflight
-    from printer.stream import PrintJob, Progress, StateChanged, TemperatureUpdate
+    from printer.stream import PrintJob
 
     profile = profiles.load_printer(args.profile)
     path = Path(args.file)
@@ -51,7 +51,7 @@ def run(args) -> int:
     if args.octoprint or args.moonraker:
         from fab.commands.print_host import run_on_host
 
-        return run_on_host(args, path, _Bar(sys.stderr))
+        return run_on_host(args, path)
 
     sim = None
     port = args.port
@@ -64,36 +64,20 @@ def run(args) -> int:
 
     bar = _Bar(sys.stderr)
 
-    def on_event(event):
-        if isinstance(event, Progress):
-            bar.progress = event
-            bar.draw()
-        elif isinstance(event, TemperatureUpdate):
-            bar.temps = event
-            bar.draw()
-        elif isinstance(event, StateChanged) and event.state in ("printing", "pausing", "paused", "cancelling"):
-            bar.message(f"{event.state}{': ' + event.reason if event.reason else ''}")  # the end says itself
-
-    pj = PrintJob(port, profile, job, on_event=on_event)
+    pj = PrintJob(port, profile, job, on_event=bar.on_event)
     pj.start()
-    interrupts = 0
-    while True:
-        try:
-            state = pj.wait(0.2)
-            if pj._finished.is_set():
-                break
-        except KeyboardInterrupt:
-            interrupts += 1
-            if interrupts == 1:
-                bar.message("cancelling (Ctrl-C again for an emergency stop)")
-                pj.cancel()
-            else:
-                pj.emergency_stop()
+
+    def interrupted(times):
+        if times == 1:
+            bar.message("cancelling (Ctrl-C again for an emergency stop)")
+            pj.cancel()
+        else:
+            pj.emergency_stop()
+
+    state = wait_for(pj, interrupted)
     bar.close()
     if args.log:
-        with open(args.log, "w", encoding="utf-8") as f:
-            for t_s, direction, text in pj.traffic:
-                f.write(f"{t_s:.4f} {direction} {text}\n")
+        write_log(args.log, pj.traffic)
     if sim is not None:
         time.sleep(0.05)
         sim.stop()
@@ -107,9 +91,29 @@ def run(args) -> int:
     raise FabError(where, f"print {state}: {pj.reason}")
 
 
+def wait_for(job, interrupted) -> str:
+    """The job's final state; each Ctrl-C meanwhile calls ``interrupted(times so far)``."""
+    times = 0
+    while True:
+        try:
+            state = job.wait(0.2)
+            if job._finished.is_set():
+                return state
+        except KeyboardInterrupt:
+            times += 1
+            interrupted(times)
+
+
+def write_log(path, traffic) -> None:
+    with open(path, "w", encoding="utf-8") as f:
+        for t_s, direction, text in traffic:
+            f.write(f"{t_s:.4f} {direction} {text}\n")
+
+
 class _Bar:
-    def __init__(self, stream):
+    def __init__(self, stream, label: str = ""):
         self.stream = stream
+        self.label = label  # said before each state: "OctoPrint: printing"
         self.tty = hasattr(stream, "isatty") and stream.isatty()
         self.progress = None
         self.temps = None
@@ -132,6 +136,19 @@ class _Bar:
             if t.bed_c is not None:
                 parts.append(f"bed {t.bed_c:.0f}/{t.bed_target_c or 0:.0f} °C")
         return "  ".join(parts)
+
+    def on_event(self, event) -> None:
+        from printer.stream import Progress, StateChanged, TemperatureUpdate
+
+        if isinstance(event, Progress):
+            self.progress = event
+            self.draw()
+        elif isinstance(event, TemperatureUpdate):
+            self.temps = event
+            self.draw()
+        elif isinstance(event, StateChanged) and event.state in ("printing", "pausing", "paused", "cancelling"):
+            reason = f": {event.reason}" if event.reason else ""
+            self.message(f"{self.label}{event.state}{reason}")  # the end says itself
 
     def draw(self) -> None:
         now = time.monotonic()
