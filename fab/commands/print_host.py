@@ -15,19 +15,12 @@ def run_on_host(args, path: Path) -> int:
     import sys
 
     from fab.commands.print import _Bar, wait_for, write_log
-    from printer.hosts import keys
+    from printer.hosts import client_for, keys
     from printer.hosts.job import HostJob
 
     url = args.octoprint or args.moonraker
-    key = args.api_key or keys.load(url)
-    if args.octoprint:
-        from printer.hosts.octoprint import OctoPrint
-
-        client, host = OctoPrint(url, key), "OctoPrint"
-    else:
-        from printer.hosts.moonraker import Moonraker
-
-        client, host = Moonraker(url, key), "Moonraker"
+    kind, host = ("octoprint", "OctoPrint") if args.octoprint else ("moonraker", "Moonraker")
+    client = client_for(kind, url, args.api_key)
     bar = _Bar(sys.stderr, label=f"{host}: ")
     hj = HostJob(client, path.name, path.read_bytes(), on_event=bar.on_event)
     hj.start()
