@@ -37,6 +37,13 @@ def shaded(height_mm: np.ndarray, pitch_mm: float, size_px: int, exaggerate: flo
     if not on.any():
         return np.zeros((size_px, size_px, 4), np.uint8)
     filled = np.where(on, h, np.nanmin(h))
+    scale = 2 * size_px / max(h.shape)
+    if scale < 1:  # shade at twice the thumbnail's size, not the slicer's raster (a third of render's time)
+        dsize = (max(int(round(h.shape[1] * scale)), 1), max(int(round(h.shape[0] * scale)), 1))
+        filled = cv2.resize(filled, dsize, interpolation=cv2.INTER_AREA)
+        on = cv2.resize(on.astype(np.float32), dsize, interpolation=cv2.INTER_AREA) > 0.5
+        pitch_mm = pitch_mm * h.shape[1] / dsize[0]
+        h = np.where(on, filled, np.nan)
     gy, gx = np.gradient(filled * exaggerate, pitch_mm)
     normal = np.dstack([-gx, gy, np.ones_like(filled)])
     normal /= np.linalg.norm(normal, axis=2, keepdims=True)
@@ -79,10 +86,11 @@ def block(png: bytes, width_px: int, height_px: int) -> list[str]:
 
 def gcode_lines(result, sizes_px=SIZES_PX) -> list[str]:
     """The thumbnails of a slice result, largest first, as lines for the G-code header."""
-    heights = result_heights_mm(result)
+    largest = shaded(result_heights_mm(result), result.raster.res_mm, max(sizes_px))
     out = []
-    for size in sizes_px:
-        out += block(png_bytes(shaded(heights, result.raster.res_mm, size)), size, size)
+    for size in sorted(sizes_px, reverse=True):  # the smaller ones from the largest: one shading
+        image = largest if size == largest.shape[0] else cv2.resize(largest, (size, size), interpolation=cv2.INTER_AREA)
+        out += block(png_bytes(image), size, size)
     return out
 
 
