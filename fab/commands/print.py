@@ -3,6 +3,9 @@
 Pre-flight checks the file against the profile first (build volume, temperatures, USB flavour).
 A live line on the terminal shows lines, percent, layer, ETA and temperatures. Ctrl-C cancels the
 job (heaters off, head lifted); a second Ctrl-C sends an emergency stop.
+
+`--octoprint URL --api-key KEY` or `--moonraker URL` hand the checked file to a print host instead
+(fab/commands/print_host.py), with the same live line; Ctrl-C cancels through the host.
 """
 
 from __future__ import annotations
