@@ -9,6 +9,9 @@ A print the printer interrupted (reset, disconnect, its own stop, no reply) is k
 (1-based, as the progress line counts), both with the re-home, heat and restore sequence of
 ``PrintJob.resume_from``. Exit status: 0 done, 2 bad input, 3 cancelled or stopped by the user,
 4 a printer fault.
+
+`--octoprint URL --api-key KEY` or `--moonraker URL` hand the checked file to a print host instead
+(fab/commands/print_host.py), with the same live line; Ctrl-C cancels through the host.
 """
 
 from __future__ import annotations
@@ -27,6 +30,10 @@ def register(sub) -> None:
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--port", help="serial port or pyserial URL, e.g. /dev/ttyACM0")
     where.add_argument("--simulate", action="store_true", help="start a simulated printer and print to it")
+    where.add_argument("--octoprint", metavar="URL", help="hand the job to OctoPrint at URL (needs --api-key)")
+    where.add_argument("--moonraker", metavar="URL", help="hand the job to Klipper's Moonraker at URL")
+    p.add_argument("--api-key", metavar="KEY", help="with --octoprint/--moonraker: the host's API key "
+                   "(remembered for the URL, in a file only you can read)")
     p.add_argument("--profile", default="ultimaker2", help="printer profile (default: %(default)s)")
     p.add_argument("--time-scale", type=real(0, 10000, above=True), default=20.0,
                    help="with --simulate: how much faster than real time the printer moves and heats (default: %(default)s)")
@@ -45,8 +52,6 @@ def register(sub) -> None:
 def run(args) -> int:
     import profiles
     from printer import gcode, preflight
-    from printer.job import JobProgress, StateChanged
-    from printer.protocol import Temperatures
     from printer.stream import PrintJob
 
     profile = profiles.load_printer(args.profile)
@@ -61,6 +66,11 @@ def run(args) -> int:
     if not job.lines:
         raise FabError(path, "no G-code commands in the file")
     preflight.require_ok(job, profile, path)
+    if args.octoprint or args.moonraker:
+        from fab.commands.print_host import run_on_host
+
+        return run_on_host(args, path)
+
     start_line = _resume_line(args, job, path)
     log_file = _open_log(args.log) if args.log else None
 
@@ -77,18 +87,7 @@ def run(args) -> int:
 
     bar = _Bar(sys.stderr)
 
-    def on_event(event):
-        if isinstance(event, JobProgress):
-            bar.progress = event
-            bar.draw()
-        elif isinstance(event, Temperatures):
-            bar.temps = event
-            bar.draw()
-        elif isinstance(event, StateChanged) and event.state in ("printing", "pausing", "paused", "cancelling",
-                                                                   "halting", "failing"):
-            bar.message(f"{event.state}{': ' + event.reason if event.reason else ''}")  # the end says itself
-
-    pj = PrintJob(port, profile, job, on_event=on_event, log_file=log_file)
+    pj = PrintJob(port, profile, job, on_event=bar.on_event, log_file=log_file)
     if start_line is None:
         pj.start()
     else:
@@ -96,19 +95,15 @@ def run(args) -> int:
         bar.message(f"resuming at line {start_line + 1} of {pj.total} (layer {max(layer, 0) + 1}/{job.layer_count}): "
                     "re-homing XY, heating, restoring Z and E")
         pj.resume_from(line=start_line)
-    interrupts = 0
-    while True:
-        try:
-            state = pj.wait(0.2)
-            if pj.finished:
-                break
-        except KeyboardInterrupt:
-            interrupts += 1
-            if interrupts == 1:
-                bar.message("cancelling (Ctrl-C again for an emergency stop)")
-                pj.cancel()
-            else:
-                pj.emergency_stop()
+
+    def interrupted(times):
+        if times == 1:
+            bar.message("cancelling (Ctrl-C again for an emergency stop)")
+            pj.cancel()
+        else:
+            pj.emergency_stop()
+
+    state = wait_for(pj, interrupted)
     bar.close()
     if log_file is not None:
         log_file.close()
@@ -192,9 +187,29 @@ def _open_log(path: str):
         raise FabError(path, f"cannot write the log: {err.strerror}") from None
 
 
+def wait_for(job, interrupted) -> str:
+    """The job's final state; each Ctrl-C meanwhile calls ``interrupted(times so far)``."""
+    times = 0
+    while True:
+        try:
+            state = job.wait(0.2)
+            if job._finished.is_set():
+                return state
+        except KeyboardInterrupt:
+            times += 1
+            interrupted(times)
+
+
+def write_log(path, traffic) -> None:
+    with open(path, "w", encoding="utf-8") as f:
+        for t_s, direction, text in traffic:
+            f.write(f"{t_s:.4f} {direction} {text}\n")
+
+
 class _Bar:
-    def __init__(self, stream):
+    def __init__(self, stream, label: str = ""):
         self.stream = stream
+        self.label = label  # said before each state: "OctoPrint: printing"
         self.tty = hasattr(stream, "isatty") and stream.isatty()
         self.progress = None
         self.temps = None
@@ -217,6 +232,21 @@ class _Bar:
             if t.bed_c is not None:
                 parts.append(f"bed {t.bed_c:.0f}/{t.bed_target_c or 0:.0f} °C")
         return "  ".join(parts)
+
+    def on_event(self, event) -> None:
+        from printer.job import JobProgress, StateChanged
+        from printer.protocol import Temperatures
+
+        if isinstance(event, JobProgress):
+            self.progress = event
+            self.draw()
+        elif isinstance(event, Temperatures):
+            self.temps = event
+            self.draw()
+        elif isinstance(event, StateChanged) and event.state in ("printing", "pausing", "paused", "cancelling",
+                                                                   "halting", "failing"):
+            reason = f": {event.reason}" if event.reason else ""
+            self.message(f"{self.label}{event.state}{reason}")  # the end says itself
 
     def draw(self) -> None:
         now = time.monotonic()

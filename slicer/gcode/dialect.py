@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass
 
 from fab.errors import FabError
-from slicer import estimate
+from slicer import estimate, thumbnail
 from slicer.gcode.moves import filament_area_mm2
 
 
@@ -102,6 +102,7 @@ def head_lines(d: Dialect, result, totals: Totals) -> list[str]:
     out += [f";MIN{axis}:{v:.3f}" for axis, v in zip("XYZ", totals.lo_mm)]
     out += [f";MAX{axis}:{v:.3f}" for axis, v in zip("XYZ", totals.hi_mm)]
     out.append(f";Generated with fab (heightfield slicer) for {profile.printer.display_name}, {m.display_name}")
+    out += thumbnail.gcode_lines(result)
     out += thumbnail.gcode_lines(result)
     if d.drives_heaters:
         bed = profile.machine.heated_bed
