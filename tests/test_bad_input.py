@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 import slicer
 from fab.cli import build_parser, main
-from fab.errors import FabError
+from fab.errors import EXIT_PRINTER_FAULT, FabError
 from tests.conftest import REPO, assert_one_line_error, run_fab
 
 
@@ -113,7 +113,7 @@ def test_the_first_layer_given_is_the_first_layer_used():
     from profiles import load_printer
 
     um2 = load_printer("ultimaker2")
-    assert slicer.resolved(slicer.SliceSettings(first_layer_mm=0.25), um2)["first_mm"] == 0.25
+    assert slicer.resolved(slicer.SliceSettings(first_layer_mm=0.25), um2).first_mm == 0.25
     with pytest.raises(FabError) as err:  # zero is not "the default"
         slicer.resolved(slicer.SliceSettings(first_layer_mm=0.0), um2)
     assert err.value.path == "--first-layer-mm"
@@ -334,7 +334,9 @@ def test_random_broken_files_give_a_result_or_one_line(files, capfd, tmp_path, w
     broken = tmp_path / f"broken{SUFFIX.get(where, '.png')}"
     broken.write_bytes(data.draw(_broken_file(seed), label="file"))
     rc, err = _fab_in_process(capfd, *BROKEN[where](files, tmp_path, broken))
-    if rc != 0:
+    if where == "print gcode" and rc == EXIT_PRINTER_FAULT:  # a file pre-flight let through, and no printer there
+        assert "cannot open the port" in err and len(err.strip().splitlines()) == 1, err
+    elif rc != 0:
         _assert_one_error_line(rc, err)
 
 

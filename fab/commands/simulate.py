@@ -11,20 +11,24 @@ from __future__ import annotations
 import sys
 import time
 
-from fab.commands.numbers import real
+from fab.commands.numbers import integer, real
+
+RATE = real(0, 1)  # per byte, line or reply
+AFTER = integer(1)  # executed commands
+
 # flag, Faults field, type, what it does: one row per fault of printer.simulator.Faults
 FAULT_FLAGS = [
-    ("--corrupt-rate", "corrupt_byte_rate", float, "corrupted bytes per byte sent to the printer (at most one a line)"),
-    ("--corrupt-reply-rate", "corrupt_reply_rate", float, "corrupted bytes per byte the printer sends (at most one a line)"),
-    ("--drop-ok-rate", "drop_ok_rate", float, "lost `ok`s per ok"),
-    ("--spurious-resend-rate", "spurious_resend_rate", float, "per accepted line: a Resend for the next line, unasked"),
-    ("--duplicate-resend-rate", "duplicate_resend_rate", float, "per Resend: sent twice"),
-    ("--reset-after", "reset_after", int, "the board reboots after N executed commands"),
-    ("--disconnect-after", "disconnect_after", int,
+    ("--corrupt-rate", "corrupt_byte_rate", RATE, "corrupted bytes per byte sent to the printer (at most one a line)"),
+    ("--corrupt-reply-rate", "corrupt_reply_rate", RATE, "corrupted bytes per byte the printer sends (at most one a line)"),
+    ("--drop-ok-rate", "drop_ok_rate", RATE, "lost `ok`s per ok"),
+    ("--spurious-resend-rate", "spurious_resend_rate", RATE, "per accepted line: a Resend for the next line, unasked"),
+    ("--duplicate-resend-rate", "duplicate_resend_rate", RATE, "per Resend: sent twice"),
+    ("--reset-after", "reset_after", AFTER, "the board reboots after N executed commands"),
+    ("--disconnect-after", "disconnect_after", AFTER,
      "the port goes away after N executed commands (a new one appears; its path is printed)"),
-    ("--kill-after", "kill_after", int, "the firmware kills itself (Printer halted) after N executed commands"),
-    ("--thermal-runaway-after", "thermal_runaway_after", int, "a thermal-runaway error after N executed commands"),
-    ("--seed", "seed", int, "seed of the random faults (default: 0)"),
+    ("--kill-after", "kill_after", AFTER, "the firmware kills itself (Printer halted) after N executed commands"),
+    ("--thermal-runaway-after", "thermal_runaway_after", AFTER, "a thermal-runaway error after N executed commands"),
+    ("--seed", "seed", integer(0), "seed of the random faults (default: 0)"),
 ]
 
 
@@ -32,28 +36,18 @@ def add_fault_arguments(parser) -> None:
     """The simulated printer's faults as flags (also `fab print --simulate`'s)."""
     g = parser.add_argument_group("faults of the simulated printer")
     for flag, field, kind, text in FAULT_FLAGS:
-        g.add_argument(flag, dest=f"fault_{field}", type=kind, default=None, metavar="N" if kind is int else "RATE",
+        g.add_argument(flag, dest=f"fault_{field}", type=kind, default=None, metavar="RATE" if kind is RATE else "N",
                        help=text)
     g.add_argument("--no-resend-ok", action="store_true",
                    help="marlin2: no `ok` after a Resend (as Marlin 2.0.x)")
 
 
 def faults_from(args):
-    """``Faults`` from the flags of ``add_fault_arguments`` (a FabError for a rate outside 0..1)."""
-    from fab.errors import FabError
+    """``Faults`` from the flags of ``add_fault_arguments`` (their values are checked by their types)."""
     from printer.simulator import Faults
 
-    given = {}
-    for flag, field, kind, _ in FAULT_FLAGS:
-        value = getattr(args, f"fault_{field}")
-        if value is None:
-            continue
-        if kind is float and not 0.0 <= value <= 1.0:
-            raise FabError(flag, f"must be a rate from 0 to 1, not {value:g}")
-        if kind is int and field != "seed" and value < 1:
-            raise FabError(flag, f"must be a count of executed commands, 1 or more, not {value}")
-        given[field] = value
-    return Faults(**given)
+    given = {field: getattr(args, f"fault_{field}") for _, field, _, _ in FAULT_FLAGS}
+    return Faults(**{field: value for field, value in given.items() if value is not None})
 
 
 def register(sub) -> None:

@@ -103,7 +103,6 @@ def head_lines(d: Dialect, result, totals: Totals) -> list[str]:
     out += [f";MAX{axis}:{v:.3f}" for axis, v in zip("XYZ", totals.hi_mm)]
     out.append(f";Generated with fab (heightfield slicer) for {profile.printer.display_name}, {m.display_name}")
     out += thumbnail.gcode_lines(result)
-    out += thumbnail.gcode_lines(result)
     if d.drives_heaters:
         bed = profile.machine.heated_bed
         out += [f"M140 S{m.first_layer_bed_c:g}"] * bed + ["M105"] + [f"M190 S{m.first_layer_bed_c:g}"] * bed
