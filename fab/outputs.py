@@ -40,14 +40,14 @@ class OutputSet:
         return tmp
 
     def _make_folder(self, folder: Path) -> None:
-        missing = [p for p in [folder, *folder.parents] if not p.exists()]
+        # noted before they exist: a signal between the two would otherwise leave them behind
+        self._made.extend(reversed([p for p in [folder, *folder.parents] if not p.exists()]))
         try:
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             from fab.errors import FabError
 
             raise FabError(folder, f"cannot create the output folder ({err.strerror})") from None
-        self._made.extend(reversed(missing))
 
     def __enter__(self) -> "OutputSet":
         return self
