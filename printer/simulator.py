@@ -56,6 +56,7 @@ from typing import Optional
 from printer import gcode
 
 AMBIENT_C = 21.0
+TX_BUFFER_BYTES = {"um2": 0, "marlin2": 32}  # beyond these the firmware's serial writes block
 
 
 @dataclass(frozen=True)
@@ -191,6 +192,10 @@ class Firmware:
         self.bed_c = AMBIENT_C
         self._reset_state(0.0)
         self.booting_until: Optional[float] = None
+        # The transport sets this while the replies already written have not left the wire: the
+        # real firmware's serial writes block then (UM2: no TX buffer; Marlin 2: 32 bytes), so its
+        # main loop reads and runs nothing and can never answer lines faster than it can say so.
+        self.tx_blocked = False
 
     # -- state ------------------------------------------------------------------------------------
 
@@ -285,6 +290,8 @@ class Firmware:
         if self.killed:
             return
         self._autoreport(now_s)
+        if self.tx_blocked:
+            return
         for _ in range(64):  # bounded: one main-loop pass per command
             if self.blocked is not None and not self._unblock(now_s):
                 break
@@ -319,7 +326,7 @@ class Firmware:
     # -- reading lines ------------------------------------------------------------------------------
 
     def _read_lines(self, now_s: float) -> None:
-        if self.blocked is not None or self.killed:
+        if self.blocked is not None or self.killed or self.tx_blocked:
             return  # the main loop is stuck in a command: nobody reads serial
         if self.um2 and len(self.ring) >= self.slots - 1:
             return
@@ -789,6 +796,9 @@ class Simulator:
                         in_clock = start
                     wire_in += data
             with self._lock:
+                if self.bytes_per_s:  # replies not yet on their way block the firmware's writes
+                    backlog = len(wire_out) + max(out_clock - now, 0.0) * self.bytes_per_s
+                    fw.tx_blocked = backlog > TX_BUFFER_BYTES[fw.dialect]
                 if wire_in:
                     k = len(wire_in) if self.bytes_per_s is None else min(len(wire_in), int((now - in_clock) * self.bytes_per_s))
                     if k > 0:

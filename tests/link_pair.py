@@ -21,7 +21,7 @@ from typing import Callable, Optional
 
 from printer import gcode
 from printer.job import TERMINAL, EmergencyStop, JobControl
-from printer.simulator import Faults, Firmware, _corrupt
+from printer.simulator import TX_BUFFER_BYTES, Faults, Firmware, _corrupt
 
 CHUNK_BYTES = 16
 MIN_STEP_S = 1e-6
@@ -76,6 +76,7 @@ class LinkPair:
         self.to_printer = Wire(bytes_per_s, CHUNK_BYTES)
         self.to_host = Wire(bytes_per_s, None)
         self.boot_s = boot_s
+        self.tx_slack_s = TX_BUFFER_BYTES[self.firmware.dialect] / bytes_per_s if bytes_per_s else 0.0
         self.port = port
         self.now_s = 0.0
         self.events: list = []
@@ -116,6 +117,7 @@ class LinkPair:
             if self.now_s > max_s:
                 raise AssertionError(f"no end after {max_s} virtual seconds: {ctl.state}")
             now = self.now_s
+            fw.tx_blocked = self.to_host.free_s - now > self.tx_slack_s
             fw.feed(self.to_printer.take(now), now)
             fw.step(now)
             if fw.fire_fault(now, self.boot_s) == "disconnect":
@@ -149,4 +151,6 @@ class LinkPair:
     def _next_s(self, now: float) -> float:
         times = [self.firmware.next_event_s(now), self.to_printer.next_s(), self.to_host.next_s(),
                  self.control.next_deadline_s()]
+        if self.firmware.tx_blocked:
+            times.append(self.to_host.free_s - self.tx_slack_s)
         return max(min(t for t in times if t is not None), now + MIN_STEP_S)
