@@ -168,6 +168,8 @@ _RESEND = re.compile(r"^(?:resend|rs)[:\s]\s*N?:?\s*(-?\d+)", re.I)
 _TEMP = re.compile(r"(?<![A-Za-z@])(T0?|B):\s*(-?\d+(?:\.\d+)?)(?:\s*/\s*(-?\d+(?:\.\d+)?))?")
 _POSITION = re.compile(r"X:\s*(-?[\d.]+)\s*Y:\s*(-?[\d.]+)\s*Z:\s*(-?[\d.]+)\s*E:\s*(-?[\d.]+)")
 _ADV_OK = re.compile(r"\b([NPB])(-?\d+)")
+# A report printed without its newline, then the ok (UM2 M119: "x_min: openy_max: openz_max: openok")
+_GLUED_OK = re.compile(r"^(.*(?:open|TRIGGERED))ok$")
 # Errors after which the firmware has stopped itself (Marlin 1.0 as on the UM2, Marlin 2,
 # Prusa-Firmware): the job cannot go on. Any other ``Error:`` is shown and the print goes on; one
 # followed at once by a ``Resend:`` is about a line, whatever its wording (other firmware and
@@ -483,6 +485,10 @@ class Protocol:
         if low == "start":
             self._reset(events)
             return
+        glued = _GLUED_OK.match(text)
+        if glued:  # the UM2's M119 prints its endstop states without a newline: its ok comes glued on
+            events.append(Message(glued.group(1)))
+            text, low = "ok", "ok"
         if low.startswith("ok") and (len(low) == 2 or low[2] == " "):
             self._ok(text, after_resend, events)
             return

@@ -472,6 +472,14 @@ class Firmware:
         elif c == "M155" and not self.um2:
             self.autoreport_s = w.get("S", 0.0)
             self._next_autoreport_s = now_s + self.autoreport_s / self.time_scale if self.autoreport_s else None
+        elif c == "M119":
+            self._say("Reporting endstop status")
+            if self.um2:  # the UM2 prints its states without newlines, and its ok glued on
+                self._out += b"x_min: openy_max: openz_max: open"
+                self.log.append((now_s, "tx", "x_min: openy_max: openz_max: open (ok follows)"))
+            else:
+                for state in ("x_min: open", "y_min: open", "z_min: open"):
+                    self._say(state)
         elif c == "M999" and self.stopped:
             self.stopped = False
         elif c == "M112":
