@@ -216,6 +216,7 @@ class JobControl:
         self._next_poll_s = 0.0
         self._estop_deadline_s = 0.0
         self._estop_next_s = 0.0
+        self._last_error: Optional[str] = None
 
     @property
     def total(self) -> int:
@@ -345,6 +346,8 @@ class JobControl:
         return self.command(command, now_s) if command is not None else []
 
     def _on_message(self, ev, now_s) -> list:
+        if ev.text.lower().startswith("error:"):
+            self._last_error = ev.text  # the cause a halt that follows may not repeat
         return [PrinterMessage(ev.text)]
 
     def _on_fallback(self, ev: FallbackToSingleLine, now_s) -> list:
@@ -500,7 +503,9 @@ class JobControl:
         return f"printer reset — offer resume from layer {self._resume_point()[1]}"
 
     def _printer_halted(self, now_s, text):
-        return f"the printer stopped itself: {text}"
+        said = f"{self._last_error}; {text}" if self._last_error else text
+        advice = next((a for words, a in _HALT_ADVICE if any(w in said.lower() for w in words)), None)
+        return f"the printer stopped itself: {said}" + (f" — {advice}" if advice else "")
 
 
 _ON_EVENT = {
@@ -509,6 +514,14 @@ _ON_EVENT = {
     Busy: "_on_message", FallbackToSingleLine: "_on_fallback", ResendRequested: "_on_link_trouble",
     Timeout: "_on_link_trouble", Position: "_on_nothing", Garbage: "_on_nothing",
 }
+# What the operator can do about a halt, by the printer's own words (the first that fits).
+_HALT_ADVICE = (
+    (("mintemp", "maxtemp"), "check the temperature sensor and its cable; once fixed, send M999 or reset the printer"),
+    (("thermal runaway", "heating failed"), "check the heater and its sensor (seated, cable sound), then reset the printer"),
+    (("endstop",), "check the endstop and its cable, then send M999"),
+    (("kill()",), "reset the printer (switch it off and on) before printing again"),
+    (("stopped due to errors",), "fix what it names, then send M999"),
+)
 _HOST_ACTIONS = {"pause": Pause(park=False), "paused": Pause(park=False), "resume": Resume(),
                  "resumed": Resume(), "cancel": Cancel()}
 

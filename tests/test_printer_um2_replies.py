@@ -68,3 +68,21 @@ def test_m119_from_the_terminal_during_a_print_on_the_simulated_um2():
         assert job.wait(30) == "done", job.reason
     assert "x_min: openy_max: openz_max: open" in messages
     assert job.protocol.stats.timeouts == 0  # the glued ok was counted: nothing waited for it
+
+
+def test_a_halt_says_the_firmwares_words_and_what_to_do():
+    from printer import gcode
+    from printer.job import JobControl
+
+    for said, words in ((b"Error:0\n: Extruder switched off. MINTEMP triggered !\n", "check the temperature sensor"),
+                        (b"Error:Endstop not pressed after homing down. Endstop broken?\n"
+                         b"Error:Printer stopped due to errors. Fix the error and use M999 to restart. "
+                         b"(Temperature is reset. Set it after restarting)\n", "check the endstop")):
+        control = JobControl(gcode.read_job(["G28", "G1 X10"]), UM2)
+        control.open("port", 0.0)
+        control.receive_data(b"start\n", 0.1)
+        control.data_to_send(0.1)
+        control.receive_data(said, 0.2)
+        assert control.state == "halted"
+        assert control.reason.startswith("the printer stopped itself: Error:") and words in control.reason, control.reason
+        assert control.resume_layer is not None
