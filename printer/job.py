@@ -516,7 +516,8 @@ _ON_EVENT = {
 }
 # What the operator can do about a halt, by the printer's own words (the first that fits).
 _HALT_ADVICE = (
-    (("mintemp", "maxtemp"), "check the temperature sensor and its cable; once fixed, send M999 or reset the printer"),
+    (("mintemp", "maxtemp"), "check the temperature sensor and its cable; once fixed, send M999 or reset "
+                             "the printer"),
     (("thermal runaway", "heating failed"), "check the heater and its sensor (seated, cable sound), then reset the printer"),
     (("endstop",), "check the endstop and its cable, then send M999"),
     (("kill()",), "reset the printer (switch it off and on) before printing again"),
