@@ -254,6 +254,7 @@ class JobControl:
         self._hardware_fault = False  # a heater fault: no resume is offered
         self._m108_next_s = 0.0  # while a cancel waits on M109/M190 (Marlin 2): M108 again then
         self._heat_report_s = -1e9  # when the printer last printed a heating wait's report
+        self._last_error: Optional[str] = None
 
     @property
     def total(self) -> int:
@@ -399,6 +400,8 @@ class JobControl:
         return self.command(command, now_s) if command is not None else []
 
     def _on_message(self, ev, now_s) -> list:
+        if ev.text.lower().startswith("error:"):
+            self._last_error = ev.text  # the cause a halt that follows may not repeat
         if self.state in SECURING and "stopped due to errors" in ev.text.lower():
             self._moves_refused = True  # the UM2 while stopped: moves are acknowledged and ignored
         return [PrinterMessage(ev.text)]
@@ -612,8 +615,10 @@ class JobControl:
         return f"printer reset — offer resume at line {line + 1}, layer {layer + 1}"
 
     def _printer_halted(self, now_s, text):
-        reason = f"the printer stopped itself: {text}"
-        if any(k in text.lower() for k in HEATER_FAULTS):
+        said = f"{self._last_error}; {text}" if self._last_error else text
+        advice = next((a for words, a in _HALT_ADVICE if any(w in said.lower() for w in words)), None)
+        reason = f"the printer stopped itself: {said}" + (f" — {advice}" if advice else "")
+        if any(k in said.lower() for k in HEATER_FAULTS):
             self._hardware_fault = True
             reason += f"; {HEATER_FAULT_ADVICE}"
         return self._secure(now_s, reason)
@@ -674,6 +679,14 @@ _ON_EVENT = {
     Busy: "_on_message", FallbackToSingleLine: "_on_fallback", ResendRequested: "_on_link_trouble",
     Timeout: "_on_link_trouble", Position: "_on_nothing", Garbage: "_on_nothing",
 }
+# What the operator can do about a halt, by the printer's own words (the first that fits).
+_HALT_ADVICE = (
+    (("mintemp", "maxtemp"), "check the temperature sensor and its cable; once fixed, send M999 or reset "
+                             "the printer"),
+    (("endstop",), "check the endstop and its cable, then send M999"),
+    (("kill()",), "reset the printer (switch it off and on) before printing again"),
+    (("stopped due to errors",), "fix what it names, then send M999"),
+)
 _HOST_ACTIONS = {"pause": Pause(park=False), "paused": Pause(park=False), "resume": Resume(),
                  "resumed": Resume(), "cancel": Cancel()}
 
