@@ -1,4 +1,4 @@
-"""`python -m benchmarks relief --print [--quick] [--relief TEXT]`: does the relief print as it looks?
+"""`python -m benchmarks relief --print [--quick] [--relief TEXT] [--speed]`: does the relief print as it looks?
 
 On the slicer benchmark's reliefs (the demo's D_final, the camera and the astronaut photos, 400 px
 wide; 200 with --quick), printed as that benchmark prints them (100 mm wide, 3 mm relief on a 2 mm
@@ -84,18 +84,20 @@ def speed(runs: int = 7) -> dict:
     image = cv2.resize(sample.image_gray, (512, 384), interpolation=cv2.INTER_LINEAR)
     depth = cv2.resize(sample.depth, (512, 384), interpolation=cv2.INTER_LINEAR)
     geometry = geometry_for(profiles.load_printer("ultimaker2"), 512, 100.0, 3.0, 2.0)
-    maps_ms, step_ms = [], []
+    maps_ms, step_ms, maps_cpu, step_cpu = [], [], [], []
     final = compute_relief(image, depth, ReliefParams()).final  # warm-up
     printable_relief(final, geometry)
     for _ in range(runs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         final = compute_relief(image, depth, ReliefParams()).final
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         printable_relief(final, geometry)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         maps_ms.append((t1 - t0) * 1e3)
         step_ms.append((t2 - t1) * 1e3)
-    return dict(maps_ms=min(maps_ms), step_ms=min(step_ms))
+        maps_cpu.append((c1 - c0) * 1e3)
+        step_cpu.append((c2 - c1) * 1e3)
+    return dict(maps_ms=min(maps_ms), step_ms=min(step_ms), maps_cpu_ms=min(maps_cpu), step_cpu_ms=min(step_cpu))
 
 
 def main(argv) -> int:
@@ -106,7 +108,12 @@ def main(argv) -> int:
     from fab.solid import make_solid
 
     quick = "--quick" in argv
-    only = [argv[i + 1] for i, a in enumerate(argv) if a == "--relief" and i + 1 < len(argv)]
+    if "--speed" in argv:  # the speed figures alone
+        argv = [a for a in argv if a != "--speed"]
+        only = ["-"]
+    else:
+        only = None
+    only = only or [argv[i + 1] for i, a in enumerate(argv) if a == "--relief" and i + 1 < len(argv)]
     printer = profiles.load_printer("ultimaker2")
     material = profiles.load_material("pla")
     print(f"printed reliefs: {bench.WIDTH_MM:g} mm wide, {bench.RELIEF_MM:g} mm relief, {bench.LINE_MM:g} mm roads, "
@@ -136,6 +143,7 @@ def main(argv) -> int:
             f"{ssim[v]:.3f} at {v:g} mm/px" + (" (stated scale, aim ≥ 0.9)" if v == STATED_VIEW_MM else "") for v in VIEW_MM))
         print(f"{'':38} {printable.report()}", flush=True)
     s = speed(3 if quick else 7)
-    print(f"speed at 512×384: maps {s['maps_ms']:.1f} ms (target ≤ 30: {'meets' if s['maps_ms'] <= 30 else 'MISSES'}), "
-          f"printer-aware step {s['step_ms']:.1f} ms (target ≤ 30: {'meets' if s['step_ms'] <= 30 else 'MISSES'})")
+    print(f"speed at 512×384 (best wall; CPU beside it, less hit by a shared machine): maps {s['maps_ms']:.1f} ms "
+          f"(CPU {s['maps_cpu_ms']:.1f}; target ≤ 30: {'meets' if s['maps_ms'] <= 30 else 'MISSES'}), printer-aware step "
+          f"{s['step_ms']:.1f} ms (CPU {s['step_cpu_ms']:.1f}; target ≤ 30: {'meets' if s['step_ms'] <= 30 else 'MISSES'})")
     return 0
