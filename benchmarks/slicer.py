@@ -137,7 +137,8 @@ def slice_fab(png: Path, out: Path):
     cmd = [sys.executable, "-m", "fab", "slice", str(png), "-o", str(out), "--flavor", "usb",
            "--width-mm", str(WIDTH_MM), "--relief-mm", str(RELIEF_MM), "--base-mm", str(BASE_MM),
            "--layer-mm", str(LAYER_MM), "--first-layer-mm", str(FIRST_MM), "--walls", "2", "--infill", "20",
-           "--top-mm", "0.8", "--bottom-mm", "0.8"]
+           "--top-mm", "0.8", "--bottom-mm", "0.8",
+           "--no-printer-aware"]  # the relief as it is, like the peers' STL (relief_print judges the printable one)
     wall, mem, rc, so, se = run_measured(cmd, env)
     if rc:
         raise RuntimeError(f"fab slice failed: {se.strip()}")
