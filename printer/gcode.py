@@ -76,6 +76,16 @@ class Job:
     def layer_count(self) -> int:
         return max((line.layer for line in self.lines), default=-1) + 1
 
+    def fraction_done(self, i: int) -> float:
+        """How much of the job is done once command ``i`` has run: by the file's own time estimates
+        (``;TIME:``, ``;TIME_ELAPSED:``) where it has them, else by bytes."""
+        jl = self.lines[i]
+        if i == len(self.lines) - 1:
+            return 1.0
+        if self.total_s and jl.elapsed_s is not None:
+            return min(jl.elapsed_s / self.total_s, 1.0)
+        return (jl.offset_bytes + len(jl.command) + 1) / max(self.size_bytes, 1)
+
 
 def read_job(text_lines: Iterable[str]) -> Job:
     """A job from the lines of a G-code file (str, without or with their newline)."""

@@ -451,12 +451,7 @@ class JobControl:
     def _progress(self, now_s: float) -> JobProgress:
         i = self.acked_index
         jl = self.file.lines[i]
-        if self.file.total_s and jl.elapsed_s is not None:
-            fraction = min(jl.elapsed_s / self.file.total_s, 1.0)
-        else:
-            fraction = (jl.offset_bytes + len(jl.command) + 1) / max(self.file.size_bytes, 1)
-        if i == self.total - 1:
-            fraction = 1.0
+        fraction = self.file.fraction_done(i)
         elapsed_s = now_s - (self.started_s if self.started_s is not None else now_s)
         eta_s = elapsed_s * (1 - fraction) / fraction if fraction > 0.005 else None
         return JobProgress(i + 1, self.total, jl.layer, self.file.layer_count, 100.0 * fraction, eta_s)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from fab.commands.simulate import FAULT_FLAGS
+from fab.commands.simulate import FAULT_FLAGS, RATE
 from fab.errors import EXIT_CANCELLED, EXIT_PRINTER_FAULT
 from printer import gcode
 from printer.simulator import Faults
@@ -110,7 +110,7 @@ def test_each_fault_flag_sets_its_fault():
     parser = build_parser()
     assert faults_from(parser.parse_args(["simulate"])) == Faults()
     for i, (flag, field, kind, _) in enumerate(FAULT_FLAGS):
-        value = kind(0.25) if kind is float else 7 + i
+        value = 0.25 if kind is RATE else 7 + i
         args = parser.parse_args(["simulate", flag, str(value)])
         assert faults_from(args) == Faults(**{field: value}), flag
         args = parser.parse_args(["print", "job.gcode", "--simulate", flag, str(value)])

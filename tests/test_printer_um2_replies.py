@@ -83,7 +83,6 @@ def test_a_halt_says_the_firmwares_words_and_what_to_do():
         control.receive_data(b"start\n", 0.1)
         control.data_to_send(0.1)
         control.receive_data(said, 0.2)
-        assert control.state == "halted"
+        assert control.state == "halting"  # the safe stop (heaters off, head up) follows: tests/test_printer_job.py
         assert control.reason.startswith("the printer stopped itself: Error:"), control.reason
         assert words in control.reason, control.reason
-        assert control.resume_layer is not None

@@ -39,7 +39,7 @@ def register(sub) -> None:
                    help="with --simulate: how much faster than real time the printer moves and heats (default: %(default)s)")
     p.add_argument("--log", help="write the session's serial traffic to this file as it goes")
     resume = p.add_mutually_exclusive_group()
-    resume.add_argument("--resume-layer", type=integer(1), metavar="N",
+    resume.add_argument("--resume-layer", type=integer(), metavar="N",
                         help="start at layer N (1-based), after re-homing XY, heating and restoring Z and E")
     resume.add_argument("--resume", action="store_true",
                         help="go on where the printer interrupted this file's last print (kept on disk)")

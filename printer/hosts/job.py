@@ -165,12 +165,7 @@ class HostJob:
         """As ``PrintJob`` says it: percent by the file's own time estimates where it has them."""
         i = max(self.acked_index, 0)
         jl = self.job.lines[i]
-        if self.job.total_s and jl.elapsed_s is not None:
-            fraction = min(jl.elapsed_s / self.job.total_s, 1.0)
-        else:
-            fraction = (jl.offset_bytes + len(jl.command) + 1) / max(self.job.size_bytes, 1)
-        if i == self.total - 1:
-            fraction = 1.0
+        fraction = self.job.fraction_done(i)
         eta = st.time_left_s
         if eta is None and fraction > 0.005:
             elapsed = time.monotonic() - (self.started_s or time.monotonic())
