@@ -15,7 +15,12 @@ Events out: ``StateChanged``, ``JobProgress``, ``Temperatures``, ``PrinterMessag
 ``TrafficLine`` (for the session's log, not for the operator).
 
 Every state and every way between them is one row of ``TRANSITIONS``; an input that a state has no
-row for is ignored in it (a pause while paused, a line typed while connecting).
+row for is ignored in it (a pause while paused, a line typed while connecting). A job the printer
+stopped (it halted itself, the link failed) first makes the printer safe, in ``SECURING`` (heaters
+off, head lifted, at most ``secure_wait_s``), and its final reason says whether the printer did it
+or what the operator must do. A cancel during M109/M190 sends M108 (Marlin 2) or says how long the
+wait will be (the UM2 has no M108); an emergency stop says it stopped only when the printer halted,
+reset or fell silent. Layers and lines in reasons count from 1.
 """
 
 from __future__ import annotations
@@ -262,7 +267,7 @@ class JobControl:
     @property
     def wants_board_reset(self) -> bool:
         """An emergency stop now needs the board reset by the transport (the UM2 has no M112)."""
-        return self.profile.link.dialect == "um2" and self.state in ACTIVE
+        return self.profile.link.dialect == "um2" and self.state in ACTIVE + SECURING
 
     def next_deadline_s(self) -> Optional[float]:
         """When ``tick`` or ``data_to_send`` next has something to do by itself (None: only on input)."""
