@@ -46,8 +46,9 @@ What it does (facts in shared/reference/marlin-protocol.md):
   flight sends a numbered ``M105`` probe (every Marlin answers it; a printer still waiting for a lost
   line answers with a Resend instead), whatever else the printer says (``wait``, ``echo:busy``,
   temperatures: a printer can talk and still be stuck). Only while a command that waits
-  (``WAITING_COMMANDS``: M109, M190, G28, ...) is the oldest line in flight does its talk count, for
-  at most ``wait_limit_s``. The lines in flight stay counted until the probe's reply settles them (a
+  (``WAITING_COMMANDS``: M109, M190, G28, ...) is among the lines the printer can be holding (its
+  slots and receive buffer; not "oldest in flight": the UM2 acknowledges the moves behind an M109 on
+  receipt, and those oks are credited to the M109) does its talk count, for at most ``wait_limit_s``. The lines in flight stay counted until the probe's reply settles them (a
   slow printer still acks them), and after ``max_timeouts`` probes in a row without an ``ok`` it gives
   up with ``LinkLost``.
 - An ``Error:`` that names the printer's last line (``Last Line: k``, Marlin and Prusa wordings) says
@@ -256,6 +257,9 @@ class Protocol:
     ):
         self.rx_usable_bytes = max(rx_buffer_bytes - 1, 16)  # AVR ring: one byte stays empty
         self.max_lines = max(1, min(command_slots, max_in_flight or command_slots))
+        # lines sent after a waiting command that the printer can hold while it waits in it
+        self._wait_window_lines = command_slots + self.rx_usable_bytes // 8 + 2
+        self._last_wait_n: Optional[int] = None  # the last waiting command sent
         self.bytes_per_s = (baud / 10.0) if baud else None  # 8N1: ten bits a byte
         self.timeout_s = timeout_s
         self.max_timeouts = max_timeouts
@@ -303,6 +307,7 @@ class Protocol:
         self._last_was_resend = False
         self._last_heard_s = self._last_ok_s = now_s
         self._resends_of.clear()
+        self._last_wait_n = None
         self._urgent += frame(0, "M110 N0")
         # M110's own ok: counted like a line so the window stays honest
         self._push_in_flight(_InFlight(0, "M110 N0", None, len(frame(0, "M110 N0")), False))
@@ -597,9 +602,11 @@ class Protocol:
             self._ack(self._in_flight[0], events)
 
     def _waiting(self, now_s: float) -> bool:
-        """The oldest line in flight is one that waits, and not for longer than ``wait_limit_s``."""
-        return (bool(self._in_flight) and now_s - self._last_ok_s < self.wait_limit_s
-                and self._in_flight[0].command.split(" ", 1)[0].upper() in WAITING_COMMANDS)
+        """A command that waits was sent within the lines the printer can be holding, and it has
+        not waited longer than ``wait_limit_s``."""
+        return (bool(self._in_flight) and self._last_wait_n is not None
+                and self._next_n - self._last_wait_n <= self._wait_window_lines
+                and now_s - self._last_ok_s < self.wait_limit_s)
 
     def _ack(self, entry: _InFlight, events: list) -> None:
         self._last_heard_s = self._last_ok_s = self._now_s
@@ -805,6 +812,8 @@ class Protocol:
         return data
 
     def _push_in_flight(self, entry: _InFlight) -> None:
+        if entry.command.split(" ", 1)[0].upper() in WAITING_COMMANDS:
+            self._last_wait_n = entry.line_number
         if entry.is_m105:
             self._m105_out.append(entry.line_number)
         if not self._in_flight:

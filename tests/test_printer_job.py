@@ -376,3 +376,17 @@ def test_cancel_ends_a_resend_storm():
     assert pair.run(max_s=600) == "cancelled"
     assert pair.control.protocol.stats.resends < 11
     assert pair.firmware.hotend_target_c == 0 and pair.firmware.bed_target_c == 0
+
+
+@pytest.mark.parametrize("dialect", ["um2", "marlin2"])
+def test_a_long_heating_wait_is_not_taken_for_a_hang(dialect):
+    """At real time, M109 from cold takes a minute with no ok; the UM2 acknowledges the moves behind
+    it on receipt (those oks are credited to the M109), so the wait is known by what was sent, and its
+    reports (one a second) count as progress. With a 2.5 s reply timeout and 3 probes, it ends done."""
+    lines = [";FLAVOR:Marlin", "G28", "M109 S210"] + [f"G1 X{10 + i} Y10 F3000" for i in range(12)] + ["M104 S0"]
+    pair = LinkPair(PROFILES[dialect], lines, time_scale=1.0, timeout_s=2.5, max_timeouts=3)
+    pair.open()
+    assert pair.run(max_s=3600) == "done", pair.control.reason
+    m109 = next(e.t_s for e in pair.executed if e.command == "M109 S210")
+    after = next(e.t_s for e in pair.executed if e.command == "G1 X10 Y10 F3000")
+    assert after - m109 > 30  # it did wait that long
