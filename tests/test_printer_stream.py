@@ -392,8 +392,10 @@ def test_a_printer_that_talks_but_never_acknowledges_is_given_up_on():
     talker = threading.Thread(target=chatter, daemon=True)
     talker.start()
     try:
-        job = PrintJob(path, UM2, relief_job(moves=5), timeout_s=0.2, max_timeouts=3, boot_wait_s=0.5,
-                       secure_wait_s=2.0)
+        # no command that waits (M109, G28 ...): a printer in one may talk without an ok for up to
+        # the protocol's wait_limit_s; this one has nothing to wait for
+        lines = [c for c in relief_job(moves=5, heat=False) if c != "G28"]
+        job = PrintJob(path, UM2, lines, timeout_s=0.2, max_timeouts=3, boot_wait_s=0.5, secure_wait_s=2.0)
         job.start()
         assert job.wait(WAIT_S) == "failed", job.reason
         assert "no reply from the printer" in job.reason and "switch the printer off" in job.reason, job.reason
