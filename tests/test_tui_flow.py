@@ -45,7 +45,7 @@ async def test_the_whole_way_on_the_sample(isolated):
         await pilot.click("#p-alpha")
         await pilot.pause()
         assert "weight of the base map D_base" in screen_text(app)  # the focused parameter's meaning in full
-        await pilot.press("end", "ctrl+u", "2", ".", "5")
+        await pilot.press("end", "ctrl+u", "2", ".", "5", "enter")
         await wait_for(pilot, lambda: app.params.alpha == 2.5 and not app.step("relief").busy())
         assert not np.array_equal(app.step("relief").query_one("#rf-final")._rgb, first_final)
         view = app.step("relief").query_one("#rf-orig")
@@ -98,7 +98,7 @@ async def test_the_whole_way_on_the_sample(isolated):
         await pilot.press("ctrl+n")
         await wait_for(pilot, lambda: app.current == "print")
         step = app.step("print")
-        await pilot.press("c")
+        await pilot.press("s")
         await wait_for(pilot, lambda: step.state == "printing" and step.progress_fraction > 0.05, timeout_s=60)
         await pilot.press("p")
         await wait_for(pilot, lambda: step.state == "paused")

@@ -89,7 +89,7 @@ def terminal(tmp_path):
 def test_fab_tui_opens_and_quits_in_a_real_80x24_terminal(terminal):
     term = terminal(80, 24)
     screen = term.wait_for("s Sample", timeout_s=30)  # the footer shows the step's keys
-    assert "F1 Input" in screen and "F5 Print" in screen and "^n Next step" in screen
+    assert "F1 Input" in screen and "F5 Print" in screen and "^n Next" in screen
     term.keys("C-q")
     assert "FAB-EXITED 0" in term.wait_for("FAB-EXITED", timeout_s=20)
 
@@ -123,8 +123,8 @@ def test_the_sample_flow_typed_into_a_real_terminal(terminal, tmp_path):
     screen = term.wait_for("G-code written", timeout_s=90)
     assert "estimated time" in screen and "filament" in screen, screen
     term.keys("C-n")
-    term.wait_for("c Connect")
-    term.keys("c")
+    term.wait_for("s Print")
+    term.keys("s")
     screen = term.wait_for("DONE", timeout_s=120)
     assert "100 %" in screen and "°C" in screen, screen
     term.keys("C-q")

@@ -136,7 +136,7 @@ def test_values_are_parsed_with_their_type_and_range():
 
 
 @async_test
-async def test_the_panel_shows_meanings_and_reports_only_valid_changes():
+async def test_the_panel_shows_meanings_and_takes_a_value_only_when_committed_and_valid():
     panel = ParamPanel(SPECS)
     app = OneWidget(panel)
     async with app.run_test(size=(80, 10)) as pilot:
@@ -146,13 +146,21 @@ async def test_the_panel_shows_meanings_and_reports_only_valid_changes():
         await pilot.click("#p-alpha")
         await pilot.press("end", "backspace", "backspace", "backspace", "2", "0")
         await pilot.pause()
-        assert ("changed", "alpha", 2.0) in app.messages
-        assert "above the maximum 10" in screen_text(app)
-        assert panel.values["alpha"] == 2.0  # the invalid 20 never became the value
-        await pilot.press("backspace", "backspace", "3")
+        assert "above the maximum 10" in screen_text(app)  # flagged at once
+        assert app.messages == [] and panel.values["alpha"] == 0.5  # neither 2 nor 20 was taken
+        await pilot.press("enter")  # an invalid value is not committed, and the focus stays
         await pilot.pause()
-        assert app.messages[-1] == ("changed", "alpha", 3.0)
-        assert "above the maximum" not in screen_text(app)
+        assert app.messages == [] and app.focused.id == "p-alpha" and panel.errors()
+        await pilot.press("backspace")
+        await pilot.pause()
+        assert "above the maximum" not in screen_text(app) and app.messages == []
+        await pilot.press("enter")
+        await pilot.pause()
+        assert app.messages == [("changed", "alpha", 2.0)] and app.focused.id == "p-bins"
+        await pilot.press("ctrl+u", "1", "2", "8")  # 1, 12 and 128 on the way: only 128 counts
+        await pilot.press("tab")  # leaving the field commits it
+        await pilot.pause()
+        assert app.messages[1:] == [("changed", "bins", 128)] and not panel.errors()
 
 
 def test_settings_are_remembered_in_the_xdg_config_directory(isolated):

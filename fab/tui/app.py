@@ -12,7 +12,9 @@ from pathlib import Path
 
 from textual.app import App, ComposeResult
 from textual.binding import Binding
-from textual.widgets import Footer, TabbedContent, TabPane
+from textual.containers import Vertical
+from textual.screen import ModalScreen
+from textual.widgets import Footer, Label, TabbedContent, TabPane
 
 from fab.tui import config
 from fab.tui.errors import describe, setup_logging
@@ -38,6 +40,33 @@ class StepTabs(TabbedContent):
         event.prevent_default()
 
 
+class QuitScreen(ModalScreen[str]):
+    """Ctrl+Q during a print: quitting would end the print, so ask first (Esc: keep printing)."""
+
+    DEFAULT_CSS = """
+    QuitScreen { align: center middle; }
+    QuitScreen > Vertical { width: 60; max-width: 100%; height: auto; border: thick $warning; padding: 0 1;
+                            background: $surface; }
+    QuitScreen Label { width: 1fr; }
+    """
+    BINDINGS = [Binding("y", "answer('cancel')", "Cancel print and quit"),
+                Binding("escape,n", "answer(None)", "Keep printing")]
+
+    def __init__(self, progress: str):
+        super().__init__()
+        self.progress = progress
+
+    def compose(self) -> ComposeResult:
+        with Vertical():
+            yield Label("A print is running" + (f" ({self.progress})" if self.progress else "") + ".")
+            yield Label("Quitting fab ends it: the heaters go off and the head lifts clear.")
+            yield Label("y: cancel the print and quit · Esc or n: keep printing")
+        yield Footer()
+
+    def action_answer(self, answer: str | None) -> None:
+        self.dismiss(answer)
+
+
 class FabApp(App):
     TITLE = "fab"
     ENABLE_COMMAND_PALETTE = False
@@ -49,7 +78,7 @@ class FabApp(App):
     """
 
     BINDINGS = [
-        Binding("ctrl+n", "next", "Next step", priority=True),
+        Binding("ctrl+n", "next", "Next", priority=True),
         Binding("ctrl+b", "back", "Back", priority=True),
         *[Binding(f"f{i + 1}", f"goto('{name}')", TITLES[name], show=False, priority=True)
           for i, name in enumerate(STEPS)],
@@ -100,7 +129,7 @@ class FabApp(App):
                        "print": PrintStep}[name]
                 with TabPane(f"F{i + 1} {TITLES[name]}", id=name):
                     yield cls(**({"start_dir": self.start_dir} if name == "input" else {}), id=f"step-{name}")
-        yield Footer()
+        yield Footer(compact=True)
 
     async def on_mount(self) -> None:
         await self.query_one(SliceStep).reset_params(self.printer)
@@ -134,6 +163,10 @@ class FabApp(App):
         index = STEPS.index(name)
         if index + 1 >= len(STEPS):
             return
+        errors = self.step(name).field_errors()
+        if errors:  # an invalid field blocks the way on: what it shows is not what would be used
+            self.step(name).show_error(f"{errors[0]} — correct it to go on")
+            return
         try:
             self.step(name).leave(lambda: self.action_goto(STEPS[index + 1]))
         except Exception as err:
@@ -148,7 +181,8 @@ class FabApp(App):
     def set_depth(self, depth) -> None:
         self.depth = depth
         self.preview_depth = None
-        self.maps = self.solid = self.mesh = self.slice_result = None
+        self.maps = self.solid = self.mesh = None
+        self.slice_stale()
         self.run_worker(self._fresh_params(), exclusive=True, group="params")
 
     async def _fresh_params(self) -> None:
@@ -171,7 +205,8 @@ class FabApp(App):
 
         self.printer = profiles.load_printer(name)
         self.printer_name = name
-        self.solid = self.mesh = self.slice_result = None
+        self.solid = self.mesh = None
+        self.slice_stale()
         self.remember()
         self.run_worker(self.query_one(SliceStep).reset_params(self.printer), group="params")
 
@@ -180,12 +215,17 @@ class FabApp(App):
 
         self.material = profiles.load_material(name)
         self.material_name = name
-        self.slice_result = None
+        self.slice_stale()
         self.remember()
 
     def set_solid(self, maps, solid, mesh) -> None:
         self.solid_for, self.solid, self.mesh = maps, solid, mesh
-        self.slice_result = None
+        self.slice_stale()
+
+    def slice_stale(self) -> None:
+        """What was sliced no longer matches the values on screen: nothing of it may be printed."""
+        self.slice_result = self.slice_stats = None
+        self.gcode_path = self.gcode_flavor = None
 
     def set_sliced(self, result, stats, path: Path, flavor: str) -> None:
         self.slice_result, self.slice_stats = result, stats
@@ -245,8 +285,19 @@ class FabApp(App):
 
     # -- the end --------------------------------------------------------------------------------
     async def action_quit(self) -> None:
-        self.query_one(PrintStep).stop_everything()
+        """Quit; while a print runs, only after asking (the print would end with fab)."""
+        step = self.query_one(PrintStep)
+        if step.printing():
+            if not isinstance(self.screen, QuitScreen):
+                self.push_screen(QuitScreen(step.progress_line()), self._quit_answered)
+            return
+        step.stop_everything()
         self.exit()
+
+    def _quit_answered(self, answer: str | None) -> None:
+        if answer == "cancel":
+            self.query_one(PrintStep).stop_everything()
+            self.exit()
 
     def _fatal_error(self) -> None:
         """An internal fault: one readable line on exit, the traceback in the log (not on screen)."""

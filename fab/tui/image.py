@@ -105,6 +105,14 @@ class ImageView(Widget, can_focus=True):
             self.cursor = (min(self.cursor[0], cols - 1), min(self.cursor[1], rows - 1))
         self._invalidate()
 
+    def picture_size(self, oversample: int = 3, max_px: int = 960) -> tuple[int, int]:
+        """(cols, rows) of pixels worth drawing for this widget as it is now: its cells' pixels
+        (two a cell down) times ``oversample``, so that shrinking to fit smooths the lines."""
+        size = self.content_size
+        cols, rows = max(size.width, 8) * oversample, max(2 * size.height, 8) * oversample
+        factor = min(1.0, max_px / max(cols, rows))
+        return max(8, int(cols * factor)), max(8, int(rows * factor))
+
     @property
     def image_size(self) -> tuple[int, int] | None:
         """(cols, rows) of the image shown, or None."""
@@ -166,6 +174,11 @@ class ImageView(Widget, can_focus=True):
         return cx, cy
 
     # -- input ----------------------------------------------------------------------------------
+    def check_action(self, action: str, parameters) -> bool | None:
+        if action in ("pick", "move"):
+            return self.pickable
+        return True
+
     def on_click(self, event: events.Click) -> None:
         if not self.pickable:
             return

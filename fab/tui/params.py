@@ -98,7 +98,13 @@ class ParamRow(Horizontal):
 
 class ParamPanel(Vertical):
     """Rows of parameters (scrolling when there are more than fit); below them the last input error
-    and the focused parameter's meaning in full. Posts ``ParamPanel.Changed`` for each valid change."""
+    and the focused parameter's meaning in full.
+
+    A typed value is checked at every key (an invalid one is flagged at once) but takes effect only
+    when it is committed: Enter, or leaving the field. Then, if valid, ``ParamPanel.Changed`` is
+    posted; ``values`` only ever holds valid committed values. A switch or a dropdown commits when it
+    is changed. ``check(name, value)`` (optional) may refuse a value the range alone allows, by
+    raising ValueError (e.g. the pipeline's own dataclass checks)."""
 
     DEFAULT_CSS = """
     ParamPanel { height: auto; }
@@ -120,12 +126,13 @@ class ParamPanel(Vertical):
         def control(self) -> "ParamPanel":
             return self.panel
 
-    def __init__(self, specs: list[ParamSpec], *, fill: bool = False, **kwargs):
+    def __init__(self, specs: list[ParamSpec], *, fill: bool = False, check=None, **kwargs):
         """``fill``: take the height there is and scroll the rows in it (many parameters)."""
         super().__init__(**kwargs)
         self.specs = {s.name: s for s in specs}
         self.values = {s.name: s.value for s in specs}
-        self._error = ""
+        self.check = check
+        self.invalid: dict[str, str] = {}  # name → why the text on screen is not a value
         self._help = ""
         if fill:
             self.add_class("-fill")
@@ -134,7 +141,7 @@ class ParamPanel(Vertical):
         with VerticalScroll(classes="p-rows"):
             for spec in self.specs.values():
                 yield ParamRow(spec)
-        yield Label("", classes="p-note")  # the last input error, else the focused parameter's meaning
+        yield Label("", classes="p-note")  # the first input error, else the focused parameter's meaning
 
     def on_mount(self) -> None:
         width = min(19, 1 + max((len(s.label or s.name) for s in self.specs.values()), default=8))
@@ -154,7 +161,7 @@ class ParamPanel(Vertical):
             self._show_note()
 
     def set_value(self, name: str, value, *, notify: bool = False) -> None:
-        """Show ``value`` for ``name`` (e.g. a focal depth picked on the image)."""
+        """Show ``value`` for ``name`` (e.g. a focal depth picked on the image): committed as is."""
         self.values[name] = value
         widget = self.query_one(f"#p-{name}")
         with widget.prevent(Input.Changed, Switch.Changed, Select.Changed):
@@ -162,57 +169,93 @@ class ParamPanel(Vertical):
                 widget.value = format_value(value)
             else:
                 widget.value = value
+        self._flag(name, widget, "")
         if notify:
             self.post_message(self.Changed(self, name, value))
 
-    def _accept(self, name: str, raw, widget) -> None:
-        spec = self.specs[name]
+    def errors(self) -> list[str]:
+        """Commit every field whose text is not committed yet; the reasons of those still invalid."""
+        for widget in self.query(Input):
+            name = self._name_of(widget)
+            if name:
+                self._commit(name, widget.value, widget)
+        return list(self.invalid.values())
+
+    def _parse(self, name: str, raw):
+        value = parse_value(self.specs[name], raw) if isinstance(raw, str) else raw
+        if self.check is not None:
+            try:
+                self.check(name, value)
+            except TypeError as err:
+                raise ValueError(str(err)) from None
+        return value
+
+    def _flag(self, name: str, widget, why: str) -> None:
+        widget.set_class(bool(why), "-invalid")
+        if why:
+            self.invalid[name] = why
+        else:
+            self.invalid.pop(name, None)
+        self._show_note()
+
+    def _validate(self, name: str, raw, widget):
+        """Flag or unflag the field; the value if it is one, else None (and the reason shown)."""
         try:
-            value = parse_value(spec, raw) if isinstance(raw, str) else raw
+            value = self._parse(name, raw)
         except ValueError as err:
-            widget.add_class("-invalid")
-            self._show_error(str(err))
-            return
-        widget.remove_class("-invalid")
-        self._show_error("")
-        if value != self.values.get(name):
+            self._flag(name, widget, str(err))
+            return None, False
+        self._flag(name, widget, "")
+        return value, True
+
+    def _commit(self, name: str, raw, widget) -> bool:
+        value, ok = self._validate(name, raw, widget)
+        if ok and value != self.values.get(name):
             self.values[name] = value
             self.post_message(self.Changed(self, name, value))
-
-    def _show_error(self, text: str) -> None:
-        if text != self._error:
-            self._error = text
-            self._show_note()
+        return ok
 
     def _show_note(self) -> None:
         note = self.query_one(".p-note", Label)
-        note.set_class(bool(self._error), "-error")
-        note.update(self._error or self._help)
+        error = next(iter(self.invalid.values()), "")
+        note.set_class(bool(error), "-error")
+        note.update(error or self._help)
 
     def _name_of(self, widget) -> str | None:
         wid = widget.id or ""
         return wid[2:] if wid.startswith("p-") and wid[2:] in self.specs else None
 
     def on_input_changed(self, event: Input.Changed) -> None:
+        """A key in a field: checked and flagged at once, but not taken yet."""
         name = self._name_of(event.input)
         if name:
             event.stop()
-            self._accept(name, event.value, event.input)
+            self._validate(name, event.value, event.input)
 
     def on_input_submitted(self, event: Input.Submitted) -> None:
-        """Enter: on to the next parameter, as in a form."""
-        if self._name_of(event.input):
+        """Enter: the value is taken and it is on to the next parameter, as in a form (an invalid
+        value keeps the focus where it is)."""
+        name = self._name_of(event.input)
+        if name:
             event.stop()
-            self.screen.focus_next()
+            if self._commit(name, event.value, event.input):
+                self.screen.focus_next()
+
+    def on_input_blurred(self, event: Input.Blurred) -> None:
+        """Leaving the field takes the value too."""
+        name = self._name_of(event.input)
+        if name:
+            event.stop()
+            self._commit(name, event.value, event.input)
 
     def on_switch_changed(self, event: Switch.Changed) -> None:
         name = self._name_of(event.switch)
         if name:
             event.stop()
-            self._accept(name, bool(event.value), event.switch)
+            self._commit(name, bool(event.value), event.switch)
 
     def on_select_changed(self, event: Select.Changed) -> None:
         name = self._name_of(event.select)
         if name:
             event.stop()
-            self._accept(name, event.value, event.select)
+            self._commit(name, event.value, event.select)

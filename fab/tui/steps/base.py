@@ -9,13 +9,14 @@ from typing import Callable
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
-from textual.widgets import Label, ProgressBar
+from textual.widgets import Input, Label, ProgressBar, Select, Switch
 from textual.worker import Worker, WorkerState, get_current_worker
 
-from fab.tui.errors import describe
+from fab.tui.errors import describe, on_screen
 from fab.tui.jobs import Cancelled, worker_progress
 
 log = logging.getLogger("fab.tui")
+FIELDS = (Input, Select, Switch)  # where a key is the field's own and Esc only leaves it
 
 
 def guarded(method):
@@ -69,12 +70,14 @@ class Step(Vertical):
     Step #status.-error { color: $text; background: $error 60%; }
     """
 
-    BINDINGS = [Binding("escape", "cancel_job", "Cancel", show=False)]
-
+    # Esc leaves a field (text, dropdown, switch) and does nothing else there; elsewhere it cancels
+    # the running job, and the footer shows "Esc Cancel" exactly when it would.
+    BINDINGS = [Binding("escape", "leave_field", show=False), Binding("escape", "cancel_job", "Cancel")]
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._latest: dict[str, Worker] = {}
+        self.error_from: str | None = None
 
     def compose(self) -> ComposeResult:
         yield from self.body()
@@ -89,12 +92,27 @@ class Step(Vertical):
         status = self.query_one("#status", Label)
         status.remove_class("-error")
         status.update(text)
+        self.error_from = None
 
-    def show_error(self, err: BaseException | str) -> None:
-        text = err if isinstance(err, str) else describe(err)
+    def show_error(self, err: BaseException | str, *, source: str | None = None) -> None:
+        """The error line; ``source`` names what it is about, so that it goes once that works
+        (``clear_error(source)``)."""
+        text = on_screen(err) if isinstance(err, str) else describe(err)
         status = self.query_one("#status", Label)
         status.add_class("-error")
         status.update(f"✖ {text}")
+        self.error_from = source
+
+    def clear_error(self, source: str) -> None:
+        """The error about ``source`` is fixed: its line goes."""
+        if self.error_from == source:
+            self.show_info("")
+
+    def field_errors(self) -> list[str]:
+        """Why fields of this step hold no valid value (their typed text is committed first)."""
+        from fab.tui.params import ParamPanel
+
+        return [why for panel in self.query(ParamPanel) for why in panel.errors()]
 
     # -- long work ------------------------------------------------------------------------------
     def run_job(self, name: str, work: Callable, done: Callable | None = None, *, group: str | None = None,
@@ -128,22 +146,25 @@ class Step(Vertical):
         worker = self.run_worker(body, name=name, group=group or f"{self.id}-job", exclusive=True, thread=True,
                                  exit_on_error=False)
         self._latest[worker.group] = worker
+        self.refresh_bindings()
         return worker
 
     def _job_ended(self, worker, name, done, failure, result=None) -> None:
         if self._latest.get(worker.group) is not worker:
             return  # a newer job of the same kind replaced this one: its result is stale
         del self._latest[worker.group]
+        self.refresh_bindings()
         if not self._latest:
             self.query_one(JobLine).hide()
         if failure == "cancelled" or worker.is_cancelled:
             self.show_info(f"{name}: cancelled")
             return
         if failure is not None:
-            self.show_error(failure)
+            self.show_error(failure, source=worker.group)
             if done is not None:  # the job's own clean-up after a failure
                 done(failure)
             return
+        self.clear_error(worker.group)
         if done is not None:
             try:
                 done(result)
@@ -153,17 +174,26 @@ class Step(Vertical):
     def busy(self) -> bool:
         return bool(self._latest)
 
-    def action_cancel_job(self) -> None:
-        """Esc: out of a text field first (so the step's keys work again), else cancel the job."""
-        from textual.widgets import Input
+    def in_field(self) -> bool:
+        return isinstance(self.app.focused, FIELDS)
 
-        if isinstance(self.app.focused, Input):
-            self.focus_home()  # takes effect after this handler: do not also cancel
-            return
+    def check_action(self, action: str, parameters) -> bool | None:
+        if action == "leave_field":
+            return self.in_field()
+        if action == "cancel_job":
+            return self.busy() and not self.in_field()
+        return True
+
+    def action_leave_field(self) -> None:
+        """Esc in a field: out of it (a typed value is taken, as on Enter), so the step's keys work."""
+        self.focus_home()
+
+    def action_cancel_job(self) -> None:
         running = list(self._latest.values())
         for worker in running:
             worker.cancel()
         self._latest.clear()
+        self.refresh_bindings()
         self.query_one(JobLine).hide()
         if running:
             self.show_info("cancelled")

@@ -33,6 +33,7 @@ class InputStep(Step):
     """
 
     BINDINGS = [
+        Binding("e", "edit", "Edit"),
         Binding("s", "sample", "Sample"),
         Binding("i", "use_as('image')", "As image"),
         Binding("d", "use_as('depth')", "As depth"),
@@ -67,6 +68,23 @@ class InputStep(Step):
                     yield ImageView(placeholder="depth", id="in-depthview")
                 yield RichLog(id="in-steps", max_lines=200, wrap=False)
 
+    def on_mount(self) -> None:
+        self._listing = None
+        self.set_interval(2.0, self._watch_files)
+
+    def _watch_files(self) -> None:
+        """Files made after the start (a depth map exported, a G-code copied) appear in the tree."""
+        tree = self.query_one(DirectoryTree)
+        folders = [tree.root] + [n for n in tree.root.children if n.is_expanded and n.data and n.data.path.is_dir()]
+        try:
+            listing = tuple((str(n.data.path), tuple(sorted(p.name for p in Path(n.data.path).iterdir())))
+                            for n in folders if n.data is not None)
+        except OSError:
+            return
+        if self._listing is not None and listing != self._listing:
+            tree.reload()
+        self._listing = listing
+
     # -- choosing -------------------------------------------------------------------------------
     def _cursor_path(self) -> Path | None:
         node = self.query_one(DirectoryTree).cursor_node
@@ -80,8 +98,13 @@ class InputStep(Step):
 
     @guarded
     def on_directory_tree_file_selected(self, event: DirectoryTree.FileSelected) -> None:
-        """Enter on a file: the first becomes the image, the next its depth map."""
+        """Enter on a file: the first becomes the image, the next its depth map; a G-code file goes
+        to the Print step, to be printed as it is."""
         event.stop()
+        if event.path.suffix.lower() in (".gcode", ".gco", ".g"):
+            self.app.step("print").chosen_file(event.path)
+            self.app.action_goto("print")
+            return
         image, depth = self.query_one("#in-image", Input), self.query_one("#in-depth", Input)
         if image.value and not depth.value and Path(image.value) != event.path:
             depth.value = str(event.path)
@@ -104,14 +127,19 @@ class InputStep(Step):
         if not image:
             self.show_error("choose an image (i), a phone depth photo or a photo folder first, or press s for the sample")
             return
+        _check_readable(image)
         if depth:
+            _check_readable(depth)
             from fab.depth.files import load_image_and_depth as load
             self._load(f"{Path(image).name} + {Path(depth).name}",
                        lambda progress: load(image, depth, depth_is_distance=distance))
         else:
             from fab.depth import load_inputs as load
             path = Path(image)
-            self._load(path.name, lambda progress: load([path], progress=progress))
+            self._load(path.name, lambda progress: _with_depth_hint(load, path, progress))
+
+    def action_edit(self) -> None:
+        self.query_one("#in-image", Input).focus()
 
     def _load(self, what: str, work) -> None:
         steps = self.query_one("#in-steps", RichLog)
@@ -146,3 +174,27 @@ class InputStep(Step):
             self.show_error("no depth yet: press s for the sample or load a file")
             return
         go_on()
+
+
+def _check_readable(path_text: str) -> None:
+    """A file that is not there or holds nothing gets its own words, not a decoder's."""
+    from fab.errors import FabError
+
+    path = Path(path_text)
+    if not path.exists():
+        raise FabError(path, "no such file or folder")
+    if path.is_file() and path.stat().st_size == 0:
+        raise FabError(path, "the file is empty (0 bytes)")
+
+
+def _with_depth_hint(load, path: Path, progress):
+    """A photo without a depth map: say how to give it one here."""
+    from fab.errors import FabError
+
+    try:
+        return load([path], progress=progress)
+    except FabError as err:
+        if "no embedded depth map" in err.problem:
+            raise FabError(path, "this photo has no embedded depth map: pick its depth map file in the tree and "
+                                 "press d (then l), or load a folder of 2 or more photos of the scene") from None
+        raise

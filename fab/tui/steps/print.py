@@ -1,34 +1,162 @@
-"""Step 5: port (pyserial's list, or the simulated printer), connect and print; temperatures with
-targets and history; progress with layer, percent and ETA; pause, resume, cancel, emergency stop
-(one confirming key); a terminal pane for G-code by hand; resume from the last layer after a reset."""
+"""Step 5: the printer at hand, as a console and as the print's monitor.
+
+Port (pyserial's list, or the simulated printer); connect without printing (temperatures polled);
+jog, home, extrude, motors off, temperatures with the materials' presets, fan, speed and flow; a
+terminal with the printer's replies. Print the G-code of F4 (waiting for a slice still running) or a
+.gcode file picked in F1, after the same preflight as ``fab print``; reprint the last job. While it
+prints: temperature charts, layer, ETA, elapsed time and filament, the current layer with the head
+on it; pause, resume, cancel and emergency stop (one confirming key with its countdown); resume from
+a layer after a reset or a pulled cable.
+
+Layers are counted from 1 wherever people read them (the G-code and the job count from 0).
+"""
 
 from __future__ import annotations
 
 import logging
+import re
 import time
-from collections import deque
+from pathlib import Path
 
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
 from textual.message import Message
-from textual.widgets import Input, Label, ProgressBar, RichLog, Select, Sparkline
+from textual.widget import Widget
+from textual.widgets import ContentSwitcher, Input, Label, ProgressBar, RichLog, Select, Static
 
+from fab.tui import console as commands
 from fab.tui import ports
+from fab.tui.image import ImageView
+from fab.tui.monitor import TemperatureHistory, chart_lines
+from fab.tui.params import ParamPanel, ParamSpec
 from fab.tui.steps.base import Step, guarded
 
 log = logging.getLogger("fab.tui")
 TERMINAL = ("idle", "done", "cancelled", "stopped", "halted", "reset", "disconnected", "failed")
-HISTORY = 60  # temperature samples kept for the graphs
+RESUMABLE = ("reset", "disconnected", "failed", "halted")
 CONFIRM_S = 5.0  # how long "press y to confirm" stays armed
+JOG_STEPS_MM = (0.1, 1.0, 10.0, 100.0)
+BABYSTEP_MM = 0.02
+TEMPERATURE_REPORT = re.compile(r"^\s*(ok\s+)?T:\s*-?[\d.]+")  # M105 replies, auto-reports, M109's lines
 
 
 class PrinterEvent(Message):
-    """An event of the print job, carried from the job's thread to the UI."""
+    """An event of the print job or the console, carried from its thread to the UI."""
 
-    def __init__(self, event) -> None:
+    def __init__(self, event, source) -> None:
         super().__init__()
         self.event = event
+        self.source = source
+
+
+class TemperatureChart(Widget):
+    """One heater's readings and target over the last half hour, on a fixed scale."""
+
+    DEFAULT_CSS = "TemperatureChart { height: 4; }"
+
+    def __init__(self, colour: str, **kwargs):
+        super().__init__(**kwargs)
+        self.colour = colour
+        self.history = TemperatureHistory()
+        self.high_c = 260.0
+
+    def render(self):
+        from rich.console import Group
+
+        size = self.content_size
+        return Group(*chart_lines(self.history, size.width, size.height, time.monotonic(), high_c=self.high_c,
+                                  colour=self.colour))
+
+
+class JogPad(Static, can_focus=True):
+    """Focused (j), the arrows move the head: ←→ X, ↑↓ Y, PgUp/PgDn Z, by the jog step."""
+
+    DEFAULT_CSS = """
+    JogPad { height: auto; color: $text-muted; }
+    JogPad:focus { background: $accent 30%; color: $text; }
+    """
+    BINDINGS = [
+        Binding("left", "jog('X', -1)", "X−"), Binding("right", "jog('X', 1)", "X+"),
+        Binding("up", "jog('Y', 1)", "Y+"), Binding("down", "jog('Y', -1)", "Y−"),
+        Binding("pageup", "jog('Z', 1)", "Z+"), Binding("pagedown", "jog('Z', -1)", "Z−"),
+    ]
+
+    def action_jog(self, axis: str, sign: int) -> None:
+        self.post_message(self.Jog(axis, sign))
+
+    class Jog(Message):
+        def __init__(self, axis: str, sign: int) -> None:
+            super().__init__()
+            self.axis = axis
+            self.sign = sign
+
+
+class Terminal(RichLog):
+    """The printer's replies: follows new lines until scrolled back, again once back at the end."""
+
+    follow = True
+
+    def watch_scroll_y(self, old: float, new: float) -> None:
+        super().watch_scroll_y(old, new)
+        if new < old - 0.5:
+            self.follow = False
+        elif new >= self.max_scroll_y:
+            self.follow = True
+
+    def add(self, text) -> None:
+        self.write(text, scroll_end=self.follow)
+
+
+class SendInput(Input):
+    """The terminal's command line, with its history on Up/Down."""
+
+    BINDINGS = [Binding("up", "history(-1)", show=False), Binding("down", "history(1)", show=False)]
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.history: list[str] = []
+        self._at = 0
+
+    def remember(self, line: str) -> None:
+        if line and (not self.history or self.history[-1] != line):
+            self.history.append(line)
+        self._at = len(self.history)
+
+    def action_history(self, delta: int) -> None:
+        if not self.history:
+            return
+        self._at = min(max(self._at + delta, 0), len(self.history))
+        self.value = self.history[self._at] if self._at < len(self.history) else ""
+        self.cursor_position = len(self.value)
+
+
+def control_specs(app) -> list[ParamSpec]:
+    import profiles
+
+    limits = app.printer.limits
+    return [
+        ParamSpec("hotend_c", 0.0, "hot end", "°C", "hot end target (Enter sets it; 0 = off)", 0, limits.max_hotend_c),
+        ParamSpec("bed_c", 0.0, "bed", "°C", "bed target (0 = off)", 0, limits.max_bed_c),
+        ParamSpec("preset", app.material_name, "preheat", "", "w heats to this material's temperatures, 0 cools",
+                  choices=tuple(profiles.material_names())),
+        ParamSpec("fan_percent", 0.0, "fan", "%", "part cooling fan", 0, 100),
+        ParamSpec("speed_percent", 100.0, "speed", "%", "feed rate override (M220), also while printing", 10, 500),
+        ParamSpec("flow_percent", 100.0, "flow", "%", "flow override (M221), also while printing", 10, 300),
+        ParamSpec("jog_mm", 10.0, "jog step", "mm", "j, then arrows and PgUp/PgDn move the head by this",
+                  choices=JOG_STEPS_MM),
+        ParamSpec("extrude_mm", 5.0, "extrude", "mm", "e pushes, E pulls back this much filament", 0.1, 100),
+    ]
+
+
+# The controls' fields and what a committed value sends (a table, not an if-chain).
+CONTROL_GCODE = {
+    "hotend_c": lambda v: [f"M104 S{v:g}"],
+    "bed_c": lambda v: [f"M140 S{v:g}"],
+    "fan_percent": commands.fan,
+    "speed_percent": lambda v: [f"M220 S{v:g}"],
+    "flow_percent": lambda v: [f"M221 S{v:g}"],
+}
 
 
 class PrintStep(Step):
@@ -39,59 +167,128 @@ class PrintStep(Step):
     PrintStep .pr-row { height: 1; }
     PrintStep .pr-row Label { width: 9; }
     PrintStep .pr-row Select { width: 1fr; height: 1; }
-    PrintStep .pr-temp { height: 1; }
-    PrintStep Sparkline { height: 2; margin: 0 0 1 0; }
-    PrintStep #pr-state { height: auto; text-style: bold; }
-    PrintStep #pr-progress-text { height: 1; }
-    PrintStep #pr-offer { height: auto; color: $warning; }
+    PrintStep .pr-temp { height: 1; width: 1fr; }
+    PrintStep TemperatureChart { height: 1fr; min-height: 3; max-height: 8; }
+    PrintStep #pr-state { height: auto; width: 1fr; text-style: bold; }
+    PrintStep #pr-progress-text, PrintStep #pr-clock, PrintStep #pr-file { height: auto; width: 1fr; }
+    PrintStep #pr-offer { height: auto; width: 1fr; color: $warning; }
+    PrintStep #pr-confirm { height: auto; width: 1fr; color: $text; background: $warning 40%; }
+    PrintStep #pr-confirm.-empty { display: none; }
+    PrintStep #pr-views { height: 1fr; }
+    PrintStep #pr-terminal-view, PrintStep #pr-layer-view, PrintStep #pr-controls-view { height: 1fr; }
     PrintStep #pr-terminal { height: 1fr; border: round $surface-lighten-2; }
     PrintStep #pr-send, PrintStep #pr-send:focus { height: 1; border: none; padding: 0 1; }
     PrintStep #pr-send:focus { background: $accent 30%; }
+    PrintStep #pr-layer-pictures { height: 1fr; }
+    PrintStep #pr-layer { border: round $surface-lighten-2; }
+    PrintStep #pr-legend { width: 15; height: auto; padding: 1 0 0 1; }
+    PrintStep #pr-layer-label { height: auto; width: 1fr; }
+    PrintStep #pr-controls-holder { height: 1fr; }
+    PrintStep #pr-controls { height: 1fr; }
     """
 
     BINDINGS = [
-        Binding("c", "connect", "Connect+print"),
-        Binding("p", "pause_resume", "Pause/resume"),
+        Binding("c", "connect", "Connect"),
+        Binding("s", "print", "Print"),
+        Binding("p", "pause_resume", "Pause"),
         Binding("space", "pause_resume", show=False),
         Binding("x", "cancel_print", "Cancel"),
         Binding("exclamation_mark", "emergency", "E-stop"),
         Binding("y", "confirm", "Confirm", show=False),
-        Binding("r", "resume_from_layer", "Resume at layer", show=False),
-        Binding("g", "focus_send", "G-code"),
-        Binding("o", "refresh_ports", "Ports", show=False),
+        Binding("r", "resume_from_layer", "Resume"),
+        Binding("g", "focus_send", "G-code", show=False),
+        Binding("j", "focus_jog", "Jog", show=False),
+        Binding("v", "toggle_view", "View"),
+        Binding("k", "toggle_view('pr-controls-view')", "Controls", show=False),
+        Binding("h", "home('')", "Home", show=False),
+        Binding("X", "home('X')", show=False),
+        Binding("Y", "home('Y')", show=False),
+        Binding("Z", "home('Z')", show=False),
+        Binding("e", "extrude(1)", show=False),
+        Binding("E", "extrude(-1)", show=False),
+        Binding("m", "motors_off", show=False),
+        Binding("w", "preheat", show=False),
+        Binding("0", "cooldown", show=False),
+        Binding("f", "toggle_temperature_lines", show=False),
+        Binding("t", "toggle_travels", show=False),
+        Binding("l", "reprint", show=False),
+        Binding("d", "disconnect", show=False),
+        Binding("o", "refresh_ports", show=False),
     ]
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.job = None
+        self.job = None  # the PrintJob of the current or last print
+        self.console = None  # the connection while no job prints
         self.simulator = None
-        self.hotend = deque(maxlen=HISTORY)
-        self.bed = deque(maxlen=HISTORY)
-        self.armed: tuple[str, float] | None = None
-        self.resume_layer: int | None = None
-        self.state = "idle"
+        self.armed: tuple[str, float, str] | None = None  # (what, deadline, text)
+        self.resume_layer: int | None = None  # 0-based, as the job counts
+        self._resume_attempt: int | None = None
+        self.state = "idle"  # the job's
+        self.console_state = "not connected"
         self.progress_fraction = 0.0
         self.gcode_job = None
+        self.print_path: Path | None = None  # the file printing or printed last
+        self.chosen_path: Path | None = None  # a .gcode file picked in F1, printed instead of F4's
+        self.clock = None
+        self.layer_paths = None
+        self.current_layer = -1
+        self.show_temperature_lines = False
+        self.travels = False
+        self._traffic_seen = {}
+        self._printed_on = None  # the port the job printed on
 
     def body(self) -> ComposeResult:
         with Horizontal(classes="step-body"):
             with Vertical(id="pr-left"):
                 with Horizontal(classes="pr-row"):
                     yield Label("port")
-                    yield Select(self._port_options(), compact=True, value=self._remembered_port(), allow_blank=False, id="pr-port")
+                    yield Select(self._port_options(), compact=True, value=self._remembered_port(), allow_blank=False,
+                                 id="pr-port")
                 yield Label("", id="pr-state")
+                yield Label("", id="pr-file")
                 yield Label("hot end  –", id="pr-hotend", classes="pr-temp")
-                yield Sparkline([], id="pr-hotend-graph")
+                yield TemperatureChart("red", id="pr-hotend-chart")
                 yield Label("bed      –", id="pr-bed", classes="pr-temp")
-                yield Sparkline([], id="pr-bed-graph")
+                yield TemperatureChart("dodger_blue1", id="pr-bed-chart")
                 yield ProgressBar(total=100, show_eta=False, id="pr-bar")
                 yield Label("", id="pr-progress-text")
+                yield Label("", id="pr-clock")
                 yield Label("", id="pr-offer")
+                yield Label("", id="pr-confirm", classes="-empty")
             with Vertical(id="pr-right"):
-                terminal = RichLog(id="pr-terminal", max_lines=500, wrap=False)
-                terminal.border_title = "printer"
-                yield terminal
-                yield Input(compact=True, placeholder="G-code to send (g), Enter sends", id="pr-send")
+                with ContentSwitcher(initial="pr-terminal-view", id="pr-views"):
+                    with Vertical(id="pr-terminal-view"):
+                        terminal = Terminal(id="pr-terminal", max_lines=2000, wrap=False)
+                        terminal.border_title = "printer"
+                        yield terminal
+                        yield SendInput(compact=True, placeholder="G-code to send (g), Enter sends, ↑↓ history",
+                                        id="pr-send")
+                    with Vertical(id="pr-controls-view"):
+                        yield JogPad("j, then ←→↑↓ PgUp/PgDn: jog · h home (X Y Z one axis) · e/E extrude "
+                                     "· m motors off · w preheat · 0 cool down", id="pr-jog")
+                        yield Vertical(id="pr-controls-holder")
+                    with Vertical(id="pr-layer-view"):
+                        with Horizontal(id="pr-layer-pictures"):
+                            view = ImageView(placeholder="the layer printing", id="pr-layer")
+                            view.border_title = "layer"
+                            yield view
+                            yield Label("", id="pr-legend")
+                        yield Label("", id="pr-layer-label")
+
+    def on_mount(self) -> None:
+        self._pending_progress = None
+        self.set_interval(0.1, self._draw_progress)
+        self.set_interval(0.2, self._tick)
+        for chart, high in (("#pr-hotend-chart", self.app.printer.limits.max_hotend_c),
+                            ("#pr-bed-chart", self.app.printer.limits.max_bed_c)):
+            self.query_one(chart, TemperatureChart).high_c = float(high)
+        self.call_after_refresh(self.reset_controls)
+
+    async def reset_controls(self) -> None:
+        holder = self.query_one("#pr-controls-holder")
+        await holder.remove_children()
+        await holder.mount(ParamPanel(control_specs(self.app), fill=True, id="pr-controls"))
 
     # -- ports ----------------------------------------------------------------------------------
     def _port_options(self):
@@ -101,73 +298,209 @@ class PrintStep(Step):
         port = self.app.settings.get("port", ports.SIMULATED)
         return port if port in {device for _, device in self._port_options()} else ports.SIMULATED
 
-    def action_refresh_ports(self) -> None:
+    def action_refresh_ports(self) -> str:
         select = self.query_one("#pr-port", Select)
         current = select.value
-        select.set_options(self._port_options())
-        select.value = current if current in {d for _, d in self._port_options()} else ports.SIMULATED
+        options = self._port_options()
+        select.set_options(options)
+        devices = [d for _, d in options]
+        select.value = current if current in devices else ports.SIMULATED
+        return select.value
 
     def on_select_changed(self, event: Select.Changed) -> None:
         if event.select.id == "pr-port":
             self.app.settings["port"] = event.value
             self.app.remember()
 
-    # -- the job --------------------------------------------------------------------------------
-    def _post(self, event) -> None:
-        """From the job's thread. Progress comes with every acknowledged line (thousands a second on
-        a fast link): only the newest is kept and drawn ten times a second; the rest go at once."""
-        if type(event).__name__ == "Progress":
-            self._pending_progress = event
-        else:
-            self.post_message(PrinterEvent(event))
+    def _pick_port(self) -> str:
+        """The port to open now: the simulated printer's current one, the chosen device while it is
+        there, else the only printer port there is (a USB printer plugged in again may come back
+        under another name). FabError, and nothing changed, if none can be told."""
+        from fab.errors import FabError
 
-    def on_mount(self) -> None:
-        self._pending_progress = None
-        self.set_interval(0.1, self._draw_progress)
-
-    def _draw_progress(self) -> None:
-        event, self._pending_progress = self._pending_progress, None
-        if event is not None:
-            self.handle_event(event)
-
-    @guarded
-    def action_connect(self, from_layer: int | None = None) -> None:
-        if self.job is not None and self.state not in TERMINAL:
-            self.show_error("a job is running: pause (p) or cancel (x) it first")
-            return
-        if self.app.gcode_path is None:
-            self.show_error("no G-code yet: go back to Slice (F4)")
-            return
-        from printer.stream import PrintJob
-        from printer.gcode import read_job
-        from printer.preflight import require_ok
-        port = self.query_one("#pr-port", Select).value
-        profile = self.app.printer
-        path = self.app.gcode_path
-        if from_layer is None or self.job is None:
-            with open(path, encoding="utf-8", errors="replace") as f:
-                self.gcode_job = read_job(f)
-            require_ok(self.gcode_job, profile, path)  # nothing is sent unless the file suits the printer
-        if port == ports.SIMULATED:
-            port = self._start_simulator(profile)
-        self.resume_layer = None
-        self.query_one("#pr-offer", Label).update("")
-        self.progress_fraction = 0.0
-        self._write(f"connecting to {port}")
-        if from_layer is not None and self.job is not None:
-            self.job.resume_from(layer=from_layer, port=port)
-            return
-        self.job = PrintJob(port, profile, self.gcode_job, on_event=self._post)
-        self.job.start()
+        select = self.query_one("#pr-port", Select)
+        chosen = select.value
+        if chosen == ports.SIMULATED:
+            return self._start_simulator(self.app.printer)
+        devices = [d for _, d in self._port_options() if d != ports.SIMULATED]
+        if chosen in devices:
+            return chosen
+        if len(devices) == 1:
+            self.action_refresh_ports()
+            select.value = devices[0]
+            self._write(f"{chosen} is gone: using {devices[0]}")
+            return devices[0]
+        raise FabError(chosen, "this port is gone: choose the printer's port (o lists them again), then try again")
 
     def _start_simulator(self, profile) -> str:
         if self.simulator is None:
             from printer.simulator import Simulator
             self.simulator = Simulator(profile, **self.app.simulator_options)
-            path = self.simulator.start()
-            self._write(f"simulated printer on {path}")
-            self.simulator_path = path
-        return self.simulator_path
+            self.simulator.start()
+            self._write(f"simulated printer on {self.simulator.path}")
+        return self.simulator.path  # a new one after a pulled (simulated) cable
+
+    # -- what is connected ----------------------------------------------------------------------
+    def printing(self) -> bool:
+        """A job holds the printer (printing, paused, on its way there or out)."""
+        return self.job is not None and self.job.state not in TERMINAL and self.job.state != "new"
+
+    def link(self):
+        """Where a line typed or sent by a key goes: the job while it runs, else the console."""
+        if self.printing():
+            return self.job
+        if self.console is not None and self.console.state == "ready":
+            return self.console
+        return None
+
+    def _send(self, lines: list[str], *, echo: bool = True) -> bool:
+        link = self.link()
+        if link is None:
+            self.show_error("not connected: c connects to the printer")
+            return False
+        for line in lines:
+            if echo:
+                self._write(f"> {line}")
+            (link.send_manual if link is self.job else link.send)(line)
+        return True
+
+    def _post(self, source):
+        """An ``on_event`` for ``source`` (a job or the console), called from its thread. Progress
+        comes with every acknowledged line (thousands a second on a fast link): only the newest is
+        kept and drawn ten times a second; the rest go at once."""
+
+        def post(event) -> None:
+            if type(event).__name__ == "Progress":
+                self._pending_progress = (event, source)
+            else:
+                self.post_message(PrinterEvent(event, source))
+
+        return post
+
+    @guarded
+    def action_connect(self) -> None:
+        """Connect without printing: temperatures are polled, the console's keys work."""
+        if self.printing():
+            self.show_error("a job holds the printer already")
+            return
+        if self.console is not None and self.console.alive:
+            self.show_info(f"connected to {self.console.port}")
+            return
+        self._open_console()
+
+    def _open_console(self) -> None:
+        port = self._pick_port()
+        self.console = commands.Console(port, self.app.printer, poll_s=self._poll_s())
+        self.console.on_event = self._post(self.console)
+        self._write(f"connecting to {port}")
+        self.console.start()
+
+    def _poll_s(self) -> float:
+        return 2.0
+
+    @guarded
+    def action_disconnect(self) -> None:
+        if self.printing():
+            self.show_error("a job is printing: cancel it (x) first")
+            return
+        if self.console is not None:
+            self.console.close()
+            self.console = None
+            self._show_states()
+            self.show_info("disconnected")
+
+    # -- printing -------------------------------------------------------------------------------
+    def chosen_file(self, path: Path) -> None:
+        """A .gcode file picked in F1: printed on s instead of F4's (after the preflight)."""
+        self.chosen_path = Path(path)
+        self.query_one("#pr-file", Label).update(f"file: {self.chosen_path.name} (s prints it)")
+
+    @guarded
+    def action_print(self) -> None:
+        if self.printing():
+            self.show_error("a job is running: pause (p) or cancel (x) it first")
+            return
+        if self.chosen_path is not None:
+            self._start_print(self.chosen_path)
+            return
+        slicer = self.app.step("slice")
+        errors = slicer.field_errors()
+        if errors:
+            self.show_error(f"F4 Slice: {errors[0]} — correct it, then print", source="slice")
+            return
+        if slicer.pending():
+            self.show_info("waiting for the slice of F4's values; the print starts when its G-code is written")
+            slicer.when_sliced(self.action_print, failed=lambda: self.show_error(
+                "the slice for F4's values did not finish: nothing was sent", source="slice"))
+            return
+        if self.app.gcode_path is None:
+            self.show_error("no G-code yet: slice in F4, or pick a .gcode file in F1 (Enter on it)", source="slice")
+            return
+        self._start_print(self.app.gcode_path)
+
+    @guarded
+    def action_reprint(self) -> None:
+        if self.print_path is None:
+            self.show_error("nothing printed yet")
+            return
+        if self.printing():
+            self.show_error("a job is running")
+            return
+        self._start_print(self.print_path)
+
+    def _start_print(self, path: Path) -> None:
+        from printer.gcode import read_job
+        from printer.preflight import require_ok
+        from printer.stream import PrintJob
+
+        from fab.errors import FabError
+        from fab.tui.monitor import JobClock
+
+        try:
+            with open(path, encoding="utf-8", errors="replace") as f:
+                text = f.read()
+        except OSError as err:
+            raise FabError(path, f"cannot read the G-code ({err.strerror})") from None
+        job = read_job(text.splitlines())
+        profile = self.app.printer
+        require_ok(job, profile, path)  # nothing is sent unless the file suits the printer
+        port = self._pick_port()
+        if self.console is not None:  # the job takes the port over
+            self.console.close()
+            self.console = None
+        self.gcode_job, self.print_path = job, Path(path)
+        self.resume_layer = self._resume_attempt = None
+        self.query_one("#pr-offer", Label).update("")
+        self.clear_error("slice")
+        self.show_info(f"printing {Path(path).name}")
+        self.progress_fraction = 0.0
+        self.current_layer = -1
+        self.query_one("#pr-bar", ProgressBar).update(total=100, progress=0)
+        self.query_one("#pr-file", Label).update(f"file: {Path(path).name}")
+        self._write(f"printing {path} on {port}")
+        self.clock = JobClock(job, 0, time.monotonic())
+        self.job = PrintJob(port, profile, job, on_event=None)
+        self.job.on_event = self._post(self.job)
+        self._printed_on = port
+        self.job.start()
+        self._read_layers(text)
+
+    def _read_layers(self, text: str) -> None:
+        from fab.tui.toolpaths import bounds_mm, from_gcode
+
+        job = self.gcode_job
+
+        def work(progress):
+            layers = from_gcode(text.splitlines())
+            return layers, bounds_mm(layers)
+
+        def done(result):
+            if job is self.gcode_job:
+                self.layer_paths, self._layer_bounds = result
+                self.show_layer()
+
+        self.layer_paths = None
+        self.run_job("reading the layers", work, done, group="layers", quiet=True)
 
     @guarded
     def action_pause_resume(self) -> None:
@@ -180,138 +513,431 @@ class PrintStep(Step):
 
     @guarded
     def action_cancel_print(self) -> None:
-        if self.job is not None:
-            self._arm("cancel", "cancel the print? press y to confirm (heaters off, safe end)")
+        if self.printing():
+            self._arm("cancel", "cancel the print? (heaters off, head lifted clear) press y")
 
     @guarded
     def action_emergency(self) -> None:
-        if self.job is not None:
-            self._arm("estop", "EMERGENCY STOP (M112)? press y — the printer halts and must be reset")
+        if self.printing() or (self.console is not None and self.console.alive):
+            self._arm("estop", "EMERGENCY STOP (M112)? the printer halts and must be reset: press y")
 
     def _arm(self, what: str, text: str) -> None:
-        self.armed = (what, time.monotonic())
-        self.query_one("#pr-offer", Label).update(text)
+        self.armed = (what, time.monotonic() + CONFIRM_S, text)
+        self._tick()
+
+    def _tick(self) -> None:
+        """The confirmation's countdown; once it runs out the prompt goes and y does nothing."""
+        label = self.query_one("#pr-confirm", Label)
+        if self.armed is not None:
+            left = self.armed[1] - time.monotonic()
+            if left <= 0:
+                self.armed = None
+                self.show_info("not confirmed in time: nothing was done")
+            else:
+                label.update(f"{self.armed[2]} within {left:.0f} s")
+                label.remove_class("-empty")
+        if self.armed is None and not label.has_class("-empty"):
+            label.update("")
+            label.add_class("-empty")
+        for chart in self.query(TemperatureChart):
+            chart.refresh()
 
     @guarded
     def action_confirm(self) -> None:
-        if self.armed is None or time.monotonic() - self.armed[1] > CONFIRM_S:
+        if self.armed is None or time.monotonic() > self.armed[1]:
             self.armed = None
+            self._tick()
             return
-        what, _ = self.armed
+        what = self.armed[0]
         self.armed = None
-        self.query_one("#pr-offer", Label).update("")
-        if what == "cancel":
+        self._tick()
+        if what == "cancel" and self.printing():
             self.job.cancel()
         elif what == "estop":
-            self.job.emergency_stop()
+            if self.printing():
+                self.job.emergency_stop()
+            elif self.console is not None:
+                self.console.send("M112")
+
+    def check_action(self, action: str, parameters) -> bool | None:
+        if action == "resume_from_layer":
+            return self.resume_layer is not None
+        return super().check_action(action, parameters)
 
     @guarded
     def action_resume_from_layer(self) -> None:
-        if self.resume_layer is not None:
-            self.action_connect(from_layer=self.resume_layer)
+        """Reconnect (the port picked again) and go on from the start of the offered layer. A
+        failed attempt leaves the offer as it was."""
+        from fab.tui.monitor import JobClock
+
+        layer = self.resume_layer
+        if layer is None or self.job is None:
+            return
+        if self.printing():
+            self.show_error("the job is running")
+            return
+        port = self._pick_port()
+        if self.console is not None:
+            self.console.close()
+            self.console = None
+        self._resume_attempt = layer
+        self.query_one("#pr-offer", Label).update(f"resuming from layer {layer + 1} on {port} …")
+        self._write(f"resuming from layer {layer + 1} on {port}")
+        start = self.gcode_job.layer_start(layer)
+        self.clock = JobClock(self.gcode_job, start, time.monotonic())
+        self._printed_on = port
+        self.job.resume_from(layer=layer, port=port)
+
+    # -- the console's keys ---------------------------------------------------------------------
+    def _idle_only(self, what: str) -> bool:
+        if self.printing():
+            self.show_error(f"{what} is refused while a job prints")
+            return False
+        return True
+
+    def _controls(self) -> dict:
+        panels = self.query("#pr-controls")
+        return dict(panels.first().values) if panels else {s.name: s.value for s in control_specs(self.app)}
+
+    def on_jog_pad_jog(self, event: JogPad.Jog) -> None:
+        event.stop()
+        if self.printing():
+            if event.axis == "Z" and self.app.printer.link.dialect == "marlin2":
+                self._send([f"M290 Z{event.sign * BABYSTEP_MM:g}"])  # babystepping, Marlin 2 has it
+            else:
+                self.show_error("jogging is refused while a job prints" + (
+                    " (Z babystepping needs Marlin 2's M290)" if event.axis == "Z" else ""))
+            return
+        self._send(commands.jog(event.axis, event.sign * float(self._controls()["jog_mm"]), self.app.printer))
+        self._send(["M114"])
+
+    def action_home(self, axes: str) -> None:
+        if self._idle_only("homing"):
+            self._send(commands.home(axes))
+
+    def action_extrude(self, sign: int) -> None:
+        if self._idle_only("extruding"):
+            self._send(commands.extrude(sign * float(self._controls()["extrude_mm"]), self.app.printer))
+
+    def action_motors_off(self) -> None:
+        if self._idle_only("motors off"):
+            self._send(commands.MOTORS_OFF)
+
+    @guarded
+    def action_preheat(self) -> None:
+        import profiles
+
+        material = profiles.load_material(self._controls()["preset"])
+        hot, bed = float(material.material.hotend_c), float(material.material.bed_c)
+        if self._send(commands.preheat(hot, bed)):
+            panel = self.query_one("#pr-controls", ParamPanel)
+            panel.set_value("hotend_c", hot)
+            panel.set_value("bed_c", bed)
+            self.show_info(f"preheating for {material.material.display_name}: hot end {hot:g} °C, bed {bed:g} °C")
+
+    def action_cooldown(self) -> None:
+        if self._send(commands.cooldown()):
+            panel = self.query_one("#pr-controls", ParamPanel)
+            panel.set_value("hotend_c", 0.0)
+            panel.set_value("bed_c", 0.0)
+            panel.set_value("fan_percent", 0.0)
+            self.show_info("cooling down: heaters and fan off")
+
+    def on_param_panel_changed(self, event: ParamPanel.Changed) -> None:
+        if event.panel.id != "pr-controls":
+            return
+        event.stop()
+        to_gcode = CONTROL_GCODE.get(event.name)
+        if to_gcode is not None:
+            self._send(to_gcode(float(event.value)))
 
     def action_focus_send(self) -> None:
+        self.query_one(ContentSwitcher).current = "pr-terminal-view"
         self.query_one("#pr-send", Input).focus()
+
+    def action_focus_jog(self) -> None:
+        self.action_toggle_view("pr-controls-view")
+        self.query_one(JogPad).focus()
+
+    VIEWS = ("pr-terminal-view", "pr-controls-view", "pr-layer-view")
+
+    def action_toggle_view(self, to: str | None = None) -> None:
+        """v: the terminal, the console's controls, the layer printing, in turn."""
+        switcher = self.query_one(ContentSwitcher)
+        switcher.current = to or self.VIEWS[(self.VIEWS.index(switcher.current) + 1) % len(self.VIEWS)]
+        if switcher.current == "pr-layer-view":
+            self.call_after_refresh(self.show_layer)
+
+    def action_toggle_travels(self) -> None:
+        self.travels = not self.travels
+        self.show_layer()
+
+    def action_toggle_temperature_lines(self) -> None:
+        self.show_temperature_lines = not self.show_temperature_lines
+        self.show_info("temperature reports " + ("shown" if self.show_temperature_lines else "hidden")
+                       + " in the terminal (f)")
 
     @guarded
     def on_input_submitted(self, event: Input.Submitted) -> None:
         if event.input.id != "pr-send":
             return
+        event.stop()
         line = event.value.strip()
         event.input.value = ""
         if not line:
             return
-        if self.job is None:
-            self.show_error("not connected: press c to connect")
-            return
-        self._write(f"> {line}")  # the printer's answer comes back as a message event
-        self.job.send_manual(line)
+        event.input.remember(line)
+        self._send([line])
 
-    # -- events from the job --------------------------------------------------------------------
+    # -- the terminal ---------------------------------------------------------------------------
     def _write(self, text: str) -> None:
-        self.query_one("#pr-terminal", RichLog).write(text)
+        self.query_one("#pr-terminal", Terminal).add(text)
+
+    def _shown(self, text: str) -> bool:
+        if text == "ok" or not text.strip():
+            return False
+        return self.show_temperature_lines or not TEMPERATURE_REPORT.match(text)
+
+    def _read_traffic(self) -> None:
+        """The printer's replies from the link's traffic log (what was sent by hand is echoed when
+        sent; the job's own lines are not shown)."""
+        for source in (self.job, self.console):
+            if source is None:
+                continue
+            traffic = source.traffic
+            last = self._traffic_seen.get(id(source))
+            new = _after(traffic, last)
+            if new:
+                self._traffic_seen[id(source)] = new[-1]
+            for _, direction, text in new:
+                if direction == "<-" and self._shown(text):
+                    self._write(text)
+
+    # -- events ---------------------------------------------------------------------------------
+    def _draw_progress(self) -> None:
+        pending, self._pending_progress = self._pending_progress, None
+        if pending is not None:
+            self.handle_event(*pending)
+        self._read_traffic()
+        if self.clock is not None and self.printing():
+            self.query_one("#pr-clock", Label).update(self.clock.summary(time.monotonic()))
 
     @guarded
     def on_printer_event(self, message: PrinterEvent) -> None:
-        self.handle_event(message.event)
+        self.handle_event(message.event, message.source)
 
-    def handle_event(self, event) -> None:
-        """One event of printer.stream, shown where it belongs."""
+    def handle_event(self, event, source=None) -> None:
+        """One event of printer.stream (or the console), shown where it belongs."""
         kind = type(event).__name__
         if kind == "Progress":
+            if source is not self.job:
+                return
             self.progress_fraction = event.percent / 100.0
-            self.show_progress(self.progress_fraction, event.layer, event.layer_count, event.eta_s)
+            if self.clock is not None:
+                self.clock.acked(event.line - 1, time.monotonic())
+            self.show_progress(self.progress_fraction, event.layer, event.layer_count)
+            self._follow_layer(event.line - 1, event.layer)
         elif kind == "TemperatureUpdate":
             self.show_temperatures(event.hotend_c, event.hotend_target_c, event.bed_c, event.bed_target_c)
-        elif kind == "PrinterMessage":
-            self._write(event.text)
+        elif kind == "Position":
+            self.show_info(f"position X {event.x:.2f}  Y {event.y:.2f}  Z {event.z:.2f}  E {event.e:.2f}")
         elif kind == "StateChanged":
-            self._draw_progress()  # the last line's progress before the new state
-            self.show_state(event.state, event.reason)
-            self._write(f"[{event.state}]" + (f" {event.reason}" if event.reason else ""))
-            if event.state in TERMINAL:
-                self._save_traffic()
-            if event.state == "done":
-                self.progress_fraction = 1.0
-                self.query_one("#pr-bar", ProgressBar).update(total=100, progress=100)
-                self.show_info("print finished")
-            elif event.state in ("reset", "disconnected", "failed", "halted") and event.resume_layer is not None:
-                self.offer_resume(event.resume_layer, event.reason or f"printer {event.state}")
-            elif event.state in ("halted", "failed", "stopped"):
-                self.show_error(event.reason or f"printer {event.state}")
+            if source is self.console:
+                self._console_state(event)
+            elif source is self.job:
+                self._job_state(event)
         else:
             log.info("print event %r", event)
+
+    def _console_state(self, event) -> None:
+        if self.printing():
+            return
+        self._write(f"[{event.state}]" + (f" {event.reason}" if event.reason else ""))
+        words = {"ready": "connected", "closed": "not connected"}
+        self.show_console_state(words.get(event.state, event.state), event.reason)
+        if event.state == "ready":
+            self.clear_error("console")
+        elif event.state in ("failed", "disconnected", "halted"):
+            self.show_error(event.reason or f"printer {event.state}", source="console")
+
+    def _job_state(self, event) -> None:
+        self._draw_progress_now()
+        state = event.state
+        if self.clock is not None:
+            now = time.monotonic()
+            if state in ("pausing", "paused"):
+                self.clock.paused(now)
+            elif state == "printing":
+                self.clock.resumed(now)
+        self.show_state(state, event.reason)
+        self._write(f"[{state}]" + (f" {event.reason}" if event.reason else ""))
+        if state == "printing":
+            self.clear_error("job")
+            if self._resume_attempt is not None:  # the resume took
+                self._resume_attempt = None
+                self.resume_layer = None
+                self.query_one("#pr-offer", Label).update("")
+                self.refresh_bindings()
+        if state in TERMINAL:
+            self._save_traffic()
+            self.armed = None
+            self._tick()
+        if state == "done":
+            self.progress_fraction = 1.0
+            self.query_one("#pr-bar", ProgressBar).update(total=100, progress=100)
+            self.show_info("print finished")
+        elif state in RESUMABLE and event.resume_layer is not None:
+            # a failed attempt to resume changes nothing: the same layer is offered again
+            layer = self._resume_attempt if self._resume_attempt is not None else event.resume_layer
+            self.offer_resume(layer, f"printer {state}")
+        elif state in ("halted", "failed", "stopped"):
+            self.show_error(event.reason or f"printer {state}", source="job")
+        if state in ("done", "cancelled", "stopped", "halted") and self.console is None:
+            # temperatures keep coming after the job: the console takes the port back
+            self.set_timer(0.3, self._reconnect_after_job)
+
+    def _reconnect_after_job(self) -> None:
+        if self.printing() or self.console is not None or self.job is None or self.job.state not in TERMINAL:
+            return
+        try:
+            self.job.wait(5)
+            self._open_console()
+        except Exception as err:
+            self._write(f"could not reconnect for temperatures: {err}")
+
+    def _draw_progress_now(self) -> None:
+        pending, self._pending_progress = self._pending_progress, None
+        if pending is not None:
+            self.handle_event(*pending)
 
     def _save_traffic(self) -> None:
         """The session's traffic, for when something went wrong (out/print-traffic.log)."""
         from fab.outputs import write_atomic
 
-        t0 = self.job.traffic[0][0] if self.job.traffic else 0.0
-        text = "".join(f"{t_s - t0:10.3f} {direction} {line}\n" for t_s, direction, line in list(self.job.traffic))
+        traffic = list(self.job.traffic)
+        t0 = traffic[0][0] if traffic else 0.0
+        text = "".join(f"{t_s - t0:10.3f} {direction} {line}\n" for t_s, direction, line in traffic)
         path = write_atomic(self.app.out_dir / "print-traffic.log", text)
         self.app.wrote([path])
 
     def show_temperatures(self, hotend_c, hotend_target_c, bed_c, bed_target_c) -> None:
+        now = time.monotonic()
         if hotend_c is not None:
-            self.hotend.append(hotend_c)
+            self.query_one("#pr-hotend-chart", TemperatureChart).history.add(now, hotend_c, hotend_target_c)
             self.query_one("#pr-hotend", Label).update(f"hot end {hotend_c:6.1f} / {hotend_target_c or 0:.0f} °C")
-            self.query_one("#pr-hotend-graph", Sparkline).data = list(self.hotend)
         if bed_c is not None:
-            self.bed.append(bed_c)
+            self.query_one("#pr-bed-chart", TemperatureChart).history.add(now, bed_c, bed_target_c)
             self.query_one("#pr-bed", Label).update(f"bed     {bed_c:6.1f} / {bed_target_c or 0:.0f} °C")
-            self.query_one("#pr-bed-graph", Sparkline).data = list(self.bed)
+        for chart in self.query(TemperatureChart):
+            chart.refresh()
 
-    def show_progress(self, fraction: float, layer: int | None, layers: int | None, eta_s: float | None) -> None:
+    def show_progress(self, fraction: float, layer: int | None, layers: int | None) -> None:
         self.query_one("#pr-bar", ProgressBar).update(total=100, progress=100 * fraction)
         parts = []
         if layer is not None:
-            shown = max(layer, 0) + 1  # the job counts layers from 0, people from 1
-            parts.append(f"layer {shown}/{layers}" if layers else f"layer {shown}")
+            if layer < 0:
+                parts.append("start code")
+            else:
+                parts.append(f"layer {layer + 1}/{layers}" if layers else f"layer {layer + 1}")
         parts.append(f"{100 * fraction:.0f} %")
-        if eta_s is not None:
-            parts.append(f"ETA {int(eta_s // 60)}:{int(eta_s % 60):02d}")
         self.query_one("#pr-progress-text", Label).update(" · ".join(parts))
 
+    def progress_line(self) -> str:
+        return str(self.query_one("#pr-progress-text", Label).render())
+
     def show_state(self, state: str, text: str = "") -> None:
+        """The job's state (and the console's, when it holds the port after the job)."""
         self.state = state
-        self.query_one("#pr-state", Label).update(f"{state.upper()}" + (f" — {text}" if text else ""))
+        self._job_words = f"{state.upper()}" + (f" — {_people_layers(text)}" if text else "")
+        self._show_states()
+
+    def show_console_state(self, state: str, text: str = "") -> None:
+        self.console_state = state
+        self._console_words = state.upper() + (f" — {text}" if text and state != "connected" else "")
+        if state == "connected":
+            self._console_words = f"CONNECTED to {self.console.port if self.console else ''}".strip()
+        self._show_states()
+
+    def _show_states(self) -> None:
+        job = getattr(self, "_job_words", "") if self.job is not None else ""
+        link = getattr(self, "_console_words", "") if self.console is not None and not self.printing() else ""
+        self.query_one("#pr-state", Label).update(" · ".join(filter(None, (job, link))))
+        self.refresh_bindings()
 
     def offer_resume(self, layer: int, why: str) -> None:
+        """The offer in a line of its own (the reason stands in the state above)."""
         self.resume_layer = layer
-        self.query_one("#pr-offer", Label).update(f"{why}: press r to resume from layer {layer}")
-        self.show_info(f"{why}: press r to resume from layer {layer}")
+        self.refresh_bindings()
+        text = f"{why}: press r to resume from layer {layer + 1}"
+        self.query_one("#pr-offer", Label).update(text)
+        self.show_info(text)
+
+    # -- the layer printing ---------------------------------------------------------------------
+    def _follow_layer(self, index: int, layer: int) -> None:
+        self._acked_file_line = self.gcode_job.lines[index].file_line if self.gcode_job and index >= 0 else 0
+        if layer != self.current_layer:
+            self.current_layer = layer
+        if self.query_one(ContentSwitcher).current == "pr-layer-view":
+            self.show_layer()
+
+    def show_layer(self) -> None:
+        import numpy as np
+
+        from fab.tui import toolpaths
+
+        if not self.layer_paths:
+            return
+        layer = max(self.current_layer, 0)
+        if layer >= len(self.layer_paths):
+            layer = len(self.layer_paths) - 1
+        paths = self.layer_paths[layer]
+        upto, head = None, None
+        if paths.file_lines is not None and self.current_layer >= 0:
+            upto = int(np.searchsorted(paths.file_lines, getattr(self, "_acked_file_line", 0), side="right"))
+            if upto > 0:
+                head = tuple(paths.segments_mm[upto - 1, 2:])
+        view = self.query_one("#pr-layer", ImageView)
+        view.set_image(toolpaths.picture(self.layer_paths, layer, view.picture_size(), bounds=self._layer_bounds,
+                                         travels=self.travels, head_mm=head, upto=upto))
+        self.query_one("#pr-legend", Label).update(toolpaths.legend(paths, travels=self.travels))
+        self.query_one("#pr-layer-label", Label).update(
+            f"layer {layer + 1}/{len(self.layer_paths)} · z {paths.z_mm:.2f} mm"
+            + (f" · head at X {head[0]:.1f} Y {head[1]:.1f}" if head else "") + " · t travels")
 
     def stop_everything(self) -> None:
-        """On quit: a running print is cancelled (heaters off), the simulator stopped."""
-        if self.job is not None and self.job.state not in TERMINAL:
+        """On quit: a running print is cancelled (heaters off), the console closed, the simulator
+        stopped."""
+        if self.printing():
             try:
                 self.job.cancel()
                 self.job.wait(10)
             except Exception:
                 log.exception("cancelling the print job")
+        if self.console is not None:
+            try:
+                self.console.close()
+            except Exception:
+                log.exception("closing the console")
+            self.console = None
         if self.simulator is not None:
             try:
                 self.simulator.stop()
             except Exception:
                 log.exception("stopping the simulator")
             self.simulator = None
+
+
+def _people_layers(text: str) -> str:
+    """The job's words with its 0-based layer numbers as people count them."""
+    return re.sub(r"(resume from layer )(\d+)", lambda m: f"{m.group(1)}{int(m.group(2)) + 1}", text or "")
+
+
+def _after(traffic, last) -> list:
+    """The entries of ``traffic`` (a deque another thread appends to) after ``last``."""
+    items = list(traffic)
+    if last is None:
+        return items
+    for i in range(len(items) - 1, -1, -1):
+        if items[i] is last:
+            return items[i + 1:]
+    return items[-200:]

@@ -111,17 +111,19 @@ class ReliefStep(Step):
         """Show a fresh panel for ``params`` (new input, or remembered values)."""
         holder = self.query_one("#rf-params")
         await holder.remove_children()
-        await holder.mount(ParamPanel(param_specs(params), fill=True, id="rf-panel"))
+        await holder.mount(ParamPanel(param_specs(params), fill=True, check=self._check, id="rf-panel"))
+
+    def _check(self, name: str, value) -> None:
+        """The pipeline's own checks (e.g. bins from 2 to 4096, alpha not negative) flag the field."""
+        if self.app.params is not None:
+            dataclasses.replace(self.app.params, **{name: value})
 
     @guarded
     def on_param_panel_changed(self, event: ParamPanel.Changed) -> None:
         if event.panel.id != "rf-panel":
             return
-        try:
-            self.app.params = dataclasses.replace(self.app.params, **{event.name: event.value})
-        except (ValueError, TypeError) as err:  # the dataclass's own checks
-            self.show_error(str(err))
-            return
+        self.app.params = dataclasses.replace(self.app.params, **{event.name: event.value})  # checked
+        self.show_info("")
         self.app.remember()
         self._preview(changed_s=time.perf_counter())
 
