@@ -1,4 +1,4 @@
-"""Snapshot tests of each step's screen at 80×24 (pytest-textual-snapshot; update with
+"""Snapshot tests of each step's screen at 80×24 and at 160×48 (pytest-textual-snapshot; update with
 ``pytest tests/test_tui_snapshots.py --snapshot-update`` after looking at the report).
 
 Determinism: the file tree starts in a folder of fixed content and outputs go to a relative folder.
@@ -15,7 +15,7 @@ import pytest
 
 from tests.tui_support import async_test, isolated, wait_for  # noqa: F401 (fixture)
 
-SIZE = (80, 24)
+SIZES = {"80x24": (80, 24), "160x48": (160, 48)}
 
 
 @pytest.fixture
@@ -57,21 +57,27 @@ def steady(app, step: str) -> None:
     for selector in FIGURES:
         for label in app.step(step).query(selector):
             label.update(re.sub(r"\d[\d.,:]*", "#", str(label.render())))
+    from fab.tui.toolpaths import legend
+
+    for label in app.step(step).query("#sl-legend"):
+        label.update(legend(None))  # every kind: which ones a layer has is the slicer's business
 
 
-def test_input_step(app, snap_compare):
-    assert snap_compare(app, terminal_size=SIZE, run_before=tree_loaded)
+@pytest.mark.parametrize("size", SIZES)
+def test_input_step(app, snap_compare, size):
+    assert snap_compare(app, terminal_size=SIZES[size], run_before=tree_loaded)
 
 
+@pytest.mark.parametrize("size", SIZES)
 @async_test
-async def test_each_step_on_the_sample(app, snapshot):
+async def test_each_step_on_the_sample(app, snapshot, size):
     """One walk of the sample with the real pipeline, a picture of each step on arrival (one walk,
     not one per picture, keeps the suite fast)."""
     from pytest_textual_snapshot import SVGImageExtension
 
     svg = snapshot.use_extension(SVGImageExtension)
     mismatched = []
-    async with app.run_test(size=SIZE) as pilot:
+    async with app.run_test(size=SIZES[size]) as pilot:
         await tree_loaded(pilot)
         await pilot.press("s")
         await wait_for(pilot, lambda: app.depth is not None)
@@ -84,6 +90,6 @@ async def test_each_step_on_the_sample(app, snapshot):
             steady(app, step)
             await pilot.pause(0.1)
             await pilot.wait_for_scheduled_animations()
-            if not svg(name=step) == app.export_screenshot(title="fab"):
+            if not svg(name=f"{step}-{size}") == app.export_screenshot(title="fab"):
                 mismatched.append(step)
     assert not mismatched, f"screens differ from their snapshots: {mismatched}"

@@ -106,6 +106,10 @@ class Console:
                     return
                 booted = any(isinstance(ev, P.PrinterReset) for ev in proto.receive_data(data, time.monotonic()))
             proto.begin(time.monotonic())
+            # Marlin 2 reports temperatures by itself (M155); the UM2's firmware only answers M105
+            auto_report = link.dialect == "marlin2"
+            if auto_report:
+                proto.queue(f"M155 S{max(1, round(self.poll_s))}", "auto-report")
             self._set_state("ready", f"connected to {self.port}")
             next_poll = 0.0
             while not self._closing.is_set():
@@ -117,7 +121,7 @@ class Console:
                         break
                     proto.queue(line, "manual")
                 if now >= next_poll:
-                    next_poll = now + self.poll_s
+                    next_poll = now + self.poll_s * (5 if auto_report else 1)  # a probe now and then
                     if proto.queued == 0 and proto.in_flight == 0:
                         proto.queue("M105", "poll")
                 data = proto.data_to_send(now)

@@ -67,6 +67,9 @@ class JobClock:
         self.started_s = now_s
         self.filament = filament_per_line_mm(job)
         self.estimate = np.array([np.nan if line.elapsed_s is None else line.elapsed_s for line in job.lines])
+        known = np.flatnonzero(~np.isnan(self.estimate))
+        if len(known):  # before the file's first ;TIME_ELAPSED: nothing of the estimate has passed
+            self.estimate[: known[0]] = 0.0
         waits = [i for i, line in enumerate(job.lines) if gcode.code(line.command) in HEATING_WAITS]
         self._waits = np.asarray(waits, int)
         self.index = start_line - 1  # the last line acknowledged

@@ -123,7 +123,6 @@ class ReliefStep(Step):
         if event.panel.id != "rf-panel":
             return
         self.app.params = dataclasses.replace(self.app.params, **{event.name: event.value})  # checked
-        self.show_info("")
         self.app.remember()
         self._preview(changed_s=time.perf_counter())
 
