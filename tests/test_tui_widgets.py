@@ -103,6 +103,45 @@ async def test_every_cell_maps_to_the_pixel_at_its_centre(rows, cols, width, hei
 
 
 @async_test
+async def test_where_the_terminal_has_the_kitty_protocol_the_picture_goes_as_pixels(monkeypatch):
+    """The image-protocol path: the picture is sent to the terminal as a PNG of real pixels (Kitty's
+    graphics protocol, through textual-image) and the cells hold the protocol's placeholders."""
+    pytest.importorskip("textual_image", reason="textual-image (a dependency of fab) is not installed here")
+    import base64
+    import io
+    import re
+    import sys
+
+    import cv2
+
+    sent = io.StringIO()
+    monkeypatch.setattr(sys, "__stdout__", sent)  # what textual-image writes to the terminal itself
+    img = gradient(40, 60)
+    view = ImageView(img, protocol="tgp")
+    app = OneWidget(view)
+    async with app.run_test(size=(30, 10)) as pilot:
+        await pilot.pause(0.2)
+        text = screen_text(app)
+        assert chr(0x10EEEE) in text and "▀" not in text  # placeholders, no half-blocks
+        messages = re.findall(r"\x1b_G([^;]*);?(.*?)\x1b\\", sent.getvalue())
+        payload = "".join(data for keys, data in messages if "f=100" in keys)
+        png = cv2.imdecode(np.frombuffer(base64.b64decode(payload), np.uint8), cv2.IMREAD_UNCHANGED)
+        assert png is not None and png.shape[1] / png.shape[0] == pytest.approx(60 / 40, rel=0.1)
+        # the pixels are the picture's: red grows to the right, green downwards
+        rgb = png[..., 2::-1] if png.ndim == 3 else png
+        assert rgb[png.shape[0] // 2, -1, 0] > rgb[png.shape[0] // 2, 0, 0] + 200
+        assert rgb[-1, png.shape[1] // 2, 1] > rgb[0, png.shape[1] // 2, 1] + 200
+
+
+def test_without_a_protocol_or_to_pick_on_pictures_stay_in_cells():
+    from fab.tui import pictures
+
+    assert ImageView(gradient(), protocol=None).protocol is None
+    assert ImageView(gradient(), protocol="tgp", pickable=True).protocol is None  # the cursor needs cells
+    assert ImageView(gradient()).protocol == pictures.MODE
+
+
+@async_test
 async def test_the_cursor_moves_cell_by_cell_and_enter_picks():
     view = ImageView(gradient(), pickable=True)
     app = OneWidget(view)

@@ -90,6 +90,9 @@ class FabApp(App):
                  simulator_options: dict | None = None):
         super().__init__()
         self.log_path = setup_logging()
+        from fab.tui import pictures
+
+        pictures.detect()  # before the app runs: the terminal is asked on stdin
         self.start_dir = Path(start_dir or Path.cwd())
         self.out_dir = Path(out_dir or Path.cwd() / "fab-out" / "tui")
         # the simulated printer: faster than life for demos and tests, its link as slow as the profile's

@@ -1,9 +1,10 @@
-"""Pictures in the terminal: a numpy image drawn with half-block cells, with a cursor to pick a point.
+"""Pictures in the terminal: a numpy image drawn with half-block cells, with a cursor to pick a point,
+or, where the terminal has an image protocol (``fab.tui.pictures``), in real pixels.
 
 Each cell shows two image pixels: the upper one as the foreground of "▀", the lower one as the
 background. The image is fitted to the widget keeping its aspect ratio. A click or the arrow keys
 move a cursor; a click or Enter posts ``ImageView.Picked`` with the point in the original image's
-pixel coordinates.
+pixel coordinates. A view to pick on stays in cells (the cursor and the click need the cell grid).
 """
 
 from __future__ import annotations
@@ -58,6 +59,8 @@ class ImageView(Widget, can_focus=True):
     DEFAULT_CSS = """
     ImageView { width: 1fr; height: 1fr; min-height: 4; min-width: 8; }
     ImageView:focus { border-title-style: bold reverse; }
+    ImageView { align: center middle; }
+    ImageView #iv-pixels { width: auto; height: auto; }
     """
 
     BINDINGS = [
@@ -87,8 +90,14 @@ class ImageView(Widget, can_focus=True):
         def control(self) -> "ImageView":
             return self.view
 
-    def __init__(self, image: np.ndarray | None = None, *, pickable: bool = False, placeholder: str = "", **kwargs):
+    def __init__(self, image: np.ndarray | None = None, *, pickable: bool = False, placeholder: str = "",
+                 protocol: str | None | bool = True, **kwargs):
+        """``protocol``: True for the terminal's own (``fab.tui.pictures.MODE``), a mode ("tgp",
+        "sixel"), or None/False for half-block cells."""
         super().__init__(**kwargs)
+        from fab.tui import pictures
+
+        self.protocol = (pictures.MODE if protocol is True else protocol or None) if not pickable else None
         self.pickable = pickable
         self.placeholder = placeholder
         self._rgb: np.ndarray | None = None
@@ -97,6 +106,12 @@ class ImageView(Widget, can_focus=True):
         if image is not None:
             self.set_image(image)
 
+    def compose(self):
+        if self.protocol:
+            from fab.tui import pictures
+
+            yield pictures.widget_class(self.protocol)(id="iv-pixels")
+
     # -- data -----------------------------------------------------------------------------------
     def set_image(self, image: np.ndarray | None, *, colormap: int | None = None, mask: np.ndarray | None = None) -> None:
         self._rgb = None if image is None else to_rgb(image, colormap, mask)
@@ -104,6 +119,17 @@ class ImageView(Widget, can_focus=True):
             rows, cols = self._rgb.shape[:2]
             self.cursor = (min(self.cursor[0], cols - 1), min(self.cursor[1], rows - 1))
         self._invalidate()
+        if self.protocol:
+            self._show_pixels()
+
+    def _show_pixels(self) -> None:
+        """The picture, as pixels, to the protocol's widget (which fits it, keeping its aspect)."""
+        if not self.is_mounted:
+            self.call_after_refresh(self._show_pixels)
+            return
+        from PIL import Image
+
+        self.query_one("#iv-pixels").image = None if self._rgb is None else Image.fromarray(self._rgb)
 
     def picture_size(self, oversample: int = 3, max_px: int = 960) -> tuple[int, int]:
         """(cols, rows) of pixels worth drawing for this widget as it is now: its cells' pixels
@@ -211,6 +237,9 @@ class ImageView(Widget, can_focus=True):
     # -- drawing --------------------------------------------------------------------------------
     def render_line(self, y: int) -> Strip:
         width = self.content_size.width
+        if self.protocol:  # the pixels are the child's; here only the placeholder
+            text = self.placeholder if self._rgb is None and y == self.content_size.height // 2 else ""
+            return Strip([Segment(text.center(width)[:width], self.rich_style)], width)
         fitted = self._fit()
         if fitted is None:
             text = self.placeholder if y == self.content_size.height // 2 else ""
