@@ -3,7 +3,7 @@ terminal UI (target: within 200 ms), at 80×24 and at 200×60, and how long the 
 take when the person moves on.
 
 The app runs headless under Textual's pilot on the embedded sample; each change is typed into the α
-field and timed from the change to the new previews on screen (the figure the relief step shows).
+field, committed with Enter, and timed from the change to the new previews on screen (the figure the relief step shows).
 Config and log go to a temporary folder. The machine may be shared: the figures are wall clock and
 noisy; the median says more than the maximum.
 """
@@ -40,10 +40,10 @@ async def _measure(size) -> dict:
             await pilot.press("ctrl+n")
             await until(lambda: app.preview_depth is app.depth)
             relief = app.step("relief")
-            await pilot.click("#p-alpha")
             for value in CHANGES:
                 count = len(relief.latencies_s)
-                await pilot.press("end", "ctrl+u", *value)
+                await pilot.click("#p-alpha")
+                await pilot.press("end", "ctrl+u", *value, "enter")  # a value counts once committed
                 await until(lambda: len(relief.latencies_s) > count and not relief.busy())
             rows, cols = app.depth.depth.shape
             await pilot.press("escape")
@@ -51,7 +51,7 @@ async def _measure(size) -> dict:
             await pilot.press("ctrl+n")
             await until(lambda: app.current == "mesh")
             full_s = time.perf_counter() - t0
-            # the last latency of each change: intermediate keystrokes ("1", "1.", "1.5") start previews too
+            # one latency a change: from Enter to the new previews on screen
             return {"latencies_ms": [1000 * s for s in relief.latencies_s], "full_s": full_s, "size_px": (cols, rows)}
 
 

@@ -218,8 +218,11 @@ class ParamPanel(Vertical):
     def _show_note(self) -> None:
         note = self.query_one(".p-note", Label)
         error = next(iter(self.invalid.values()), "")
-        note.set_class(bool(error), "-error")
-        note.update(error or self._help)
+        text = error or self._help
+        if getattr(self, "_note_text", None) != (text, bool(error)):  # an update lays the screen out again
+            self._note_text = (text, bool(error))
+            note.set_class(bool(error), "-error")
+            note.update(text)
 
     def _name_of(self, widget) -> str | None:
         wid = widget.id or ""

@@ -77,6 +77,7 @@ class Step(Vertical):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._latest: dict[str, Worker] = {}
+        self._loud: set[str] = set()  # groups of the running jobs that the job line shows
         self.error_from: str | None = None
 
     def compose(self) -> ComposeResult:
@@ -146,14 +147,18 @@ class Step(Vertical):
         worker = self.run_worker(body, name=name, group=group or f"{self.id}-job", exclusive=True, thread=True,
                                  exit_on_error=False)
         self._latest[worker.group] = worker
-        self.refresh_bindings()
+        if not quiet:  # the footer's "esc Cancel" is for the jobs the job line shows
+            self._loud.add(worker.group)
+            self.refresh_bindings()
         return worker
 
     def _job_ended(self, worker, name, done, failure, result=None) -> None:
         if self._latest.get(worker.group) is not worker:
             return  # a newer job of the same kind replaced this one: its result is stale
         del self._latest[worker.group]
-        self.refresh_bindings()
+        if worker.group in self._loud:
+            self._loud.discard(worker.group)
+            self.refresh_bindings()
         if not self._latest:
             self.query_one(JobLine).hide()
         if failure == "cancelled" or worker.is_cancelled:
@@ -181,7 +186,7 @@ class Step(Vertical):
         if action == "leave_field":
             return self.in_field()
         if action == "cancel_job":
-            return self.busy() and not self.in_field()
+            return bool(self._loud) and not self.in_field()
         return True
 
     def action_leave_field(self) -> None:
@@ -193,6 +198,7 @@ class Step(Vertical):
         for worker in running:
             worker.cancel()
         self._latest.clear()
+        self._loud.clear()
         self.refresh_bindings()
         self.query_one(JobLine).hide()
         if running:

@@ -69,21 +69,25 @@ class InputStep(Step):
                 yield RichLog(id="in-steps", max_lines=200, wrap=False)
 
     def on_mount(self) -> None:
-        self._listing = None
+        self._mtimes: dict = {}
         self.set_interval(2.0, self._watch_files)
 
     def _watch_files(self) -> None:
-        """Files made after the start (a depth map exported, a G-code copied) appear in the tree."""
+        """Files made after the start (a depth map exported, a G-code copied) appear in the tree: a
+        folder shown whose modification time changed is read again (a stat a folder, nothing more)."""
         tree = self.query_one(DirectoryTree)
-        folders = [tree.root] + [n for n in tree.root.children if n.is_expanded and n.data and n.data.path.is_dir()]
-        try:
-            listing = tuple((str(n.data.path), tuple(sorted(p.name for p in Path(n.data.path).iterdir())))
-                            for n in folders if n.data is not None)
-        except OSError:
-            return
-        if self._listing is not None and listing != self._listing:
-            tree.reload()
-        self._listing = listing
+        nodes = [tree.root] + [n for n in tree.root.children if n.is_expanded]
+        for node in nodes:
+            if node.data is None:
+                continue
+            try:
+                mtime = Path(node.data.path).stat().st_mtime_ns
+            except OSError:
+                continue
+            key = str(node.data.path)
+            if key in self._mtimes and self._mtimes[key] != mtime:
+                tree.reload_node(node)
+            self._mtimes[key] = mtime
 
     # -- choosing -------------------------------------------------------------------------------
     def _cursor_path(self) -> Path | None:
