@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 
+from tests.test_tui_print import connect_at_print_step as printing
 from tests.tui_support import async_test, isolated, screen_text, wait_for  # noqa: F401 (fixture)
 
 
@@ -169,16 +170,6 @@ async def test_escape_on_a_dropdown_or_switch_leaves_it_and_cancels_nothing(isol
 
 
 # 4 -----------------------------------------------------------------------------------------------------
-async def printing(pilot, gcode_path, until="printing", timeout_s=60):
-    app = pilot.app
-    app.gcode_path, app.gcode_flavor = gcode_path, "usb"
-    app.action_goto("print")
-    step = app.step("print")
-    await pilot.press("s")
-    await wait_for(pilot, lambda: step.state == until, timeout_s=timeout_s)
-    return step
-
-
 @pytest.fixture
 def gcode(isolated):
     from tests.test_tui_print import ramp_gcode
@@ -213,16 +204,18 @@ async def test_a_confirmation_counts_down_and_clears_when_it_expires(isolated, g
     app = make_app(isolated, simulator_options={"baud": 9600})
     async with app.run_test(size=(100, 32)) as pilot:
         step = await printing(pilot, gcode)
+        await pilot.press("p")  # paused, the job waits as long as the test needs
+        await wait_for(pilot, lambda: step.state == "paused", timeout_s=30)
         for key, words in (("x", "cancel the print?"), ("exclamation_mark", "EMERGENCY STOP")):
             await pilot.press(key)
             await pilot.pause(0.1)
-            assert words in screen_text(app) and "press y within 1 s" in screen_text(app) or \
-                "press y within 2 s" in screen_text(app)
+            text = screen_text(app)
+            assert words in text and ("press y within 1 s" in text or "press y within 2 s" in text), text
             await wait_for(pilot, lambda: words not in screen_text(app), timeout_s=5)
             assert "not confirmed in time" in screen_text(app)
             await pilot.press("y")
             await pilot.pause(0.5)
-            assert step.state == "printing"  # y after the prompt went does nothing
+            assert step.state == "paused"  # y after the prompt went does nothing
         await pilot.press("x", "y")
         await wait_for(pilot, lambda: step.state == "cancelled", timeout_s=30)
 
@@ -234,7 +227,7 @@ async def test_resume_after_a_pulled_cable_picks_the_port_again_and_a_failed_try
 
     app = make_app(isolated, simulator_options={"faults": Faults(disconnect_after=450)})
     async with app.run_test(size=(100, 32)) as pilot:
-        step = await printing(pilot, gcode, until="disconnected")
+        step = await printing(pilot, gcode, until="disconnected", timeout_s=60)
         old_port = step._printed_on
         layer = step.resume_layer
         assert layer is not None and step.simulator.path != old_port  # a new pty, as a replugged cable
@@ -261,7 +254,7 @@ async def test_layers_are_counted_from_one_everywhere_people_read_them(isolated,
 
     app = make_app(isolated, simulator_options={"faults": Faults(reset_after=450)})
     async with app.run_test(size=(100, 32)) as pilot:
-        step = await printing(pilot, gcode, until="reset")
+        step = await printing(pilot, gcode, until="reset", timeout_s=60)
         layer = step.resume_layer
         text = screen_text(app)
         assert f"offer resume from layer {layer + 1}" in text and f"press r to resume from layer {layer + 1}" in text

@@ -31,6 +31,7 @@ from fab.tui.image import ImageView
 from fab.tui.monitor import TemperatureHistory, chart_lines
 from fab.tui.params import ParamPanel, ParamSpec
 from fab.tui.steps.base import Step, guarded
+from fab.tui.steps.slice import layer_pictures
 
 log = logging.getLogger("fab.tui")
 TERMINAL = ("idle", "done", "cancelled", "stopped", "halted", "reset", "disconnected", "failed")
@@ -269,11 +270,7 @@ class PrintStep(Step):
                                      "· m motors off · w preheat · 0 cool down", id="pr-jog")
                         yield Vertical(id="pr-controls-holder")
                     with Vertical(id="pr-layer-view"):
-                        with Horizontal(id="pr-layer-pictures"):
-                            view = ImageView(placeholder="the layer printing", id="pr-layer")
-                            view.border_title = "layer"
-                            yield view
-                            yield Label("", id="pr-legend")
+                        yield from layer_pictures("pr-layer-pictures", "pr-layer", "pr-legend", "the layer printing")
                         yield Label("", id="pr-layer-label")
 
     def on_mount(self) -> None:

@@ -46,6 +46,15 @@ def slice_specs(printer, remembered: dict) -> list[ParamSpec]:
     return specs
 
 
+def layer_pictures(box_id: str, view_id: str, legend_id: str, placeholder: str) -> ComposeResult:
+    """A layer's picture with its colour legend beside it (never over it)."""
+    with Horizontal(id=box_id):
+        view = ImageView(placeholder=placeholder, id=view_id)
+        view.border_title = "layer"
+        yield view
+        yield Label("", id=legend_id)
+
+
 class SliceStep(Step):
     HOME = "#sl-view"
     DEFAULT_CSS = """
@@ -80,11 +89,7 @@ class SliceStep(Step):
                 yield Vertical(id="sl-params")
                 yield Label("", id="sl-info")
             with Vertical(id="sl-right"):
-                with Horizontal(id="sl-pictures"):
-                    view = ImageView(placeholder="toolpaths", id="sl-view")
-                    view.border_title = "layer"
-                    yield view
-                    yield Label("", id="sl-legend")
+                yield from layer_pictures("sl-pictures", "sl-view", "sl-legend", "toolpaths")
                 yield Label("", id="sl-layer")
 
     async def reset_params(self, printer) -> None:
