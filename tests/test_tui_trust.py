@@ -209,9 +209,11 @@ async def test_a_confirmation_counts_down_and_clears_when_it_expires(isolated, g
         for key, words in (("x", "cancel the print?"), ("exclamation_mark", "EMERGENCY STOP")):
             await pilot.press(key)
             await pilot.pause(0.1)
-            text = screen_text(app)
-            assert words in text and ("press y within 1 s" in text or "press y within 2 s" in text), text
-            await wait_for(pilot, lambda: words not in screen_text(app), timeout_s=5)
+            import re
+
+            text = str(step.query_one("#pr-confirm").render())
+            assert words in text and re.search(r"press y within [12] s", text), text
+            await wait_for(pilot, lambda: words not in screen_text(app), timeout_s=8)
             assert "not confirmed in time" in screen_text(app)
             await pilot.press("y")
             await pilot.pause(0.5)

@@ -14,6 +14,7 @@ Layers are counted from 1 wherever people read them (the G-code and the job coun
 from __future__ import annotations
 
 import logging
+import math
 import re
 import time
 from pathlib import Path
@@ -531,7 +532,7 @@ class PrintStep(Step):
                 self.armed = None
                 self.show_info("not confirmed in time: nothing was done")
             else:
-                label.update(f"{self.armed[2]} within {left:.0f} s")
+                label.update(f"{self.armed[2]} within {math.ceil(left)} s")
                 label.remove_class("-empty")
         if self.armed is None and not label.has_class("-empty"):
             label.update("")
