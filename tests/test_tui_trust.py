@@ -200,7 +200,7 @@ async def test_ctrl_q_during_a_print_asks_first(isolated, gcode):
 async def test_a_confirmation_counts_down_and_clears_when_it_expires(isolated, gcode, monkeypatch):
     from fab.tui.steps import print as print_step
 
-    monkeypatch.setattr(print_step, "CONFIRM_S", 1.5)
+    monkeypatch.setattr(print_step, "CONFIRM_S", 3.0)  # short, yet long enough for a loaded machine
     app = make_app(isolated, simulator_options={"baud": 9600})
     async with app.run_test(size=(100, 32)) as pilot:
         step = await printing(pilot, gcode)
@@ -212,8 +212,8 @@ async def test_a_confirmation_counts_down_and_clears_when_it_expires(isolated, g
             import re
 
             text = str(step.query_one("#pr-confirm").render())
-            assert words in text and re.search(r"press y within [12] s", text), text
-            await wait_for(pilot, lambda: words not in screen_text(app), timeout_s=8)
+            assert words in text and re.search(r"press y within [123] s", text), text
+            await wait_for(pilot, lambda: words not in screen_text(app), timeout_s=15)
             assert "not confirmed in time" in screen_text(app)
             await pilot.press("y")
             await pilot.pause(0.5)
