@@ -101,8 +101,9 @@ class MeshStep(Step):
         preview_px = max(160, 2 * self.query_one("#ms-preview").content_size.width)
 
         def work(progress):
+            # the printable relief, as fab mesh and fab slice make it: the screen shows what prints
             solid = make_solid(maps.final, printer, width_mm=None if fit else width_mm, fit=fit, progress=progress,
-                               **values)
+                               printer_aware=True, **values)
             mesh = relief_mesh(solid, max_error_mm(printer), progress=progress)
             picture = render(mesh.vertices, mesh.triangles, width_px=preview_px, base_mm=solid.base_mm)
             return solid, mesh, picture[..., ::-1]  # BGR → RGB
