@@ -165,9 +165,9 @@ async def test_a_gcode_file_from_the_browser_prints_after_its_preflight_and_repr
         sent = [e.command for e in step.simulator.executed]
         assert step.print_path == path and len(step.job.job.lines) <= len(sent)
         await wait_for(pilot, lambda: step.console is not None and step.console.state == "ready", timeout_s=30)
-        await pilot.press("l")  # reprint the last job
-        await wait_for(pilot, lambda: step.state == "printing", timeout_s=30)
-        await wait_for(pilot, lambda: step.state == "done", timeout_s=60)
+        first = step.job
+        await pilot.press("l")  # reprint the last job: a new job (593 lines take about a second: no waiting for "printing")
+        await wait_for(pilot, lambda: step.job is not first and step.state == "done", timeout_s=60)
         # a file that does not suit the printer is refused before a byte is sent
         step.chosen_file(bad)
         await pilot.press("s")

@@ -34,13 +34,13 @@ def small_gcode(isolated):
 
 
 async def connect_at_print_step(pilot, gcode_path, until: str = "printing", timeout_s: float = 30.0):
-    """The print step on ``gcode_path``, connected (c) to the simulated printer, once its job is
+    """The print step on ``gcode_path``, printing (s) on the simulated printer, once its job is
     in state ``until``."""
     app = pilot.app
     app.gcode_path, app.gcode_flavor = gcode_path, "usb"
     app.action_goto("print")
     step = app.step("print")
-    await pilot.press("c")
+    await pilot.press("s")
     await wait_for(pilot, lambda: step.state == until, timeout_s=timeout_s)
     return step
 
@@ -65,7 +65,7 @@ async def test_a_line_by_hand_shows_the_reply_and_cancel_asks_first(isolated, sm
         await pilot.press("escape", "p")
         await wait_for(pilot, lambda: step.state == "printing")
         await pilot.press("x")
-        assert "press y to confirm" in screen_text(app) and step.state == "printing"
+        assert "press y within" in screen_text(app) and step.state == "printing"
         await pilot.press("y")
         await wait_for(pilot, lambda: step.state == "cancelled", timeout_s=30)
         assert "CANCELLED" in screen_text(app)

@@ -234,7 +234,7 @@ async def test_resume_after_a_pulled_cable_picks_the_port_again_and_a_failed_try
         layer = step.resume_layer
         assert layer is not None and step.simulator.path != old_port  # a new pty, as a replugged cable
         text = screen_text(app)
-        assert f"press r to resume from layer {layer + 1}" in text  # people count from 1 (7.)
+        assert f"press r to resume in layer {layer + 1}" in text  # people count from 1 (7.)
         # a try that cannot open the port: the offer stays exactly as it was
         real_pick = step._pick_port
         step._pick_port = lambda: str(isolated / "no-such-port")
@@ -242,12 +242,12 @@ async def test_resume_after_a_pulled_cable_picks_the_port_again_and_a_failed_try
             await pilot.press("r")
             await wait_for(pilot, lambda: step.state == "failed", timeout_s=30)
             await pilot.pause(0.2)
-            assert step.resume_layer == layer and f"resume from layer {layer + 1}" in screen_text(app), screen_text(app)
+            assert step.resume_layer == layer and f"resume in layer {layer + 1}" in screen_text(app), screen_text(app)
         step._pick_port = real_pick
         await pilot.press("r")
         await wait_for(pilot, lambda: step.state == "done", timeout_s=90)
         assert step._printed_on == step.simulator.path != old_port
-        assert step.resume_layer is None and "resume from layer" not in screen_text(app)
+        assert step.resume_layer is None and "resume in layer" not in screen_text(app)
 
 
 @async_test
@@ -259,8 +259,8 @@ async def test_layers_are_counted_from_one_everywhere_people_read_them(isolated,
         step = await printing(pilot, gcode, until="reset", timeout_s=60)
         layer = step.resume_layer
         text = screen_text(app)
-        assert f"offer resume from layer {layer + 1}" in text and f"press r to resume from layer {layer + 1}" in text
-        assert f"resume from layer {layer} " not in text.replace("\n", " ")
+        assert "offer resume at line" in text and f"press r to resume in layer {layer + 1}" in text
+        assert f"resume in layer {layer} " not in text.replace("\n", " ")
         shown = str(step.query_one("#pr-progress-text").render())
         acked = step.job.acked_index
         assert f"layer {step.gcode_job.lines[acked].layer + 1}/{step.gcode_job.layer_count}" in shown
