@@ -193,7 +193,7 @@ def wait_for(job, interrupted) -> str:
     while True:
         try:
             state = job.wait(0.2)
-            if job._finished.is_set():
+            if job.finished:
                 return state
         except KeyboardInterrupt:
             times += 1

@@ -18,7 +18,7 @@ from typing import Callable, Optional
 
 import serial
 
-from printer import protocol as P
+from printer import protocol
 from printer.stream import PrinterMessage, StateChanged, TemperatureUpdate
 
 BOOT_WAIT_S = 3.0
@@ -39,7 +39,7 @@ class Console:
         self.state = "new"
         self.traffic: deque = deque(maxlen=20_000)
         self.temperatures = TemperatureUpdate(None, None, None, None)
-        self.position: Optional[P.Position] = None
+        self.position: Optional[protocol.Position] = None
         self._commands: queue.Queue = queue.Queue()
         self._closing = threading.Event()
         self._closed = threading.Event()
@@ -95,7 +95,7 @@ class Console:
             self._set_state("failed", f"cannot open {self.port} ({err}); is the printer connected, "
                                       "and is no other program using it?")
             return
-        proto = P.Protocol(link.rx_buffer_bytes, link.command_slots, baud=link.baud, timeout_s=self.timeout_s,
+        proto = protocol.Protocol(link.rx_buffer_bytes, link.command_slots, baud=link.baud, timeout_s=self.timeout_s,
                            resend_ok=True if link.dialect == "um2" else None, max_in_flight=1)
         try:
             deadline = time.monotonic() + self.boot_wait_s
@@ -104,7 +104,7 @@ class Console:
                 data = self._read(ser)
                 if data is None:
                     return
-                booted = any(isinstance(ev, P.PrinterReset) for ev in proto.receive_data(data, time.monotonic()))
+                booted = any(isinstance(ev, protocol.PrinterReset) for ev in proto.receive_data(data, time.monotonic()))
             proto.begin(time.monotonic())
             # Marlin 2 reports temperatures by itself (M155); the UM2's firmware only answers M105
             auto_report = link.dialect == "marlin2"
@@ -143,7 +143,7 @@ class Console:
 
     def _on_protocol_event(self, ev, proto) -> bool:
         """False when the connection is over."""
-        if isinstance(ev, P.Temperatures):
+        if isinstance(ev, protocol.Temperatures):
             t = self.temperatures
             self.temperatures = TemperatureUpdate(
                 ev.hotend_c if ev.hotend_c is not None else t.hotend_c,
@@ -151,17 +151,17 @@ class Console:
                 ev.bed_c if ev.bed_c is not None else t.bed_c,
                 ev.bed_target_c if ev.bed_target_c is not None else t.bed_target_c)
             self._emit(self.temperatures)
-        elif isinstance(ev, P.Position):
+        elif isinstance(ev, protocol.Position):
             self.position = ev
             self._emit(ev)
-        elif isinstance(ev, P.PrinterReset):
+        elif isinstance(ev, protocol.PrinterReset):
             proto.begin(time.monotonic())  # it rebooted: start numbering again
             self._emit(PrinterMessage("the printer reset"))
-        elif isinstance(ev, P.PrinterHalted):
+        elif isinstance(ev, protocol.PrinterHalted):
             self._emit(PrinterMessage(ev.text))
             self._set_state("halted", f"the printer stopped itself: {ev.text}")
             return False
-        elif isinstance(ev, P.LinkLost):
+        elif isinstance(ev, protocol.LinkLost):
             self._set_state("failed", ev.text)
             return False
         return True

@@ -84,6 +84,10 @@ class HostJob:
         self._finished.wait(timeout_s)
         return self.state
 
+    @property
+    def finished(self) -> bool:
+        return self._finished.is_set()
+
     def _emit(self, event) -> None:
         try:
             self.on_event(event)
