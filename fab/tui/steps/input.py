@@ -70,6 +70,7 @@ class InputStep(Step):
 
     def on_mount(self) -> None:
         self._mtimes: dict = {}
+        self._watch_files()  # the folders' times as they are now: a file made before the first tick shows too
         self.set_interval(2.0, self._watch_files)
 
     def _watch_files(self) -> None:
