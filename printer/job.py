@@ -41,6 +41,9 @@ SECURING = ("halting", "failing")
 TERMINAL = ("done", "cancelled", "stopped", "halted", "reset", "disconnected", "failed")
 RESUMABLE = ("reset", "disconnected", "failed", "halted")  # these offer a line to resume from
 SECURE_WAIT_S = 15.0  # the safe sequence's oks are awaited this long after a stop
+# ... and longer, up to this, while the printer reports a heating wait it held before the stop (a stopped
+# UM2 still runs the M190/M109 it had read, and cannot break one off): its heaters-off comes after it
+SECURE_HEATING_WAIT_S = 900.0
 # Heater faults are hardware faults: no resume is offered after one, and the operator is told what to check.
 HEATER_FAULTS = ("thermal runaway", "mintemp", "maxtemp", "heating failed")
 HEATER_FAULT_ADVICE = ("a heater fault is a hardware fault, so no resume is offered: check the thermistor and "
@@ -51,6 +54,10 @@ HEAT_RATE_GUESS_C_S = 2.0  # the heating rate assumed before two temperature rep
 ESTOP_GRACE_S = 2.0  # M112 is repeated this long until the printer says it halted
 ESTOP_REPEAT_S = 0.25
 FEED_AHEAD_LINES = 4  # job lines queued in the protocol beyond what is on the wire
+HEATED_WITHIN_C = 10.0  # the first extrusion waits for a report this close to the file's hot-end target
+HEAT_CHECK_REPORTS = 3  # cold reports in a row before the job stops there (one may be garbled)
+COLD_EXTRUSION = "cold extrusion prevented"  # Marlin's words when it skips a move's E part
+_HEAT_CHECK = "heat check"  # the tag of the M105 sent before the first extrusion
 
 # -- events out -------------------------------------------------------------------------------------
 
@@ -143,6 +150,8 @@ TRANSITIONS = {
     ("printing", "manual"):                    ("printing", "_manual"),
     ("printing", "printer reset"):             ("reset", "_printer_reset"),
     ("printing", "printer halted"):            ("halting", "_printer_halted"),
+    ("printing", "cold extrusion"):            ("halting", "_cold_extrusion"),  # the firmware skips E: no plastic
+    ("printing", "too cold"):                  ("failing", "_too_cold"),        # the check before the first extrusion
     ("printing", "link lost"):                 ("failing", "_link_lost"),
     ("printing", "port lost"):                 ("disconnected", "_port_lost"),
     ("printing", "error"):                     ("failed", "_say"),
@@ -154,6 +163,7 @@ TRANSITIONS = {
     ("pausing", "manual"):                     ("pausing", "_manual"),
     ("pausing", "printer reset"):              ("reset", "_printer_reset"),
     ("pausing", "printer halted"):             ("halting", "_printer_halted"),
+    ("pausing", "cold extrusion"):             ("halting", "_cold_extrusion"),
     ("pausing", "link lost"):                  ("failing", "_link_lost"),
     ("pausing", "port lost"):                  ("disconnected", "_port_lost"),
     ("pausing", "error"):                      ("failed", "_say"),
@@ -251,12 +261,16 @@ class JobControl:
         self._estop_next_s = 0.0
         self._estop_heard = False  # the printer said something after the M112 (so it had not stopped)
         self._secure_deadline_s = 0.0
+        self._secure_started_s = 0.0
         self._secure_why = ""  # the reason of the stop that the safe sequence follows
         self._acked_steps: set = set()  # which of the safe sequence's steps the printer acknowledged
         self._secure_steps: list = []
         self._moves_refused = False  # the firmware said it is stopped (UM2): it ignores moves
         self._heat_samples: list = []  # (t_s, hotend_c, bed_c) of the last two reports
-        self._hardware_fault = False  # a heater fault: no resume is offered
+        self._hardware_fault = False  # a heater fault (or a file that extrudes cold): no resume is offered
+        self._first_extrusion: Optional[int] = None  # the job line the heat check stands before (None: passed)
+        self._heat_check_queued = False
+        self._cold_reports = 0
         self._m108_next_s = 0.0  # while a cancel waits on M109/M190 (Marlin 2): M108 again then
         self._heat_report_s = -1e9  # when the printer last printed a heating wait's report
         self._last_error: Optional[str] = None
@@ -315,6 +329,9 @@ class JobControl:
         if self.state == "stopping" and now_s >= self._estop_deadline_s:
             return self._fire("grace over", now_s)
         if self.state in SECURING and now_s >= self._secure_deadline_s:
+            if now_s - self._heat_report_s < 2.5 and now_s - self._secure_started_s < SECURE_HEATING_WAIT_S:
+                self._secure_deadline_s = now_s + 2.5  # still in a heating wait: the heaters-off is behind it
+                return []
             return self._fire("secure wait over", now_s)
         if self.state == "stopping" and now_s >= self._estop_next_s:
             # Marlin reads M112 only when it reads serial at all (not while its queue is full)
@@ -373,6 +390,8 @@ class JobControl:
         return [TrafficLine("<-", ev.text)]
 
     def _on_acked(self, ev: Acked, now_s) -> list:
+        if ev.tag == _HEAT_CHECK and self.state == "printing":
+            return self._heat_checked(now_s)
         if isinstance(ev.tag, str) and self.state in SECURING:
             self._acked_steps.add(ev.tag)  # a step of the safe sequence
             return []
@@ -405,6 +424,8 @@ class JobControl:
         return self.command(command, now_s) if command is not None else []
 
     def _on_message(self, ev, now_s) -> list:
+        if COLD_EXTRUSION in ev.text.lower():
+            return [PrinterMessage(ev.text)] + self._fire("cold extrusion", now_s, ev.text)
         if ev.text.lower().startswith("error:"):
             self._last_error = ev.text  # the cause a halt that follows may not repeat
         if self.state in SECURING and "stopped due to errors" in ev.text.lower():
@@ -423,6 +444,13 @@ class JobControl:
     def _feed(self) -> None:
         proto = self.protocol
         while proto.queued < FEED_AHEAD_LINES and self._next < self.total:
+            if self._next == self._first_extrusion:
+                # Before the first extrusion: a temperature report that comes after every line before it
+                # has run (its M105 runs after them) must show the hot end hot.
+                if not self._heat_check_queued:
+                    proto.queue("M105", _HEAT_CHECK)
+                    self._heat_check_queued = True
+                return
             proto.queue(self.file.lines[self._next].command, self._next)
             self._next += 1
         if self._next >= self.total and not self._final_sync_queued:
@@ -434,6 +462,8 @@ class JobControl:
     def _take_back(self, dropped: list) -> None:
         """Job lines the protocol had not sent go out again later (after a resume)."""
         lines = [tag for _, tag in dropped if isinstance(tag, int)]
+        if any(tag == _HEAT_CHECK for _, tag in dropped):
+            self._heat_check_queued = False  # asked again when the feed goes on
         if lines:
             self._next = min(min(lines), self._next)
             self._final_sync_queued = False
@@ -485,6 +515,9 @@ class JobControl:
         self._final_sync_queued = False
         self._parked_state = None
         self._hardware_fault = False
+        self._first_extrusion = self._first_e_move(from_line)
+        self._heat_check_queued = False
+        self._cold_reports = 0
         self._m108_next_s = 0.0
         self._boot_deadline_s = now_s + self.settings.boot_wait_s
         return f"opening {port}"
@@ -623,6 +656,64 @@ class JobControl:
             reason += f"; {HEATER_FAULT_ADVICE}"
         return self._secure(now_s, reason)
 
+    def _cold_extrusion(self, now_s, text):
+        t = self.temperatures.hotend_c
+        at = f"the hot end was last reported at {t:.0f} °C, " if t is not None else ""
+        line, layer = self._resume_point()
+        reason = (f"the printer refused to extrude ({text.strip()}): {at}under its minimum of "
+                  f"{self.profile.limits.min_extrude_c:.0f} °C, so the moves it ran from about line {line + 1} "
+                  f"(layer {layer + 1}) on, of the {self.acked_index + 1} lines it acknowledged, laid no plastic — "
+                  "check that the hot end heats (its heater and sensor cables, the file's M104/M109) and "
+                  f"that nothing turned it off, then resume from layer {layer + 1}")
+        return self._secure(now_s, reason)
+
+    def _first_e_move(self, from_line: int) -> Optional[int]:
+        """The first job line at or after ``from_line`` that moves the extruder (the firmware refuses
+        any E move below its minimum temperature)."""
+        st = self._state_at(from_line)
+        for i in range(from_line, self.total):
+            command = self.file.lines[i].command
+            after = st.after(command)
+            if after.e != st.e and gcode.code(command) in ("G0", "G1", "G2", "G3"):
+                return i
+            st = after
+        return None
+
+    def _heat_checked(self, now_s) -> list:
+        """The report after every line before the first extrusion: go on, or stop before any plastic
+        is pushed through a cold nozzle."""
+        i, self._first_extrusion = self._first_extrusion, None
+        target_c = self._state_at(i).hotend_c
+        minimum_c = self.profile.limits.min_extrude_c
+        need_c = max(target_c - HEATED_WITHIN_C, minimum_c) if target_c > 0 else minimum_c
+        now_c = self.temperatures.hotend_c
+        if now_c is None or now_c >= need_c:
+            return []
+        self._cold_reports += 1
+        if self._cold_reports < HEAT_CHECK_REPORTS:  # ask again: one garbled reply stops no job
+            self._first_extrusion, self._heat_check_queued = i, False
+            return []
+        self._hardware_fault = True  # not worth a resume: nothing was extruded
+        return self._fire("too cold", now_s, (i, now_c, target_c))
+
+    def _too_cold(self, now_s, arg):
+        i, now_c, target_c = arg
+        jl = self.file.lines[i]
+        waits = any(gcode.code(x.command) == "M109" for x in self.file.lines[:i])
+        minimum_c = self.profile.limits.min_extrude_c
+        if target_c <= 0:
+            why = (f"the file sets no hot-end temperature before it (the printer refuses to extrude below "
+                   f"{minimum_c:.0f} °C): heat the hot end first (M109 S<the material's temperature>)")
+        elif waits:
+            why = (f"the file's M109 waited for {target_c:.0f} °C and the hot end did not get there: check its heater "
+                   "and its sensor cable")
+        else:
+            why = (f"the file sets {target_c:.0f} °C but nothing before it waits for the heat: "
+                   f"add M109 S{target_c:.0f} before that line")
+        reason = (f"not extruding: line {jl.file_line} is the file's first extrusion and the hot end is at "
+                  f"{now_c:.0f} °C — {why}; nothing was extruded")
+        return self._secure(now_s, reason)
+
     def _link_lost(self, now_s, text):
         return self._secure(now_s, text)
 
@@ -642,7 +733,7 @@ class JobControl:
         self._secure_steps = sequences.make_safe(self._state_at(self.acked_index + 1), self.profile,
                                                  self.settings.park_lift_mm)
         self.protocol.clear_queue()
-        if self.protocol.state == "halted":
+        if self.protocol.state != "lost":
             self.protocol.go_on_after_halt()  # its numbering goes on: oks still due are the old lines'
         else:
             self.protocol.halts = False
@@ -650,6 +741,7 @@ class JobControl:
         for line in self._secure_steps:
             self.protocol.queue(line, line)
         self._secure_deadline_s = now_s + self.settings.secure_wait_s
+        self._secure_started_s = now_s
         return f"{why}; turning the heaters off and lifting the head"
 
     def _secured(self, now_s, arg):

@@ -293,6 +293,8 @@ class Protocol:
         self._resends_of: dict = {}  # line number -> times it was resent (until it is acknowledged)
         self._recovery = _Recovery()
         self._now_s = 0.0
+        self._m999_n: Optional[int] = None  # an M999 in flight (it goes alone)
+        self._renumber_to: Optional[int] = None  # the line its Resend asked for: numbering goes on there
 
     # -- what the caller asks ------------------------------------------------------------------
 
@@ -310,6 +312,7 @@ class Protocol:
         self._last_heard_s = self._last_ok_s = now_s
         self._resends_of.clear()
         self._last_wait_n = None
+        self._m999_n = self._renumber_to = None
         self._urgent += frame(0, "M110 N0")
         # M110's own ok: counted like a line so the window stays honest
         self._push_in_flight(_InFlight(0, "M110 N0", None, len(frame(0, "M110 N0")), False))
@@ -424,7 +427,7 @@ class Protocol:
                 break
             command, tag = self._pending[0]
             data = frame(self._next_n, command)
-            if not self._fits(len(data)):
+            if not self._fits(len(data)) or (_is_m999(command) and self._in_flight):
                 break
             self._pending.popleft()
             out += self._send_new(command, tag, data)
@@ -620,10 +623,23 @@ class Protocol:
         self._resends_of.pop(entry.line_number, None)
         self._in_flight.popleft()
         self._in_flight_bytes -= entry.nbytes
+        if entry.line_number == self._m999_n:
+            self._m999_n = None
+            if self._renumber_to is not None:
+                n, self._renumber_to = self._renumber_to, None
+                for old in [k for k in self._history if k >= n]:
+                    del self._history[old]  # those numbers are the printer's new lines now
+                self._next_n = n
         if entry.tag is not None or entry.line_number > 0:
             events.append(Acked(entry.line_number, entry.command, entry.tag))
 
     def _resend(self, n: int, error_seen: bool, now_s: float, events: list) -> None:
+        if self._m999_in_flight and not error_seen:
+            # M999's own request (Marlin 1.0: the line after the last one before its stop, 1 if it
+            # never stopped; Marlin 2: the line after the M999): numbering goes on from there
+            self._renumber_to = n
+            events.append(ResendRequested(n, True, f"M999: the printer numbers its lines from {n} on"))
+            return
         rec = self._recovery
         never_sent, rec.never_sent = rec.never_sent, None
         last_line, rec.error_last_line = rec.error_last_line, None
@@ -800,9 +816,15 @@ class Protocol:
         self._urgent += data
         self._push_in_flight(_InFlight(-1, "M110", None, len(data), False))
 
+    @property
+    def _m999_in_flight(self) -> bool:
+        return self._m999_n is not None and any(f.line_number == self._m999_n for f in self._in_flight)
+
     def _fits(self, nbytes: int, past_slots: bool = False) -> bool:
         if not self._in_flight:
-            return True  # one line always goes (a line longer than the buffer is the file's problem)
+            return True
+        if self._m999_in_flight:
+            return False  # nothing goes with an M999: the lines behind it would meet the new numbering  # one line always goes (a line longer than the buffer is the file's problem)
         slot_free = past_slots or len(self._in_flight) < self.max_lines
         return slot_free and self._in_flight_bytes + nbytes <= self.rx_usable_bytes
 
@@ -820,6 +842,8 @@ class Protocol:
     def _push_in_flight(self, entry: _InFlight) -> None:
         if entry.command.split(" ", 1)[0].upper() in WAITING_COMMANDS:
             self._last_wait_n = entry.line_number
+        if _is_m999(entry.command):
+            self._m999_n = entry.line_number
         if entry.is_m105:
             self._m105_out.append(entry.line_number)
         if not self._in_flight:
@@ -834,3 +858,7 @@ class Protocol:
 
 def _is_m105(command: str) -> bool:
     return command.split(" ", 1)[0].upper() == "M105"
+
+
+def _is_m999(command: str) -> bool:
+    return command.split(" ", 1)[0].upper() == "M999"

@@ -56,6 +56,7 @@ from typing import Optional
 from printer import gcode
 
 AMBIENT_C = 21.0
+HOMING_MM_S = {"X": 100.0, "Y": 100.0, "Z": 40.0}  # the UM2's HOMING_FEEDRATE; a run that finds no endstop is 1.5x the axis
 TX_BUFFER_BYTES = {"um2": 0, "marlin2": 32}  # beyond these the firmware's serial writes block
 
 
@@ -70,6 +71,8 @@ class Faults:
     disconnect_after: Optional[int] = None
     kill_after: Optional[int] = None
     thermal_runaway_after: Optional[int] = None
+    open_sensor: bool = False  # the hot end's sensor reads open (0 °C): MINTEMP at boot, and again after each M999
+    broken_endstop: bool = False  # G28 never finds an endstop (UM2: it says so for each axis and stops)
     seed: int = 0
 
 
@@ -169,7 +172,8 @@ class Firmware:
     """A Marlin printer without I/O: ``feed(bytes, now)`` (bytes as they arrive off the wire),
     ``step(now)``, ``take_output()``, ``next_event_s(now)``."""
 
-    def __init__(self, profile, dialect=None, time_scale=1.0, faults=Faults(), marlin_resend_ok=True, rng=None):
+    def __init__(self, profile, dialect=None, time_scale=1.0, faults=Faults(), marlin_resend_ok=True, rng=None,
+                 *, sd_card=False, stored_settings=True):
         self.dialect = dialect or profile.link.dialect
         if self.dialect not in ("um2", "marlin2"):
             raise ValueError(f"unknown dialect {self.dialect!r} (um2 or marlin2)")
@@ -181,7 +185,14 @@ class Firmware:
         self.marlin_resend_ok = marlin_resend_ok
         self.rng = rng or random.Random(faults.seed)
         self.max_hotend_c = profile.limits.max_hotend_c
+        self.extrude_min_c = profile.limits.min_extrude_c  # EXTRUDE_MINTEMP (M302 S changes it)
+        self.sd_card = sd_card  # the UM2 says "SD init fail" on the first command without one
+        self.stored_settings = stored_settings  # else a blank EEPROM: the defaults, and the UM2's material reset
+        self.cold_extrusions = 0  # moves whose E part was skipped (too cold)
         self.planner_blocks = profile.link.planner_blocks
+        m = profile.machine
+        self.homing_run_s = {a: 1.5 * length / HOMING_MM_S[a]
+                             for a, length in zip("XYZ", (m.width_mm, m.depth_mm, m.height_mm))}
         self.executed: list = []
         self.dropped_bytes = 0
         self.log: list = []  # (t_s, "rx"|"tx", text) of whole lines, for debugging
@@ -207,6 +218,8 @@ class Firmware:
         self.state = Planned(marlin1=self.um2)
         self.last_n = 0
         self.stopped = False
+        self.stopped_last_n = 0  # Marlin 1.0's Stopped_gcode_LastN: M999 numbers on from there
+        self._sd_said = False
         self.blocked = None  # (kind, data) while a command blocks the main loop
         self.hotend_target_c = 0.0
         self.bed_target_c = 0.0
@@ -216,25 +229,32 @@ class Firmware:
         self._next_busy_s = None
         self._last_thermal_s = now_s
 
-    def reset(self, now_s: float, boot_s: float = 0.3) -> None:
-        """The board reboots (DTR on open, a reset fault): everything volatile is gone."""
+    def reset(self, now_s: float, boot_s: float = 0.3, power_up: bool = False) -> None:
+        """The board reboots (DTR on open, a reset fault; ``power_up``: switched on): everything
+        volatile is gone."""
         self._reset_state(now_s)
+        self._power_up = power_up
         self.killed = False
         self._out.clear()
         self.booting_until = now_s + boot_s
+
+    _power_up = False
 
     def _boot_banner(self) -> None:
         self._say("start")
         if self.um2:
             for line in (
-                "echo: External Reset",
+                "echo:PowerUp" if self._power_up else "echo: External Reset",
                 "Marlin 1.0.0",
                 "echo: Last Updated: fab simulator | Author: Version DEV",
                 "Compiled: fab simulator",
                 "echo: Free Memory: 2786  PlannerBufferBytes: 1232",
-                "echo:Stored settings retrieved",
+                "echo:Stored settings retrieved" if self.stored_settings else "echo:Hardcoded Default Settings Loaded",
+                *UM2_SETTINGS_DUMP,
             ):
                 self._say(line)
+            if not self.stored_settings:  # UltiLCD2's check of the (blank) material table
+                self._say("echo:Invalid material settings found, resetting to defaults")
         else:
             for line in (
                 "echo:External Reset",
@@ -301,6 +321,12 @@ class Firmware:
             self._boot_banner()
         self._thermal(now_s)
         self._planner(now_s)
+        if self.faults.open_sensor:
+            # min_temp_error at every reading: the heaters off (a heating wait ends at once), and
+            # the error and the stop at boot and again after each M999 while the sensor is open
+            self.hotend_target_c = self.bed_target_c = 0.0
+            if not self.stopped and not self.killed:
+                self._heater_fault("MINTEMP")
         if self.killed:
             return
         self._autoreport(now_s)
@@ -326,7 +352,7 @@ class Firmware:
             kind = self.blocked[0]
             if kind == "heat":
                 times.append(now_s + 0.02)
-            elif kind == "dwell":
+            elif kind in ("dwell", "homing"):
                 times.append(self.blocked[1])
         # only Marlin 2 says busy, and only in the waits that say it (a full planner does not)
         busy_s = self._next_busy_s if self.blocked and self.blocked[0] != "move" and not self.um2 else None
@@ -362,6 +388,9 @@ class Firmware:
                 del self.rx[: i + 1]
             text = raw.decode("latin-1")
             self.log.append((now_s, "rx", text))
+            if self.um2 and not self.sd_card and not self._sd_said:
+                self._sd_said = True  # its card check runs when the first command comes
+                self._say("echo:SD init fail")
             self._check_line(text, now_s)
             if self.killed:
                 return
@@ -410,8 +439,10 @@ class Firmware:
             if self.um2 or self.marlin_resend_ok:
                 self._say("ok")
         if self.um2 and gcode.code(command) in ("G0", "G1", "G2", "G3"):
-            if self.stopped:
+            if self.stopped:  # said at receipt; the ok comes when it runs (as a dwell of nothing)
                 self._say(_STOPPED_TEXT)
+                self.ring.append((n, command, False))
+                return
             self._ok()  # the UM2 acknowledges moves when it stores them
             self.ring.append((n, command, True))
         else:
@@ -501,8 +532,18 @@ class Firmware:
             else:
                 for state in ("x_min: open", "y_min: open", "z_min: open"):
                     self._say(state)
-        elif c == "M999" and self.stopped:
+        elif c == "M302":  # Marlin 1.0: the minimum extrusion temperature (bare: any)
+            if "S" in w or self.um2:
+                self.extrude_min_c = w.get("S", 0.0)
+        elif c == "M999":
+            # Marlin 1.0 numbers on from the last line before the stop and asks for the next;
+            # Marlin 2 asks for the line after the M999 (FlushSerialRequestResend / flush_and_request_resend)
             self.stopped = False
+            if self.um2:
+                self.last_n = self.stopped_last_n
+            self._say(f"Resend: {self.last_n + 1}")
+            if self.um2 or self.marlin_resend_ok:
+                self._say("ok")
         elif c == "M112":
             pass  # UM2: no M112 at all, a bare ok
         self._ok()
@@ -517,8 +558,13 @@ class Firmware:
         before = self.state
         self._log(n, command, now_s)
         after = self.state
+        # the planner skips the E part of a move below the minimum temperature, and says so
+        cold = after.e != before.e and self.hotend_reading_c < self.extrude_min_c
+        if cold:
+            self.cold_extrusions += 1
+            self._say(COLD_EXTRUSION_TEXT)
         dist = math.dist((before.x, before.y, before.z), (after.x, after.y, after.z))
-        if dist == 0.0:
+        if dist == 0.0 and not cold:
             dist = abs(after.e - before.e)
         feed_mm_s = max(after.f / 60.0, 0.1)
         duration_s = max(dist / feed_mm_s, 0.0) / self.time_scale
@@ -536,6 +582,12 @@ class Firmware:
             return self._done(n, command, now_s, acked)
         if c == "G4":
             wait_s = w.get("P", 0.0) / 1000.0 + w.get("S", 0.0)
+        elif self.faults.broken_endstop:  # each axis runs its whole length and finds no endstop
+            named = [a for a in "XYZ" if a in command.upper()[3:]]
+            axes = [a for a in ("ZXY" if self.um2 else "XYZ") if a in named or not named]  # the UM2 homes Z first
+            self._log(n, command, now_s)
+            self.blocked = ("homing", now_s + self.homing_run_s[axes[0]] / self.time_scale, (n, command, acked), axes)
+            return
         else:  # G28: a few seconds of homing
             wait_s = 3.0
         self._log(n, command, now_s)
@@ -558,6 +610,21 @@ class Firmware:
             self.blocked = None
             self._after_drain(n, command, acked, now_s)
             return self.blocked is None
+        if kind == "homing":
+            if now_s < self.blocked[1]:
+                self._busy(now_s)
+                return False
+            _, _, job, axes = self.blocked
+            if not self.um2:  # VALIDATE_HOMING_ENDSTOPS: kill("Homing Failed")
+                self._kill()
+                return False
+            self._say(ENDSTOP_BROKEN_TEXT)
+            self._stop()
+            rest = axes[1:]
+            self.blocked = ("homing", now_s + self.homing_run_s[rest[0]] / self.time_scale, job, rest) if rest else None
+            if self.blocked is None and not job[2]:
+                self._ok()
+            return self.blocked is None
         if kind == "dwell":
             if now_s < self.blocked[1]:
                 self._busy(now_s)
@@ -570,7 +637,7 @@ class Firmware:
         if kind == "heat":
             n, command, acked, c, both_ways, reached_s = self.blocked[1]
             if c == "M109":
-                current, target, window = self.hotend_c, self.hotend_target_c, 2.0
+                current, target, window = self.hotend_reading_c, self.hotend_target_c, 2.0
                 residency_s = (3.0 if self.um2 else 10.0) / self.time_scale
             else:
                 current, target, window = self.bed_c, self.bed_target_c, 1.0
@@ -596,7 +663,7 @@ class Firmware:
                 left = "?" if reached_s is None else str(int(max(residency_s - (now_s - reached_s), 0) * self.time_scale))
                 if self.um2:
                     if c == "M109":
-                        self._say(f"T:{self.hotend_c:.1f} E:0 W:{left}")
+                        self._say(f"T:{self.hotend_reading_c:.1f} E:0 W:{left}")
                     else:
                         self._say(f"T:{self.hotend_c:.2f} E:0 B:{self.bed_c:.1f}")
                 else:
@@ -646,15 +713,30 @@ class Firmware:
         self.blocked = None
 
     def thermal_runaway(self) -> None:
+        self._heater_fault("MAXTEMP")
+
+    def _heater_fault(self, kind: str) -> None:
+        """MAXTEMP (the thermal-runaway fault) or MINTEMP (an open sensor): the UM2 stops, Marlin 2 is killed."""
         if self.um2:
             self._say("Error:0")
-            self._say(": Extruder switched off. MAXTEMP triggered !")
-            self._say("Error:" + _STOPPED_TEXT)
-            self.stopped = True
-            self.hotend_target_c = self.bed_target_c = 0.0
+            self._say(f": Extruder switched off. {kind} triggered !")
+            self._stop()
         else:
-            self._say("Error:Thermal Runaway, system stopped! Heater_ID: 0")
+            self._say("Error:Thermal Runaway, system stopped! Heater_ID: 0" if kind == "MAXTEMP"
+                      else f"Error:{kind} triggered, system stopped! Heater_ID: 0")
             self._kill()
+
+    def _stop(self) -> None:
+        """Marlin 1.0's Stop(): heaters off; the first time, the line number is kept for M999 and it says so."""
+        self.hotend_target_c = self.bed_target_c = 0.0
+        if not self.stopped:
+            self.stopped = True
+            self.stopped_last_n = self.last_n
+            self._say("Error:" + _STOPPED_TEXT)
+
+    @property
+    def hotend_reading_c(self) -> float:
+        return 0.0 if self.faults.open_sensor else self.hotend_c
 
     # -- physics ------------------------------------------------------------------------------------
 
@@ -676,7 +758,7 @@ class Firmware:
         d = 1 if self.um2 else 2
         hp = 127 if self.hotend_c < self.hotend_target_c - 1 else (40 if self.hotend_target_c > 0 else 0)
         bp = 127 if self.bed_c < self.bed_target_c - 1 else (30 if self.bed_target_c > 0 else 0)
-        return (f"T:{self.hotend_c:.{d}f} /{self.hotend_target_c:.{d}f} B:{self.bed_c:.{d}f} "
+        return (f"T:{self.hotend_reading_c:.{d}f} /{self.hotend_target_c:.{d}f} B:{self.bed_c:.{d}f} "
                 f"/{self.bed_target_c:.{d}f} @:{hp} B@:{bp}")
 
     def _autoreport(self, now_s: float) -> None:
@@ -698,6 +780,26 @@ ERROR_WORDINGS = {
               "No Checksum": "the line was not to my liking", "resend": "rs {want}"},
 }
 
+# Config_PrintSettings after the settings are loaded (EEPROM_CHITCHAT), with Ultimaker2Marlin's defaults
+UM2_SETTINGS_DUMP = (
+    "echo:Steps per unit:",
+    "echo:  M92 X80.00 Y80.00 Z200.00 E282.00",
+    "echo:Maximum feedrates (mm/s):",
+    "echo:  M203 X300.00 Y300.00 Z40.00 E45.00",
+    "echo:Maximum Acceleration (mm/s2):",
+    "echo:  M201 X9000 Y9000 Z100 E10000",
+    "echo:Acceleration: S=acceleration, T=retract acceleration",
+    "echo:  M204 S3000.00 T3000.00",
+    "echo:Advanced variables: S=Min feedrate (mm/s), T=Min travel feedrate (mm/s), B=minimum segment time (ms), "
+    "X=maximum XY jerk (mm/s),  Z=maximum Z jerk (mm/s),  E=maximum E jerk (mm/s)",
+    "echo:  M205 S0.00 T0.00 B20000 X20.00 Z0.40 E5.00",
+    "echo:Home offset (mm):",
+    "echo:  M206 X0.00 Y0.00 Z0.00",
+    "echo:PID settings:",
+    "echo:   M301 P10.00 I2.50 D100.00",
+)
+COLD_EXTRUSION_TEXT = "echo: cold extrusion prevented"
+ENDSTOP_BROKEN_TEXT = "Error:Endstop not pressed after homing down. Endstop broken?"
 _STOPPED_TEXT = ("Printer stopped due to errors. Fix the error and use M999 to restart. "
                  "(Temperature is reset. Set it after restarting)")
 

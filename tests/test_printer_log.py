@@ -18,7 +18,8 @@ UM2 = profiles.load_printer("ultimaker2")
 
 
 def moves(n):
-    return ["G28", "G92 E0"] + [f"G1 X{10 + i % 150} Y{10 + (i * 7) % 150} E{0.01 * i:.2f} F3000" for i in range(n)]
+    """Travel moves: they need no heating (the printer refuses to extrude cold), and a log is a log."""
+    return ["G28", "G92 E0"] + [f"G1 X{10 + i % 150} Y{10 + (i * 7) % 150} F3000" for i in range(n)]
 
 
 def test_the_log_is_on_disk_while_the_print_runs(tmp_path):

@@ -17,7 +17,7 @@ def fw_lines(fw):
 
 
 def booted(dialect, **kw):
-    fw = Firmware(UM2, dialect=dialect, **kw)
+    fw = Firmware(UM2, dialect=dialect, sd_card=True, **kw)  # a card in the slot: no "SD init fail"
     fw.reset(0.0, boot_s=0.0)
     fw.step(0.0)
     lines = fw_lines(fw)
@@ -123,10 +123,14 @@ def test_over_a_real_pty_with_pyserial_and_reset_on_open():
         with serial.Serial(sim.path, 250000, timeout=2) as ser:
             assert ser.readline() == b"start\n"
             deadline = time.monotonic() + 2
-            while ser.readline().strip() != b"echo:Stored settings retrieved" and time.monotonic() < deadline:
+            # the banner and the settings dump, until a quiet moment (then nothing more comes)
+            ser.timeout = 0.2
+            while ser.readline() and time.monotonic() < deadline:
                 pass
+            ser.timeout = 2
             t0 = time.monotonic()
             ser.write(b"".join(frame(n, "M105") for n in range(1, 9)))  # 104 bytes: fits the buffer
+            assert ser.readline() == b"echo:SD init fail\n"  # no card in the slot: said on the first command
             for _ in range(8):
                 assert ser.readline() == b"ok T:21.0 /0.0 B:21.0 /0.0 @:0 B@:0\n"
             # 8 replies of 36 bytes at 25,000 bytes/s take >= 10 ms after the first: the baud rate is emulated

@@ -22,7 +22,8 @@ MAX_RESUMES = 3
 SAFE = ("M104 S0", "M140 S0", "G91", "G90")  # the safe sequence after a halt (and its lift)
 
 
-ONCE = (None, "reset", "disconnect", "kill", "thermal_runaway")
+ONCE = (None, "reset", "disconnect", "kill", "thermal_runaway", "open_sensor", "broken_endstop")
+STATES = ("open_sensor", "broken_endstop")  # faults there from the start, not after N commands
 
 
 def random_faults(rng: random.Random, moves: int, once) -> Faults:
@@ -30,7 +31,7 @@ def random_faults(rng: random.Random, moves: int, once) -> Faults:
     def maybe(rate):
         return rate * rng.random() if rng.random() < 0.5 else 0.0
 
-    after = {f"{once}_after": rng.randint(15, moves)} if once else {}
+    after = {once: True} if once in STATES else {f"{once}_after": rng.randint(15, moves)} if once else {}
     return Faults(seed=rng.randrange(1 << 30), corrupt_byte_rate=maybe(0.004), corrupt_reply_rate=maybe(0.01),
                   drop_ok_rate=maybe(0.03), spurious_resend_rate=maybe(0.03), duplicate_resend_rate=maybe(0.5),
                   **after)
@@ -51,8 +52,8 @@ def test_the_soak_mix_has_every_fault_in_both_dialects_and_every_wording():
     for dialect in ("um2", "marlin2"):
         mine = [p for p in plans if p[0] == dialect]
         assert {p[1] for p in mine} == set(ERROR_WORDINGS)
-        for once in ("reset_after", "disconnect_after", "kill_after", "thermal_runaway_after"):
-            assert sum(getattr(p[2], once) is not None for p in mine) >= 2, (dialect, once)
+        for once in ("reset_after", "disconnect_after", "kill_after", "thermal_runaway_after") + STATES:
+            assert sum(getattr(p[2], once) not in (None, False) for p in mine) >= 2, (dialect, once)
         for rate in ("corrupt_byte_rate", "corrupt_reply_rate", "drop_ok_rate", "spurious_resend_rate",
                      "duplicate_resend_rate"):
             assert sum(getattr(p[2], rate) > 0 for p in mine) >= 6, (dialect, rate)

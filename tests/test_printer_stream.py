@@ -21,8 +21,8 @@ WAIT_S = 40  # bound on every print; they take well under a few seconds
 def relief_job(moves=160, per_layer=40, seed=3, heat=True):
     rng = random.Random(seed)
     out = [";FLAVOR:Marlin", "M140 S60", "M104 S210", "G28", "M190 S60", "M109 S210", "G92 E0", "G90", "M82"]
-    if not heat:
-        out = [c for c in out if not c.startswith(("M190", "M109"))]
+    if not heat:  # no bed wait; the hot end still heats first (the printer extrudes nothing cold)
+        out = [c for c in out if not c.startswith("M190")]
     e = 0.0
     for i in range(moves):
         if i % per_layer == 0:

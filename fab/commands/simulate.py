@@ -15,6 +15,7 @@ from fab.commands.numbers import integer, real
 
 RATE = real(0, 1)  # per byte, line or reply
 AFTER = integer(1)  # executed commands
+FLAG = "flag"  # a fault that is there or not
 
 # flag, Faults field, type, what it does: one row per fault of printer.simulator.Faults
 FAULT_FLAGS = [
@@ -28,6 +29,8 @@ FAULT_FLAGS = [
      "the port goes away after N executed commands (a new one appears; its path is printed)"),
     ("--kill-after", "kill_after", AFTER, "the firmware kills itself (Printer halted) after N executed commands"),
     ("--thermal-runaway-after", "thermal_runaway_after", AFTER, "a thermal-runaway error after N executed commands"),
+    ("--open-sensor", "open_sensor", FLAG, "the hot end's sensor reads open: MINTEMP at boot (and after each M999)"),
+    ("--broken-endstop", "broken_endstop", FLAG, "G28 finds no endstop: the printer says so and stops"),
     ("--seed", "seed", integer(0), "seed of the random faults (default: 0)"),
 ]
 
@@ -36,8 +39,11 @@ def add_fault_arguments(parser) -> None:
     """The simulated printer's faults as flags (also `fab print --simulate`'s)."""
     g = parser.add_argument_group("faults of the simulated printer")
     for flag, field, kind, text in FAULT_FLAGS:
-        g.add_argument(flag, dest=f"fault_{field}", type=kind, default=None, metavar="RATE" if kind is RATE else "N",
-                       help=text)
+        if kind == FLAG:
+            g.add_argument(flag, dest=f"fault_{field}", action="store_const", const=True, default=None, help=text)
+        else:
+            g.add_argument(flag, dest=f"fault_{field}", type=kind, default=None,
+                           metavar="RATE" if kind is RATE else "N", help=text)
     g.add_argument("--no-resend-ok", action="store_true",
                    help="marlin2: no `ok` after a Resend (as Marlin 2.0.x)")
 
