@@ -7,6 +7,6 @@ pre-flight checks, and a simulated Marlin printer on a real pseudo-terminal.
 - ``printer.sequences`` — the G-code of job control: park, unpark, cancel, resume after a reset.
 - ``printer.stream``    — pyserial transport: the thin loop that runs a job on a port.
 - ``printer.preflight`` — refuse files the printer should not run (volume, temperatures, flavour).
-- ``printer.simulator`` — a Marlin printer (UM2 or Marlin 2 dialect) behind a pty, with faults.
+- ``printer.simulator`` — a Marlin printer (UM2, Marlin 2 or Prusa dialect) behind a pty, with faults.
 - ``printer.gcode``     — the little G-code reading all of the above needs.
 """

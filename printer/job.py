@@ -502,9 +502,9 @@ class JobControl:
         self.protocol = Protocol(
             link.rx_buffer_bytes, link.command_slots, baud=link.baud, max_in_flight=self.settings.max_in_flight,
             timeout_s=self.settings.timeout_s, max_timeouts=self.settings.max_timeouts,
-            resend_ok=True if link.dialect == "um2" else None,  # Marlin 2: 2.0.x sends none
+            resend_ok=True if link.dialect in ("um2", "prusa") else None,  # Marlin 2: 2.0.x sends none
             # Marlin 2 runs a line that reaches it without its N (the tail of a line cut by the
-            # buffer flush after an error) unchecked; the UM2 drops it for its `*`. On a link that
+            # buffer flush after an error) unchecked; the UM2 and Prusa drop it for its `*`. On a link that
             # has corrupted a line once, one line in flight leaves nothing on the wire to be cut.
             fallback_resends=1 if link.dialect == "marlin2" else 8,
             echo_lines=True,
@@ -577,8 +577,9 @@ class JobControl:
             return ""
         eta = self._heat_eta_s(waiting)
         wait = f"about {eta:.0f} s" if eta is not None else "until it reaches its target"
-        if self.profile.link.dialect == "um2":
-            return (f"the UM2 firmware cannot break off {waiting} (it has no M108): the heaters go off when it "
+        if self.profile.link.dialect != "marlin2":  # Marlin 1.0 and Prusa-Firmware have no M108
+            name = "UM2" if self.profile.link.dialect == "um2" else "Prusa"
+            return (f"the {name} firmware cannot break off {waiting} (it has no M108): the heaters go off when it "
                     f"has reached the target, {wait} from now")
         self.protocol.send_now("M108")  # Marlin 2's emergency parser ends the wait at once
         self._m108_next_s = now_s + M108_REPEAT_S

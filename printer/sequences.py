@@ -18,8 +18,8 @@ def park(st: gcode.MachineState, profile, lift_mm: float) -> list:
     r = profile.retraction
     lift = max(min(lift_mm, profile.machine.height_mm - st.z), 0.0)
     out = ["G91"]
-    if r.length_mm > 0:
-        out.append(f"G1 E-{_f(r.length_mm)} F{_f(r.speed_mm_s * 60)}")
+    if r.length_mm > 0:  # M83: G91 alone leaves E absolute on Prusa-Firmware (unpark restores E's mode)
+        out += ["M83", f"G1 E-{_f(r.length_mm)} F{_f(r.speed_mm_s * 60)}"]
     if lift > 0:
         out.append(f"G1 Z{_f(lift)} F{_f(profile.speeds.z_mm_s * 60)}")
     x0, y1 = _park_xy(profile)
@@ -44,7 +44,7 @@ def unpark(st: gcode.MachineState, profile) -> list:
     out = ["G90", f"G1 X{_f(st.x)} Y{_f(st.y)} F{_f(profile.speeds.travel_mm_s * 60)}",
            f"G1 Z{_f(st.z)} F{_f(profile.speeds.z_mm_s * 60)}"]
     if r.length_mm > 0:
-        out += ["G91", f"G1 E{_f(r.length_mm)} F{_f(r.speed_mm_s * 60)}"]
+        out += ["G91", "M83", f"G1 E{_f(r.length_mm)} F{_f(r.speed_mm_s * 60)}"]
     out += ["G90", f"G92 E{_f(st.e)}"]
     return out + _restore_modes(st)
 

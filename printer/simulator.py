@@ -6,8 +6,9 @@
     sim.executed                # [Executed(line_number, command, state), ...] in execution order
     sim.stop()
 
-Two dialects, as shared/reference/marlin-protocol.md describes them (``dialect`` defaults to the
-profile's ``link.dialect``):
+Three dialects, as shared/reference/marlin-protocol.md describes the first two and Prusa-Firmware's
+source (Firmware/Marlin_main.cpp, cmdqueue.cpp) the third (``dialect`` defaults to the profile's
+``link.dialect``):
 
 - ``"um2"`` (Ultimaker2Marlin): 8 command slots, reads serial only while fewer than 7 are queued,
   acknowledges G0-G3 on receipt and everything else after execution, ``N`` anywhere makes a line
@@ -19,7 +20,14 @@ profile's ``link.dialect``):
   emulates 2.0.x, which sends none), ``echo:busy: processing`` every 2 s while blocked, M155
   auto-reports, M112 kills when read, ``echo:Unknown command``, Cap: lines.
 
-Both: exact error strings (``Error:checksum mismatch, Last Line: 41`` ...), flush of the receive
+- ``"prusa"`` (Prusa-Firmware 3.x, MK3S): Marlin 2's ways, but checksum up to the first ``*``, a
+  Resend always followed by ok, ``*`` without ``N`` rejected with a Resend, ``ok T:.. /.. B:.. /..
+  T0:.. /.. @:.. B@:.. P:.. A:..`` for M105 (its ok first), M109 reports as the UM2's (``T:.. E:0
+  W:?``, 3 s residency), ``echo:busy: processing`` every 2 s in any command that holds the main loop
+  (a full planner too), ``Unknown M code: ...`` (no M999), its own M114/M115 and Cap: lines, lines
+  dropped without an ok while stopped (its heater faults stop it; M112 kills).
+
+All: exact error strings (``Error:checksum mismatch, Last Line: 41`` ...), flush of the receive
 buffer on a bad line, a receive buffer of ``link.rx_buffer_bytes`` that silently drops bytes
 arriving while it is full (the AVR ring keeps one byte free), a 16-block planner whose moves take
 their real duration divided by ``time_scale``, a thermal model (M104/M109/M140/M190, the reports
@@ -56,8 +64,9 @@ from typing import Optional
 from printer import gcode
 
 AMBIENT_C = 21.0
+DIALECTS = ("um2", "marlin2", "prusa")
 HOMING_MM_S = {"X": 100.0, "Y": 100.0, "Z": 40.0}  # the UM2's HOMING_FEEDRATE; a run that finds no endstop is 1.5x the axis
-TX_BUFFER_BYTES = {"um2": 0, "marlin2": 32}  # beyond these the firmware's serial writes block
+TX_BUFFER_BYTES = {"um2": 0, "marlin2": 32, "prusa": 0}  # beyond these the firmware's serial writes block
 
 
 @dataclass(frozen=True)
@@ -104,10 +113,12 @@ class Planned:
     ``relative_mode`` and the extruder's relative flag), kept apart from the host's reading in
     ``printer.gcode`` so that a wrong rule on either side shows. Marlin 1.0 (the UM2) keeps G90/G91
     and M82/M83 apart: E moves relative after G91 *or* M83, and G90 leaves an M83 in force. Marlin 2's
-    G90/G91 set E's mode too, and the later of them and M82/M83 wins. G92 sets the axes it names and
+    G90/G91 set E's mode too, and the later of them and M82/M83 wins. Prusa-Firmware's (``e_apart``)
+    G90/G91 set X, Y and Z only: E is relative after M83 alone. G92 sets the axes it names and
     nothing else (a bare G92 does nothing); G28 puts the axes it names (all if none) at 0."""
 
     marlin1: bool
+    e_apart: bool = False
     x: float = 0.0
     y: float = 0.0
     z: float = 0.0
@@ -122,7 +133,7 @@ class Planned:
 
     @property
     def absolute_e(self) -> bool:
-        return not (self.relative_e or (self.marlin1 and self.relative_mode))
+        return not (self.relative_e or (self.marlin1 and not self.e_apart and self.relative_mode))
 
     def after(self, command: str) -> "Planned":
         m = _COMMAND.match(command)
@@ -151,10 +162,12 @@ class Planned:
         return dataclasses.replace(self, **{a.lower(): v for a in "XYZE" if (v := _seen(command, a)) is not None})
 
     def _absolute(self, command: str) -> "Planned":
-        return dataclasses.replace(self, relative_mode=False, relative_e=self.relative_e if self.marlin1 else False)
+        return dataclasses.replace(self, relative_mode=False,
+                                   relative_e=self.relative_e if self.marlin1 or self.e_apart else False)
 
     def _relative(self, command: str) -> "Planned":
-        return dataclasses.replace(self, relative_mode=True, relative_e=self.relative_e if self.marlin1 else True)
+        return dataclasses.replace(self, relative_mode=True,
+                                   relative_e=self.relative_e if self.marlin1 or self.e_apart else True)
 
     def _e_absolute(self, command: str) -> "Planned":
         return dataclasses.replace(self, relative_e=False)
@@ -175,9 +188,10 @@ class Firmware:
     def __init__(self, profile, dialect=None, time_scale=1.0, faults=Faults(), marlin_resend_ok=True, rng=None,
                  *, sd_card=False, stored_settings=True):
         self.dialect = dialect or profile.link.dialect
-        if self.dialect not in ("um2", "marlin2"):
-            raise ValueError(f"unknown dialect {self.dialect!r} (um2 or marlin2)")
+        if self.dialect not in DIALECTS:
+            raise ValueError(f"unknown dialect {self.dialect!r} ({', '.join(DIALECTS)})")
         self.um2 = self.dialect == "um2"
+        self.prusa = self.dialect == "prusa"  # Marlin 2's ways where this does not say otherwise
         self.rx_size = profile.link.rx_buffer_bytes
         self.slots = 8 if self.um2 else profile.link.command_slots
         self.time_scale = float(time_scale)
@@ -215,7 +229,7 @@ class Firmware:
         self.ring: deque = deque()  # (line_number, command)
         self.planner: deque = deque()  # durations_s (real time)
         self.head_end_s = 0.0
-        self.state = Planned(marlin1=self.um2)
+        self.state = Planned(marlin1=self.um2, e_apart=self.prusa)
         self.last_n = 0
         self.stopped = False
         self.stopped_last_n = 0  # Marlin 1.0's Stopped_gcode_LastN: M999 numbers on from there
@@ -255,6 +269,14 @@ class Firmware:
                 self._say(line)
             if not self.stored_settings:  # UltiLCD2's check of the (blank) material table
                 self._say("echo:Invalid material settings found, resetting to defaults")
+        elif self.prusa:  # setup(): its version, the reset cause (no echo:), the build, the memory
+            for line in (
+                "echo: 3.14.1-8237_fabsim",
+                "PowerUp" if self._power_up else " External Reset",
+                "echo: Last Updated: fab simulator | Author: (none, default config)",
+                "echo: Free Memory: 2051  PlannerBufferBytes: 1392",
+            ):
+                self._say(line)
         else:
             for line in (
                 "echo:External Reset",
@@ -355,7 +377,8 @@ class Firmware:
             elif kind in ("dwell", "homing"):
                 times.append(self.blocked[1])
         # only Marlin 2 says busy, and only in the waits that say it (a full planner does not)
-        busy_s = self._next_busy_s if self.blocked and self.blocked[0] != "move" and not self.um2 else None
+        busy_s = (self._next_busy_s if self.blocked and (self.blocked[0] != "move" or self.prusa) and not self.um2
+                  else None)
         for t in (self._next_report_s, busy_s, self._next_autoreport_s):
             if t is not None:
                 times.append(t)
@@ -416,7 +439,7 @@ class Firmware:
                 return self._reject(f"Line Number is not Last Line Number+1, Last Line: {self.last_n}")
             if "*" not in line:
                 return self._reject(f"No Checksum with line number, Last Line: {self.last_n}")
-            star = line.find("*") if self.um2 else line.rfind("*")
+            star = line.find("*") if self.um2 or self.prusa else line.rfind("*")
             cs = 0
             for ch in line[:star].encode("latin-1"):
                 cs ^= ch
@@ -427,6 +450,8 @@ class Firmware:
             body = line[start:star]
             command = body.lstrip("-0123456789").strip()
         else:
+            if self.prusa and "*" in line:  # with FlushSerialRequestResend
+                return self._reject(f"No Line Number with checksum, Last Line: {self.last_n}")
             if self.um2 and "*" in line:
                 self._say(f"Error:No Line Number with checksum, Last Line: {self.last_n}")
                 return
@@ -434,9 +459,11 @@ class Firmware:
         if not self.um2 and gcode.code(command) == "M112":  # "critical commands early"
             self._say("echo:M112 Shutdown")
             return self._kill()
+        if self.prusa and self.stopped:
+            return  # dropped without a word while stopped: no ok, and the line number does not count
         if self.faults.spurious_resend_rate and self.rng.random() < self.faults.spurious_resend_rate:
             self._say(f"Resend: {self.last_n + 1}")
-            if self.um2 or self.marlin_resend_ok:
+            if self.um2 or self.prusa or self.marlin_resend_ok:
                 self._say("ok")
         if self.um2 and gcode.code(command) in ("G0", "G1", "G2", "G3"):
             if self.stopped:  # said at receipt; the ok comes when it runs (as a dwell of nothing)
@@ -452,13 +479,19 @@ class Firmware:
 
     def _reject(self, error: str) -> None:
         words = ERROR_WORDINGS[self.error_wording]
-        kind = next(k for k in ("checksum", "Line Number", "No Checksum") if k in error)
+        kind = next(k for k in ("No Line Number", "checksum", "Line Number", "No Checksum") if k in error)
+        if kind == "No Line Number":  # Prusa-Firmware's own: no other wording has it
+            self._say(f"Error:{error}")
+            self.rx.clear()
+            self._say(f"Resend: {self.last_n + 1}")
+            self._say("ok")
+            return
         self._say("Error:" + words[kind].format(last=self.last_n, want=self.last_n + 1))
         self.rx.clear()  # FlushSerialRequestResend / flush_and_request_resend
         times = 2 if self.faults.duplicate_resend_rate and self.rng.random() < self.faults.duplicate_resend_rate else 1
         for _ in range(times):
             self._say(words["resend"].format(want=self.last_n + 1))
-            if self.um2 or self.marlin_resend_ok:
+            if self.um2 or self.prusa or self.marlin_resend_ok:
                 self._say("ok")
 
     # -- executing ----------------------------------------------------------------------------------
@@ -467,7 +500,7 @@ class Firmware:
         c = gcode.code(command)
         w = gcode.words(command)
         if not c:  # not a G/M/T command: nothing runs
-            self._say(f'echo:Unknown command: "{command}"')
+            self._say(f'echo:Unknown command: "{command}"' + ("(2)" if self.prusa else ""))
             return self._ok()
         if c in ("G0", "G1", "G2", "G3"):
             if self.stopped:
@@ -500,11 +533,18 @@ class Firmware:
         elif c == "M140" and "S" in w:
             self.bed_target_c = w["S"]
         elif c == "M105":
+            if self.prusa:  # its ok first, then the report; PINDA and ambient sensors too
+                t = f"{self.hotend_reading_c:.1f} /{self.hotend_target_c:.1f}"
+                return self._ok(f"T:{t} B:{self.bed_c:.1f} /{self.bed_target_c:.1f} T0:{t} @:{self._power()[0]} "
+                                f"B@:{self._power()[1]} P:{AMBIENT_C + 14:.1f} A:{AMBIENT_C + 5:.1f}")
             return self._ok(self._temps_text())
         elif c == "M114":
             s = self.state
             if self.um2:
                 self._say(f"X:{s.x:.2f}Y:{s.y:.2f}Z:{s.z:.2f}E:{s.e:.2f} Count X: {s.x:.2f}Y:{s.y:.2f}Z:{s.z:.2f}")
+            elif self.prusa:
+                self._say(f"X:{s.x:.2f} Y:{s.y:.2f} Z:{s.z:.2f} E:{s.e:.2f} Count X: {s.x:.2f} Y:{s.y:.2f} "
+                          f"Z:{s.z:.2f} E:{s.e:.2f}")
             else:
                 self._say(f"X:{s.x:.2f} Y:{s.y:.2f} Z:{s.z:.2f} E:{s.e:.2f} Count X:{round(s.x * 80)} Y:{round(s.y * 80)} Z:{round(s.z * 200)}")
         elif c == "M115":
@@ -513,6 +553,12 @@ class Firmware:
                     "FIRMWARE_NAME:Marlin Ultimaker2; Sprinter/grbl mashup for gen6 FIRMWARE_URL:http://github.com/Ultimaker "
                     "PROTOCOL_VERSION:1.0 MACHINE_TYPE:Ultimaker EXTRUDER_COUNT:1"
                 )
+            elif self.prusa:
+                self._say("FIRMWARE_NAME:Prusa-Firmware 3.14.1+8237_fabsim based on Marlin FIRMWARE_URL:"
+                          "https://github.com/prusa3d/Prusa-Firmware PROTOCOL_VERSION:1.0 MACHINE_TYPE:Prusa i3 MK3S "
+                          "EXTRUDER_COUNT:1 UUID:00000000-0000-0000-0000-000000000000")
+                for cap in ("AUTOREPORT_TEMP", "AUTOREPORT_FANS", "AUTOREPORT_POSITION", "EXTENDED_M20", "PRUSA_MMU2"):
+                    self._say(f"Cap:{cap}:1")
             else:
                 self._say(
                     "FIRMWARE_NAME:Marlin 2.1.2 (fab simulator) SOURCE_CODE_URL:github.com/MarlinFirmware/Marlin "
@@ -535,6 +581,8 @@ class Firmware:
         elif c == "M302":  # Marlin 1.0: the minimum extrusion temperature (bare: any)
             if "S" in w or self.um2:
                 self.extrude_min_c = w.get("S", 0.0)
+        elif c == "M999" and self.prusa:
+            self._say(f"Unknown M code: {command}")  # Prusa-Firmware has no M999
         elif c == "M999":
             # Marlin 1.0 numbers on from the last line before the stop and asks for the next;
             # Marlin 2 asks for the line after the M999 (FlushSerialRequestResend / flush_and_request_resend)
@@ -638,7 +686,8 @@ class Firmware:
             n, command, acked, c, both_ways, reached_s = self.blocked[1]
             if c == "M109":
                 current, target, window = self.hotend_reading_c, self.hotend_target_c, 2.0
-                residency_s = (3.0 if self.um2 else 10.0) / self.time_scale
+                residency_s = (3.0 if self.um2 or self.prusa else 10.0) / self.time_scale
+                window = 1.0 if self.prusa else window
             else:
                 current, target, window = self.bed_c, self.bed_target_c, 1.0
                 residency_s = 0.0
@@ -661,7 +710,7 @@ class Firmware:
             if self._next_report_s is not None and now_s >= self._next_report_s:
                 self._next_report_s = now_s + 1.0 / self.time_scale
                 left = "?" if reached_s is None else str(int(max(residency_s - (now_s - reached_s), 0) * self.time_scale))
-                if self.um2:
+                if self.um2 or self.prusa:
                     if c == "M109":
                         self._say(f"T:{self.hotend_reading_c:.1f} E:0 W:{left}")
                     else:
@@ -721,6 +770,13 @@ class Firmware:
             self._say("Error:0")
             self._say(f": Extruder switched off. {kind} triggered !")
             self._stop()
+        elif self.prusa:  # temp_error_messagepgm / temp_runaway_stop, then ThermalStop
+            self._say(f"Error:0: Heaters switched off. {kind} triggered!" if kind == "MINTEMP" else
+                      "Error: HOTEND THERMAL RUNAWAY")
+            self.hotend_target_c = self.bed_target_c = 0.0
+            if not self.stopped:
+                self.stopped = True
+                self._say("Error:Printer stopped due to errors. Supervision required.")
         else:
             self._say("Error:Thermal Runaway, system stopped! Heater_ID: 0" if kind == "MAXTEMP"
                       else f"Error:{kind} triggered, system stopped! Heater_ID: 0")
@@ -754,10 +810,15 @@ class Firmware:
         self.hotend_c = _heat(self.hotend_c, self.hotend_target_c, dt, rate_c_s=4.0, tau_s=60.0)
         self.bed_c = _heat(self.bed_c, self.bed_target_c, dt, rate_c_s=0.6, tau_s=400.0)
 
-    def _temps_text(self) -> str:
-        d = 1 if self.um2 else 2
+    def _power(self):
+        """The heaters' PWM (0-127): full while heating, some to hold a target."""
         hp = 127 if self.hotend_c < self.hotend_target_c - 1 else (40 if self.hotend_target_c > 0 else 0)
         bp = 127 if self.bed_c < self.bed_target_c - 1 else (30 if self.bed_target_c > 0 else 0)
+        return hp, bp
+
+    def _temps_text(self) -> str:
+        d = 1 if self.um2 else 2
+        hp, bp = self._power()
         return (f"T:{self.hotend_reading_c:.{d}f} /{self.hotend_target_c:.{d}f} B:{self.bed_c:.{d}f} "
                 f"/{self.bed_target_c:.{d}f} @:{hp} B@:{bp}")
 

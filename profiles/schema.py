@@ -79,7 +79,7 @@ PRINTER = {
         "baud": (int, 1200, 4000000),
         "rx_buffer_bytes": (int, 16, 65536),
         "command_slots": (int, 1, 256),
-        "dialect": (str, ["um2", "marlin2"]),
+        "dialect": (str, ["um2", "marlin2", "prusa"]),
         "max_command_bytes": (int, 16, 1024, 96),  # MAX_CMD_SIZE: longer lines are cut
         "planner_blocks": (int, 1, 256, 16),  # BLOCK_BUFFER_SIZE
         "min_segment_time_s": (float, 0, 1, 0.02),  # the firmware slows moves shorter than this

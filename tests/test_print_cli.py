@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from fab.commands.simulate import FAULT_FLAGS, RATE
+from fab.commands.simulate import FAULT_FLAGS, FLAG, RATE
 from fab.errors import EXIT_CANCELLED, EXIT_PRINTER_FAULT
 from printer import gcode
 from printer.simulator import Faults
@@ -110,10 +110,11 @@ def test_each_fault_flag_sets_its_fault():
     parser = build_parser()
     assert faults_from(parser.parse_args(["simulate"])) == Faults()
     for i, (flag, field, kind, _) in enumerate(FAULT_FLAGS):
-        value = 0.25 if kind is RATE else 7 + i
-        args = parser.parse_args(["simulate", flag, str(value)])
+        value = True if kind == FLAG else 0.25 if kind is RATE else 7 + i
+        given = [flag] if kind == FLAG else [flag, str(value)]
+        args = parser.parse_args(["simulate", *given])
         assert faults_from(args) == Faults(**{field: value}), flag
-        args = parser.parse_args(["print", "job.gcode", "--simulate", flag, str(value)])
+        args = parser.parse_args(["print", "job.gcode", "--simulate", *given])
         assert faults_from(args) == Faults(**{field: value}), flag
 
 
@@ -157,6 +158,43 @@ def test_printer_faults_from_fab_simulate_exit_with_the_printer_fault_status(tmp
     entries = executed_log(log)
     assert 60 <= len(entries) < len(commands_of(job_file))
     assert job_commands_run(entries) == commands_of(job_file)[: len(job_commands_run(entries))]
+
+
+def test_a_cold_extrusion_stops_fab_print_with_the_firmwares_words_and_the_resume(tmp_path, state_env):
+    """A file that lets the hot end cool mid-print: the printer refuses to extrude, and `fab print` says
+    so, how many lines ran and from where to resume."""
+    from tests.test_printer_um2_replies import layered
+
+    f = tmp_path / "cools.gcode"
+    f.write_text("\n".join(layered(layers=3, per_layer=20, cool_at=1)) + "\n")
+    result = run_fab("print", f, "--simulate", *FAST, timeout=120, env=state_env)
+    assert result.returncode == EXIT_PRINTER_FAULT, (result.returncode, result.stderr)
+    last = result.stderr.splitlines()[-1]
+    assert "refused to extrude (echo: cold extrusion prevented)" in last and "laid no plastic" in last, last
+    assert "lines acknowledged" in last and "fab print" in last and "--resume" in last, last
+    assert "halting: the printer refused to extrude" in result.stderr  # said as it happened, too
+
+
+def test_fab_print_to_fab_simulate_of_the_mk3s_streams_in_prusa_firmwares_dialect(tmp_path, state_env):
+    job_file = tmp_path / "mk3s.gcode"
+    job_file.write_text("\n".join(relief_job(moves=80, per_layer=40)) + "\n")
+    log = tmp_path / "executed.log"
+    sim = SimulateProcess("--profile", "prusa_i3_mk3s", *FAST, "--executed-log", log)
+    try:
+        result = run_fab("print", job_file, "--profile", "prusa_i3_mk3s", "--port", sim.paths[0],
+                         "--log", tmp_path / "traffic.log", timeout=120, env=state_env)
+        assert result.returncode == 0, result.stderr
+    finally:
+        rc, err = sim.stop()
+    assert "(prusa firmware, 115200 baud)" in err
+    received = [line.split(" ", 2)[2] for line in (tmp_path / "traffic.log").read_text().splitlines()
+                if line.split(" ", 2)[1] == "<-"]
+    # Prusa-Firmware's own words: its M105 reply, M109's reports, its busy line
+    assert any(re.fullmatch(r"ok T:[\d.]+ /[\d.]+ B:[\d.]+ /[\d.]+ T0:[\d.]+ /[\d.]+ @:\d+ B@:\d+ P:[\d.]+ A:[\d.]+", x)
+               for x in received), received[:20]
+    assert any(re.fullmatch(r"T:[\d.]+ E:0 W:(\?|\d+)", x) for x in received)
+    assert "echo:busy: processing" in received
+    assert job_commands_run(executed_log(log)) == commands_of(job_file)
 
 
 def test_disconnect_then_resume_from_the_kept_print_on_the_new_port(tmp_path, job_file, state_env):

@@ -212,7 +212,7 @@ def test_pause_park_resume_cancel(dialect):
     assert (pair.firmware.state.x, pair.firmware.state.y) == (1.0, 222.0)  # back left, clear of the part
     log = numbered_job_log(pair.executed)
     k = next((i for i, (a, b) in enumerate(zip(log, want)) if a != b), len(log))  # where the park began
-    assert log[k:k + 2] == ["G91", "G1 E-4.5 F1500"] and "G1 X1 Y222 F9000" in log[k:]
+    assert log[k:k + 3] == ["G91", "M83", "G1 E-4.5 F1500"] and "G1 X1 Y222 F9000" in log[k:]
     pair.command(Pause(park=True))  # no row for it: ignored
     pair.command(Resume())
     pair.run(until=lambda p: p.control.acked_index >= k + 20)

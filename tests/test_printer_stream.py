@@ -233,7 +233,7 @@ def test_pause_parks_and_resume_restores_position():
         assert log[:k] == want[:k]
         assert log[-(len(want) - k):] == want[k:]
         middle = log[k: len(log) - (len(want) - k)]
-        assert middle[:2] == ["G91", "G1 E-4.5 F1500"] and "G1 X1 Y222 F9000" in middle and "M400" in middle
+        assert middle[:3] == ["G91", "M83", "G1 E-4.5 F1500"] and "G1 X1 Y222 F9000" in middle and "M400" in middle
         # position just before the file goes on = where the file had left it
         first_after = [e for e in sim.executed if e.command == want[k]][-1]
         prev = sim.executed[sim.executed.index(first_after) - 1].state
@@ -394,7 +394,7 @@ def test_a_printer_that_talks_but_never_acknowledges_is_given_up_on():
     try:
         # no command that waits (M109, G28 ...): a printer in one may talk without an ok for up to
         # the protocol's wait_limit_s; this one has nothing to wait for
-        lines = [c for c in relief_job(moves=5, heat=False) if c != "G28"]
+        lines = [c for c in relief_job(moves=5, heat=False) if not c.startswith(("G28", "M109"))]
         job = PrintJob(path, UM2, lines, timeout_s=0.2, max_timeouts=3, boot_wait_s=0.5, secure_wait_s=2.0)
         job.start()
         assert job.wait(WAIT_S) == "failed", job.reason

@@ -105,3 +105,21 @@ async def test_after_a_reset_the_print_resumes_from_the_last_layer(isolated, sma
         await wait_for(pilot, lambda: step.state == "done", timeout_s=60)
         assert "DONE" in screen_text(app)
         await pilot.press("ctrl+q")
+
+
+@async_test
+async def test_a_cold_extrusion_stop_is_shown_with_the_resume_offer(isolated):
+    """A file that lets the hot end cool mid-print: the printer refuses to extrude; the print step
+    says so in the firmware's words and offers the resume."""
+    from fab.tui.app import FabApp
+    from tests.test_printer_um2_replies import layered
+
+    path = isolated / "cools.gcode"
+    path.write_text("\n".join([";FLAVOR:Marlin"] + layered(layers=3, per_layer=20, cool_at=1)) + "\n")
+    app = FabApp(start_dir=isolated / "photos", out_dir=isolated / "out", simulator_options={"time_scale": 2000.0})
+    async with app.run_test(size=(120, 40)) as pilot:
+        step = await connect_at_print_step(pilot, path, until="halted", timeout_s=60)
+        text = screen_text(app)
+        assert "cold extrusion prevented" in text and step.resume_layer is not None, text
+        assert f"resume in layer {step.resume_layer + 1}" in text, text
+        await pilot.press("ctrl+q")

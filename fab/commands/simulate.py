@@ -59,7 +59,7 @@ def faults_from(args):
 def register(sub) -> None:
     p = sub.add_parser("simulate", help="run a simulated printer on a pseudo-terminal (prints its path)")
     p.add_argument("--profile", default="ultimaker2", help="printer profile (default: %(default)s)")
-    p.add_argument("--dialect", choices=["um2", "marlin2"], help="firmware dialect (default: the profile's)")
+    p.add_argument("--dialect", choices=["um2", "marlin2", "prusa"], help="firmware dialect (default: the profile's)")
     p.add_argument("--time-scale", type=real(0, 10000, above=True), default=1.0,
                    help="how much faster than real time moves and heating run (default: %(default)s)")
     p.add_argument("--duration", type=real(0, 1e6, unit="s", above=True), default=None, help="stop after this many seconds (default: run until Ctrl-C)")
