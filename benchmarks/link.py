@@ -26,14 +26,16 @@ REPO = Path(__file__).resolve().parents[1]
 
 def relief_gcode(lines: int = 20_000) -> list:
     """Raster passes over a bumpy surface: 0.6 mm segments, E absolute, a layer every 500 lines."""
-    out = [";FLAVOR:Marlin", "G21", "G90", "M82", "G28", "G92 E0", "G1 F1800"]
+    # heated first: the simulated printer, as the real one, refuses to extrude cold
+    out = [";FLAVOR:Marlin", "G21", "G90", "M82", "G28", "M109 S210", "G92 E0", "G1 F1800"]
+    head = len(out)
     e = 0.0
     y = 20.0
     x = 20.0
     direction = 1
     layer = 0
     while len(out) < lines:
-        if (len(out) - 7) % 500 == 0:
+        if (len(out) - head) % 500 == 0:
             out.append(f";LAYER:{layer}")
             out.append(f"G1 Z{0.2 + 0.1 * layer:.2f} F600")
             layer += 1

@@ -20,7 +20,10 @@ stopped (it halted itself, the link failed) first makes the printer safe, in ``S
 off, head lifted, at most ``secure_wait_s``), and its final reason says whether the printer did it
 or what the operator must do. A cancel during M109/M190 sends M108 (Marlin 2) or says how long the
 wait will be (the UM2 has no M108); an emergency stop says it stopped only when the printer halted,
-reset or fell silent. Layers and lines in reasons count from 1.
+reset or fell silent. Before the file's first extrusion the feed waits for a temperature report
+that follows every line before it (a cold hot end stops the job there, nothing extruded); the
+firmware's ``cold extrusion prevented`` during the print stops it as a halt does (made safe, resume
+offered). Layers and lines in reasons count from 1.
 """
 
 from __future__ import annotations

@@ -54,6 +54,9 @@ What it does (facts in shared/reference/marlin-protocol.md):
 - An ``Error:`` that names the printer's last line (``Last Line: k``, Marlin and Prusa wordings) says
   which line was rejected: a ``Resend:`` after it for a line never sent is taken for k+1 (its number
   was garbled), so the rejected line is sent again and never counted as acknowledged.
+- ``M999`` goes out alone (nothing behind it: the firmware renumbers), and the ``Resend: k`` it answers
+  with (Marlin 1.0: the line after the last one before its stop, 1 if it never stopped) is where the
+  numbering goes on, not a request to resend.
 - One line rejected more than ``max_resends_per_line`` times (too long for the printer's buffer,
   garbled on every try) gives up with ``LinkLost`` naming the line: every retry loop has a bound.
 """
