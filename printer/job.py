@@ -272,6 +272,7 @@ class JobControl:
         self._heat_samples: list = []  # (t_s, hotend_c, bed_c) of the last two reports
         self._hardware_fault = False  # a heater fault (or a file that extrudes cold): no resume is offered
         self._first_extrusion: Optional[int] = None  # the job line the heat check stands before (None: passed)
+        self._last_push: Optional[int] = None  # the file's last line that pushes filament
         self._heat_check_queued = False
         self._cold_reports = 0
         self._m108_next_s = 0.0  # while a cancel waits on M109/M190 (Marlin 2): M108 again then
@@ -427,7 +428,7 @@ class JobControl:
         return self.command(command, now_s) if command is not None else []
 
     def _on_message(self, ev, now_s) -> list:
-        if COLD_EXTRUSION in ev.text.lower():
+        if COLD_EXTRUSION in ev.text.lower() and not self._cold_by_design():
             return [PrinterMessage(ev.text)] + self._fire("cold extrusion", now_s, ev.text)
         if ev.text.lower().startswith("error:"):
             self._last_error = ev.text  # the cause a halt that follows may not repeat
@@ -518,7 +519,7 @@ class JobControl:
         self._final_sync_queued = False
         self._parked_state = None
         self._hardware_fault = False
-        self._first_extrusion = self._first_e_move(from_line)
+        self._first_extrusion, self._last_push = self._e_moves(from_line)
         self._heat_check_queued = False
         self._cold_reports = 0
         self._m108_next_s = 0.0
@@ -671,17 +672,27 @@ class JobControl:
                   f"that nothing turned it off, then resume from layer {layer + 1}")
         return self._secure(now_s, reason)
 
-    def _first_e_move(self, from_line: int) -> Optional[int]:
+    def _e_moves(self, from_line: int):
         """The first job line at or after ``from_line`` that moves the extruder (the firmware refuses
-        any E move below its minimum temperature)."""
+        any E move below its minimum temperature), and the last that pushes filament (None, None)."""
         st = self._state_at(from_line)
+        first = last_push = None
         for i in range(from_line, self.total):
             command = self.file.lines[i].command
             after = st.after(command)
             if after.e != st.e and gcode.code(command) in ("G0", "G1", "G2", "G3"):
-                return i
+                first = i if first is None else first
+                last_push = i if after.e > st.e else last_push
             st = after
-        return None
+        return first, last_push
+
+    def _cold_by_design(self) -> bool:
+        """The refusal is of a move the file meant to make cold: it has turned the hot end off (below
+        the minimum) by the lines acknowledged, and pushes no more filament after them (its end code
+        retracting as the nozzle cools). A heater turned down mid-print with more to extrude is not."""
+        st = self._state_at(self.acked_index + 1)
+        done_pushing = self._last_push is None or self._last_push <= self.acked_index
+        return st.hotend_c < self.profile.limits.min_extrude_c and done_pushing
 
     def _heat_checked(self, now_s) -> list:
         """The report after every line before the first extrusion: go on, or stop before any plastic

@@ -249,3 +249,14 @@ def test_the_firmwares_own_stops_on_the_simulated_um2(fault, words):
     assert pair.run() == "halted"
     for w in words:
         assert w in pair.control.reason, (w, pair.control.reason)
+
+
+def test_a_cold_retraction_in_the_end_code_is_shown_and_the_print_goes_on():
+    """The file has turned the hot end off and pushes no more filament: the firmware refusing its
+    last retraction (the nozzle has cooled meanwhile) spoils nothing."""
+    lines = layered(layers=1) + ["G4 S30", "G91", "G1 E-1 F300", "G90"]  # M104 S0, a wait, then retract
+    pair = LinkPair(UM2, lines)
+    pair.open()
+    assert pair.run() == "done", pair.control.reason
+    assert pair.firmware.cold_extrusions == 1
+    assert "echo: cold extrusion prevented" in [e.text for e in pair.events if isinstance(e, PrinterMessage)]
