@@ -428,7 +428,7 @@ class JobControl:
         return self.command(command, now_s) if command is not None else []
 
     def _on_message(self, ev, now_s) -> list:
-        if COLD_EXTRUSION in ev.text.lower() and not self._cold_by_design():
+        if COLD_EXTRUSION in ev.text.lower() and self.state in ("printing", "pausing") and not self._cold_by_design():
             return [PrinterMessage(ev.text)] + self._fire("cold extrusion", now_s, ev.text)
         if ev.text.lower().startswith("error:"):
             self._last_error = ev.text  # the cause a halt that follows may not repeat
