@@ -124,7 +124,8 @@ def read_job(text_lines: Iterable[str]) -> Job:
 class MachineState:
     """What the printer's coordinates and modes are after some commands (host-side bookkeeping),
     by Marlin's rules: G92 sets only the axes it names (a bare G92 does nothing); Marlin 2's G90/G91
-    set E's mode too, Marlin 1.0's (``marlin1``, the UM2's) leave an M83 in force."""
+    set E's mode too, Marlin 1.0's (``marlin1``, the UM2's) leave an M83 in force, Prusa-Firmware's
+    (``e_apart``) leave E alone: M82/M83 alone set it."""
 
     x: float = 0.0
     y: float = 0.0
@@ -138,6 +139,7 @@ class MachineState:
     fan: float = 0.0
     marlin1: bool = False
     m83: bool = False  # Marlin 1.0: M83 in force (E moves relative even after G90)
+    e_apart: bool = False
 
     @property
     def e_relative_mode(self) -> bool:
@@ -166,6 +168,8 @@ class MachineState:
         if c == "G28":
             axes = [a for a in "XYZ" if a in command.upper()[3:]] or list("XYZ")
             return dataclasses.replace(s, **{a.lower(): 0.0 for a in axes})
+        if c in ("G90", "G91") and s.e_apart:
+            return dataclasses.replace(s, absolute_xyz=c == "G90")
         if c == "G90":
             return dataclasses.replace(s, absolute_xyz=True, absolute_e=not (s.marlin1 and s.m83))
         if c == "G91":

@@ -474,7 +474,8 @@ class JobControl:
 
     def _state_at(self, index: int) -> gcode.MachineState:
         """The machine state the file has reached before job line ``index``, by the firmware's rules."""
-        start = gcode.MachineState(marlin1=self.profile.link.dialect == "um2")
+        dialect = self.profile.link.dialect
+        start = gcode.MachineState(marlin1=dialect == "um2", e_apart=dialect == "prusa")
         return gcode.state_after((jl.command for jl in self.file.lines[: max(index, 0)]), start)
 
     def _resume_point(self):
