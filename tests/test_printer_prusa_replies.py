@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import re
 
+import pytest
+
 from printer import protocol as P
 
 
@@ -130,3 +132,26 @@ def test_the_host_takes_the_prusa_dialect_end_to_end_on_the_virtual_clock():
     log = [e.command for e in pair.executed if e.line_number is not None and not e.command.startswith(("M110", "M105"))]
     assert log[:-1] == file_commands(lines)  # each line once, in order, through its resends
     assert pair.control.protocol.stats.resends > 0
+
+
+def test_a_pause_on_prusa_retracts_only_what_it_means_to():
+    """Prusa-Firmware's G91 leaves E absolute: the park says M83 before its retraction, so no move
+    pulls more than the retraction (without it, "G1 E-0.8" would run the filament back to E=-0.8)."""
+    from printer import gcode
+    from printer.job import Pause, Resume
+    from tests.link_pair import LinkPair
+    from tests.test_printer_job import file_commands
+    from tests.test_printer_stream import relief_job
+
+    lines = relief_job(moves=60, heat=False)  # absolute E, no G91 of its own
+    pair = LinkPair(MK3S, lines, time_scale=200.0)
+    pair.open()
+    pair.run(until=lambda p: p.control.acked_index >= 40)
+    pair.command(Pause(park=True))
+    assert pair.run(until=lambda p: p.control.state == "paused") == "paused"
+    pair.command(Resume())
+    assert pair.run() == "done", pair.control.reason
+    moves = [(e.command, e.state.e) for e in pair.executed]
+    pulls = [b - a for (_, a), (c, b) in zip(moves, moves[1:]) if gcode.code(c) in ("G0", "G1")]
+    assert min(pulls) == pytest.approx(-MK3S.retraction.length_mm)  # the park's, and nothing more
+    assert pair.firmware.state.e == pytest.approx(gcode.state_after(file_commands(lines)).e)
