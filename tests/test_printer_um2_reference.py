@@ -304,3 +304,15 @@ def test_fab_simulate_on_a_pty_answers_probe_2_as_the_real_firmware():
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+def test_m999_after_a_stop_numbers_on_from_the_last_line_before_it():
+    """Ultimaker2Marlin's Stop() keeps the last line number (Stopped_gcode_LastN) and M999 asks for
+    the line after it: 1 only when it never stopped, as in the probe."""
+    from printer.protocol import frame
+
+    fw = Firmware(UM2, faults=Faults(broken_endstop=True), sd_card=True)
+    lines = [frame(1, "M105"), frame(2, "G28"), frame(3, "M105"), frame(4, "M105"), frame(5, "M999")]
+    got = replay([line.decode().strip() for line in lines], fw, wait_s=30.0)
+    assert got[-3:] == ["Resend: 3", "ok", "ok"]  # stopped while line 2 (G28) was its last
+    assert fw.last_n == 2 and not fw.stopped
