@@ -39,7 +39,9 @@ opens the port (``start`` after a boot delay).
 the XOR checksum always catches it — framing bytes are never hit), dropped ``ok``, spurious and
 duplicated ``Resend:``, and once-only events after N executed commands: reset, disconnect (the pty
 goes away; a new one appears at ``sim.path`` and the board resets when it is opened), kill, and a
-thermal-runaway error.
+thermal-runaway error; and two states: a hot-end sensor that reads open (MINTEMP at boot) and an
+endstop that never triggers (G28 fails and the UM2 stops). Below ``limits.min_extrude_c`` every
+dialect skips a move's E part and says ``echo: cold extrusion prevented``.
 
 ``Firmware`` is the printer without any I/O (fed bytes, told the time); ``Simulator`` wires it to a
 pty in a thread.
