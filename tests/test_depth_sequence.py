@@ -263,8 +263,8 @@ def test_nearest_fill_matches_a_slow_reference():
 def test_global_mapping_when_incremental_gives_up(pair, monkeypatch):
     incremental = sfm.mapper_options
 
-    def impossible(pycolmap, seed=0):  # no initial pair can have this many inliers
-        options = incremental(pycolmap, seed)
+    def impossible(pycolmap, seed=0, n_photos=2):  # no initial pair can have this many inliers
+        options = incremental(pycolmap, seed, n_photos)
         options.mapper.init_min_num_inliers = 10**6
         return options
 

@@ -88,7 +88,14 @@ def focal_prior_px(width_px: int, height_px: int, focal_35mm: float | None) -> f
     return DEFAULT_FOCAL_FACTOR * max(width_px, height_px)
 
 
-def mapper_options(pycolmap, seed: int = 0):
+# From this many photos on, bundle adjustment also refines the principal point. A photo's may sit
+# off its centre (a crop, a lab rectification: 59 px of 741 in the Middlebury views), and a fixed
+# wrong one is absorbed into the rotations: 0.05–0.14° off, 1–2 px of disparity on a sweep that
+# sees only a few. Three or more views of a 3-D scene pin it (it came within 2 px); two do not.
+REFINE_PRINCIPAL_POINT_MIN_PHOTOS = 3
+
+
+def mapper_options(pycolmap, seed: int = 0, n_photos: int = 2):
     """Incremental-mapper options relaxed for a short sweep of a few photos."""
     opts = pycolmap.IncrementalPipelineOptions()
     opts.min_model_size = 2
@@ -96,7 +103,7 @@ def mapper_options(pycolmap, seed: int = 0):
     opts.extract_colors = False
     opts.random_seed = seed
     opts.num_threads = 1  # bundle adjustment and RANSAC in threads come out in a different order each run
-    opts.ba_refine_principal_point = False
+    opts.ba_refine_principal_point = n_photos >= REFINE_PRINCIPAL_POINT_MIN_PHOTOS
     opts.ba_refine_extra_params = False
     opts.mapper.init_min_tri_angle = 1.0  # default 16°: a hand sweep gives 2–4°
     opts.mapper.init_min_num_inliers = 50
@@ -109,13 +116,13 @@ def mapper_options(pycolmap, seed: int = 0):
     return opts
 
 
-def global_options(pycolmap, seed: int = 0):
+def global_options(pycolmap, seed: int = 0, n_photos: int = 2):
     opts = pycolmap.GlobalPipelineOptions()
     opts.min_model_size = 2
     opts.multiple_models = False
     opts.random_seed = seed
     opts.num_threads = 1
-    opts.mapper.bundle_adjustment.refine_principal_point = False
+    opts.mapper.bundle_adjustment.refine_principal_point = n_photos >= REFINE_PRINCIPAL_POINT_MIN_PHOTOS
     opts.mapper.bundle_adjustment.refine_extra_params = False
     # GLOMAP's defaults want tracks of 3 views and 1° of triangulation: a pair has neither.
     opts.mapper.track_min_num_views_per_track = 2
@@ -273,13 +280,13 @@ def reconstruct(
         out.mkdir()
         models, fallback, mapper = {}, {}, "incremental"
         try:
-            models = pycolmap.incremental_mapping(db, image_dir, out, options=mapper_options(pycolmap, seed))
+            models = pycolmap.incremental_mapping(db, image_dir, out, options=mapper_options(pycolmap, seed, n))
         except Exception as err:  # pycolmap raises plain RuntimeErrors on degenerate input
             log.info("incremental mapping failed: %s", err)
         best = _best_model(models, files)
         if best is None or best.num_reg_images() < n:
             try:
-                fallback = pycolmap.global_mapping(db, image_dir, tmp / "global", options=global_options(pycolmap, seed))
+                fallback = pycolmap.global_mapping(db, image_dir, tmp / "global", options=global_options(pycolmap, seed, n))
             except Exception as err:
                 log.info("global mapping failed: %s", err)
                 fallback = {}
