@@ -2,6 +2,7 @@
 edge-aware, one answer every run, and clear refusals of photo sets that cannot give depth."""
 
 import os
+import struct
 import subprocess
 import sys
 
@@ -271,6 +272,28 @@ def test_camera_positions_of_a_spatial_photo(spatial):
     folder, _ = spatial
     assert camera_positions_um((folder / "spatial.heic").read_bytes()) == {1: (0.0, 0.0, 0.0), 2: (50000.0, 0.0, 0.0)}
     assert camera_positions_um((folder / "no-baseline.heic").read_bytes()) == {}
+
+
+def test_camera_positions_with_the_other_cmex_fields():
+    """The cmex layout of ISO/IEC 23008-12 (as libheif and SharpISOBMFF read it): pos_x, pos_y, pos_z
+    as signed 32-bit micrometres where flags 0x1, 0x2, 0x4 say so, then the orientation (0x8: three
+    quaternion components, 32-bit with 0x10, else 16-bit) and a coordinate system id (0x20). The
+    positions come first, so what follows them must not move them; an absent one is 0."""
+    from fab.depth.spatial import camera_positions_um
+    from tests.heif_build import box, full_box
+
+    quaternion32 = struct.pack(">iii", 1 << 20, -(1 << 21), 3)
+    props = [
+        full_box("cmex", 0, 0x1 | 0x2 | 0x4 | 0x8 | 0x10 | 0x20, struct.pack(">iii", -32_000, 7, 1) + quaternion32 + struct.pack(">I", 9)),
+        full_box("cmex", 0, 0x4 | 0x8, struct.pack(">i", 64_000) + struct.pack(">hhh", 100, -200, 300)),  # 16-bit orientation
+        full_box("cmex", 0, 0x8, struct.pack(">hhh", 1, 2, 3)),  # an orientation alone: no position
+        full_box("cmex", 0, 0x2, struct.pack(">i", -5)),
+    ]
+    ipma = struct.pack(">I", 4) + b"".join(struct.pack(">HBB", item, 1, 0x80 | index) for item, index in
+                                           ((10, 1), (11, 2), (12, 3), (13, 4)))
+    meta = full_box("meta", 0, 0, box("iprp", box("ipco", b"".join(props)) + full_box("ipma", 0, 0, ipma)))
+    assert camera_positions_um(box("ftyp", b"heic") + meta) == {
+        10: (-32000.0, 7.0, 1.0), 11: (0.0, 0.0, 64000.0), 13: (0.0, -5.0, 0.0)}
 
 
 def test_spatial_photo_is_read_as_a_two_photo_sequence_with_its_baseline(fab, spatial, tmp_path):

@@ -2,8 +2,10 @@
 
 The pair is a 'ster' entity group (ISO/IEC 23008-12, grpl box; the left view first), which
 pillow-heif lists in ``info["entity_groups"]``. Each view's camera position may be stored in a
-'cmex' item property (camera extrinsic matrix: flags 0x1/0x2/0x4 say which of pos_x, pos_y, pos_z
-follow, as signed 32-bit micrometres; the orientation after them is not needed here). The distance
+'cmex' item property (camera extrinsic matrix, a full box in ipco: flags 0x1/0x2/0x4 say which of
+pos_x, pos_y, pos_z follow, as signed 32-bit micrometres; then the orientation, 0x8, and a coordinate
+system id, 0x20, which are not needed here). That layout was checked against libheif's reader
+(box.cc, Box_cmex::parse) and SharpISOBMFF's transcription of the standard's syntax. The distance
 between the two positions is the stored baseline; with it the depth is in 1/m, without it it keeps
 the photo path's arbitrary scale.
 """
