@@ -159,7 +159,7 @@ def test_same_photos_same_bytes_with_one_or_two_cores(pair, tmp_path):
     for cores, threads in (({0}, "1"), (None, "2")):
         out = tmp_path / f"run{threads}" / "d.png"
         env = dict(os.environ, PYTHONPATH=str(REPO), OPENCV_FOR_THREADS_NUM=threads)
-        r = subprocess.run([sys.executable, "-m", "fab", "depth", *map(str, paths), "-o", str(out), "--max-side-px", "480"],
+        r = subprocess.run([sys.executable, "-m", "fab", "depth", *map(str, paths), "-o", str(out), "--max-side-px", "360"],
                            capture_output=True, text=True, env=env, cwd=REPO, timeout=600,
                            preexec_fn=(lambda: os.sched_setaffinity(0, cores)) if cores else None)
         assert r.returncode == 0, r.stderr
@@ -260,9 +260,12 @@ def spatial(pair, tmp_path_factory):
 
     depth_m = handheld.scene_depth_m(pair.disparity_px)
     right, _ = handheld.render(pair.left_bgr, depth_m, np.eye(3), np.array([-0.05, 0.0, 0.0]))  # 5 cm to the right
+    # At half size (370×250): HEVC encoding and the pair's SfM and matching take a quarter of the time.
+    left, right = (cv2.resize(im, (370, 250), interpolation=cv2.INTER_AREA) for im in (pair.left_bgr, right))
+    depth_m = cv2.resize(depth_m, (370, 250), interpolation=cv2.INTER_NEAREST)
     folder = tmp_path_factory.mktemp("spatial")
-    (folder / "spatial.heic").write_bytes(stereo_heic(pair.left_bgr, right, baseline_um=50_000))
-    (folder / "no-baseline.heic").write_bytes(stereo_heic(pair.left_bgr, right, baseline_um=None))
+    (folder / "spatial.heic").write_bytes(stereo_heic(left, right, baseline_um=50_000))
+    (folder / "no-baseline.heic").write_bytes(stereo_heic(left, right, baseline_um=None))
     return folder, depth_m
 
 
