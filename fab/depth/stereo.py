@@ -3,7 +3,8 @@
 The reference is matched against every usable neighbour. For each, both photos are rotated to a
 common orientation whose x axis runs along the baseline (so the neighbour always sits to the right
 and rows are epipolar lines), brought to the same exposure and white balance (from the colours at
-their shared sparse points), and matched by OpenCV's StereoSGBM both ways (at twice the width when
+their shared sparse points), lightly denoised (a bilateral filter: sensor noise and JPEG blocks are
+not texture), and matched by OpenCV's StereoSGBM both ways (at twice the width when
 the whole scene spans few pixels of disparity). The search range starts from the sparse points
 with a margin of their spread; where matches pile up on an end of it and more lie beyond once it
 is widened, it is widened, and matches left on an end count as saturated, not measured. A
