@@ -18,7 +18,7 @@ that have ground truth (depth is inverse distance, so disparity is affine in it)
 The machine is shared (2 cores, several jobs): times are pessimistic and noisy; the load average is
 printed beside them.
 
-Usage: python -m benchmarks depth [--views N]
+Usage: python -m benchmarks depth [--views N] [--seed S]
 """
 
 from __future__ import annotations
@@ -73,20 +73,20 @@ def fit_disparity(depth, gt, mask) -> tuple[float, float]:
     return float(a), float(b)
 
 
-def _photos(case: str, folder: Path, views: int) -> list[Path]:
+def _photos(case: str, folder: Path, views: int, seed: int = 0) -> list[Path]:
     from benchmarks import handheld
     from fab.sample import motorcycle
 
     s = motorcycle()
     if case == "hand-held":
-        return handheld.write_views(handheld.handheld_views(s.left_bgr, s.disparity_px, n_views=views), folder)
+        return handheld.write_views(handheld.handheld_views(s.left_bgr, s.disparity_px, n_views=views, seed=seed), folder)
     paths = [folder / "left.png", folder / "right.png"]
     cv2.imwrite(str(paths[0]), s.left_bgr)
     cv2.imwrite(str(paths[1]), s.right_bgr)
     return paths
 
 
-def _one(case: str, out: Path, views: int) -> dict:
+def _one(case: str, out: Path, views: int, seed: int = 0) -> dict:
     """One run in this process: fab depth on the case's photos, written to ``out``; its figures."""
     import pycolmap
 
@@ -97,7 +97,7 @@ def _one(case: str, out: Path, views: int) -> dict:
 
     s = motorcycle()
     with tempfile.TemporaryDirectory(prefix="fab-bench-depth-") as tmp:
-        paths = _photos(case, Path(tmp), views)
+        paths = _photos(case, Path(tmp), views, seed)
         t0, c0 = time.perf_counter(), time.process_time()
         depth = depth_from_photos(paths)
         write_depth(depth, out)
@@ -124,11 +124,11 @@ def _one(case: str, out: Path, views: int) -> dict:
     return result
 
 
-def _run_child(case: str, out: Path, views: int, one_core: bool) -> dict:
+def _run_child(case: str, out: Path, views: int, one_core: bool, seed: int = 0) -> dict:
     env = dict(os.environ, OPENCV_FOR_THREADS_NUM="1" if one_core else str(os.cpu_count() or 2))
     root = Path(__file__).resolve().parents[1]
     env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
-    cmd = [sys.executable, "-m", "benchmarks", "depth", "--one", case, "--out", str(out), "--views", str(views)]
+    cmd = [sys.executable, "-m", "benchmarks", "depth", "--one", case, "--out", str(out), "--views", str(views), "--seed", str(seed)]
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=root,
                        preexec_fn=(lambda: os.sched_setaffinity(0, {0})) if one_core else None)
     if r.returncode != 0:
@@ -139,11 +139,14 @@ def _run_child(case: str, out: Path, views: int, one_core: bool) -> dict:
 def main(argv) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks depth")
     parser.add_argument("--views", type=int, default=6, help="views of the hand-held sequence (5–8)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="the hand-held sequence's random poses, looks and noise (0, the benchmark; "
+                             "the depth settings were chosen on 1 and 2)")
     parser.add_argument("--one", help=argparse.SUPPRESS)
     parser.add_argument("--out", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.one:
-        print(json.dumps(_one(args.one, Path(args.out), args.views)))
+        print(json.dumps(_one(args.one, Path(args.out), args.views, args.seed)))
         return 0
 
     print(f"depth from photos; machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} "
@@ -153,7 +156,7 @@ def main(argv) -> int:
             runs = []
             for k, one_core in enumerate((False, True)):
                 out = Path(tmp) / f"{case}-{k}" / "DEPTH.png"
-                runs.append(_run_child(case, out, args.views, one_core))
+                runs.append(_run_child(case, out, args.views, one_core, args.seed))
             files = [sorted((Path(tmp) / f"{case}-{k}").iterdir()) for k in range(2)]
             same = [p.name for p in files[0]] == [p.name for p in files[1]] and all(
                 a.read_bytes() == b.read_bytes() for a, b in zip(*files))
