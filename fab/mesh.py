@@ -138,12 +138,83 @@ def _closed_solid(solid: Solid, top, max_error_mm: float, what: str) -> Mesh:
         outer = manifold3d.Manifold.cube([solid.width_mm, solid.depth_mm, f.top_mm])
         inner = manifold3d.Manifold.cube([solid.width_mm - 2 * f.width_mm, solid.depth_mm - 2 * f.width_mm, f.top_mm + 2])
         body = body + (outer - inner.translate([f.width_mm, f.width_mm, -1]))
+    if solid.cut_mm is not None:  # a cut-out relief: only what lies inside the cut, walls along it
+        prism = manifold3d.CrossSection(cut_outline_mm(solid)).extrude(solid.height_mm + 2).translate([0, 0, -1])
+        body = body ^ prism
     for hole in solid.holes:
         # segments positionally: the keyword is circular_segments before manifold3d 4, quality from 4 on
         cylinder = manifold3d.Manifold.cylinder(
             solid.height_mm + 2, hole.radius_mm, -1.0, circle_segments(hole.radius_mm, max_error_mm))
         body = body - cylinder.translate([hole.center_x_mm, hole.center_y_mm, -1])
     return checked_mesh(body, what)
+
+
+CUT_SUBDIVISION = 4  # the cut's outline is traced on a grid this much finer than the nodes
+
+
+def cut_outline_mm(solid: Solid) -> list[np.ndarray]:
+    """The zero line of the bilinear ``solid.cut_mm`` as closed polygons (x, y in mm), material on
+    their left (counter-clockwise around it). Traced by marching squares on the bilinear surface
+    sampled ``CUT_SUBDIVISION`` times finer than the nodes, so the polygons follow the line the
+    slicer cuts along to a small fraction of a node; beyond the grid counts as no material (the
+    mesh's rectangle clips it)."""
+    from skimage.measure import find_contours
+
+    k = CUT_SUBDIVISION
+    field = _bilinear_upsample(np.asarray(solid.cut_mm, np.float64), k)
+    field = np.pad(field, 1, constant_values=-solid.pitch_mm)
+    polygons = []
+    for contour in find_contours(field, 0.0):
+        if len(contour) < 4:
+            continue
+        rows, cols = (contour[:, 0] - 1) / k, (contour[:, 1] - 1) / k
+        xy = np.column_stack([cols * solid.pitch_mm, (solid.rows - 1 - rows) * solid.pitch_mm])
+        if np.allclose(xy[0], xy[-1]):
+            xy = xy[:-1]
+        if not _material_on_left(field, contour, k):
+            xy = xy[::-1]
+        polygons.append(np.ascontiguousarray(xy))
+    if not polygons:
+        raise RuntimeError("the cut-out relief has no outline")
+    return polygons
+
+
+def _bilinear_upsample(grid: np.ndarray, k: int) -> np.ndarray:
+    """``grid`` at k× the node density, exactly its bilinear interpolation (nodes kept)."""
+    def along(a, axis):
+        n = a.shape[axis]
+        t = np.arange((n - 1) * k + 1) / k
+        i = np.minimum(np.floor(t).astype(np.intp), n - 2)
+        f = (t - i).reshape([-1 if ax == axis else 1 for ax in range(a.ndim)])
+        return np.take(a, i, axis) * (1 - f) + np.take(a, i + 1, axis) * f
+
+    return along(along(grid, 0), 1)
+
+
+def _material_on_left(field: np.ndarray, contour: np.ndarray, k: int) -> bool:
+    """Whether the polygon (contour in field indices, taken to x = col, y = -row) has the positive
+    side of ``field`` on its left: sampled a little to each side of its longest segment."""
+    d = np.diff(contour, axis=0)
+    j = int(np.argmax(np.hypot(d[:, 0], d[:, 1])))
+    mid = contour[j] + d[j] / 2
+    # left of (dx, dy) in x-right / y-up is (-dy, dx); with x = col, y = -row: d_row = -dy, d_col = dx
+    d_col, d_row = d[j, 1], d[j, 0]
+    dx, dy = d_col, -d_row
+    lx, ly = -dy, dx
+    norm = math.hypot(lx, ly) or 1.0
+    off = 0.25 / norm
+    left = (mid[0] - ly * off, mid[1] + lx * off)  # back to (row, col): row = -y
+    right = (mid[0] + ly * off, mid[1] - lx * off)
+    return _sample(field, *left) > _sample(field, *right)
+
+
+def _sample(field: np.ndarray, r: float, c: float) -> float:
+    r = min(max(r, 0.0), field.shape[0] - 1.0)
+    c = min(max(c, 0.0), field.shape[1] - 1.0)
+    r0, c0 = min(int(r), field.shape[0] - 2), min(int(c), field.shape[1] - 2)
+    tr, tc = r - r0, c - c0
+    return float((field[r0, c0] * (1 - tc) + field[r0, c0 + 1] * tc) * (1 - tr)
+                 + (field[r0 + 1, c0] * (1 - tc) + field[r0 + 1, c0 + 1] * tc) * tr)
 
 
 def circle_segments(radius_mm: float, max_error_mm: float) -> int:

@@ -10,6 +10,9 @@ Geometry (millimetres, object coordinates; placing it on the bed is the slicer's
   surface is the bilinear interpolation of the nodes.
 - The footprint is the rectangle [0, width_mm] × [0, depth_mm], minus the ``holes`` (vertical
   cylinders through the whole solid), with vertical side walls and a flat bottom at z = 0.
+- A cut-out relief (``cut_mm``, optional) keeps only the footprint where the bilinear interpolation
+  of ``cut_mm`` (per node: signed distance to the cut in mm, positive on the material) is >= 0; its
+  walls go straight down along that line. Frame and hole apply within it.
 - A ``frame`` (optional) is a raised border of ``width_mm`` along the outer edge whose top is at
   ``top_mm`` above the bed; the solid there is max(surface, frame top).
 
@@ -56,6 +59,7 @@ class Solid:
     holes: tuple[Hole, ...] = field(default_factory=tuple)
     # the printer-aware step's result (fab.relief.printable.Printable) when it shaped the top
     printable: object = field(default=None, compare=False, repr=False)
+    cut_mm: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     @property
     def rows(self) -> int:
@@ -104,6 +108,7 @@ def make_solid(
     printer_aware: bool = False,
     first_layer_mm: float | None = None,
     base_layer_mm: float | None = None,
+    footprint: np.ndarray | None = None,
 ) -> Solid:
     """A relief map (float, 0 = base level … 1 = ``relief_mm`` above the base; NaN = unknown, filled
     from the nearest known pixel) as a solid sized for ``printer`` (a ``profiles`` printer).
@@ -123,6 +128,9 @@ def make_solid(
     ``printer_aware``: the resampled map goes through fab.relief.printable (no ridge or pit narrower
     than a road, terraces on the layers the slicer will use: ``layer_mm``, ``first_layer_mm``,
     ``base_layer_mm`` as the slicer gets them); ``Solid.printable`` then says what changed.
+
+    ``footprint`` (bool, the map's shape; e.g. a relief PNG's alpha): a cut-out relief, material
+    only where it is True (``Solid.cut_mm``); printer-aware, nothing of it narrower than a road.
     """
     progress("sizing the solid", None)
     relief = _checked_relief(relief)
@@ -161,24 +169,38 @@ def make_solid(
     rows, cols = inner_rows + 2 * frame_nodes, inner_cols + 2 * frame_nodes
 
     progress("sizing the solid", 0.3)
+    if footprint is not None:
+        footprint = _checked_footprint(footprint, relief.shape)
+        relief = np.where(footprint, relief, np.float32(np.nan))
     filled = _fill_unknown(relief)
     inner = _resample(filled, inner_rows, inner_cols)
+    inner_footprint = None if footprint is None else _resample(footprint.astype(np.float32), inner_rows, inner_cols) >= 0.5
     printable = None
     if printer_aware:
         from fab.relief.printable import geometry_for, printable_relief
 
         geometry = geometry_for(printer, inner_cols, (inner_cols - 1) * pitch, relief_mm, base_mm, layer_mm,
                                 first_layer_mm, base_layer_mm)
-        printable = printable_relief(inner, geometry)
+        printable = printable_relief(inner, geometry, footprint=inner_footprint)
         inner = printable.relief
+        inner_footprint = printable.footprint
+    cut = None
+    if inner_footprint is not None and not inner_footprint.all():
+        if not inner_footprint.any():
+            raise FabError("relief", "the cut-out leaves no material at this size (its footprint is narrower than the grid)")
+        full = np.zeros((rows, cols), bool)
+        full[frame_nodes:rows - frame_nodes, frame_nodes:cols - frame_nodes] = inner_footprint
+        if fw > 0:  # the frame stays whole around a cut-out picture
+            full[:frame_nodes], full[-frame_nodes:], full[:, :frame_nodes], full[:, -frame_nodes:] = True, True, True, True
+        cut = signed_distance_mm(full, pitch)
     level = np.zeros((rows, cols), np.float32)
     level[frame_nodes:rows - frame_nodes, frame_nodes:cols - frame_nodes] = inner
     top = (base_mm + relief_mm * np.clip(level, 0.0, 1.0)).astype(np.float64)
     frame = Frame(width_mm=fw, top_mm=base_mm + frame_height_mm) if fw > 0 else None
-    solid = Solid(top_mm=top, pitch_mm=pitch, base_mm=float(base_mm), frame=frame, printable=printable)
+    solid = Solid(top_mm=top, pitch_mm=pitch, base_mm=float(base_mm), frame=frame, printable=printable, cut_mm=cut)
     if hole_diameter_mm > 0:
         solid = Solid(top_mm=top, pitch_mm=pitch, base_mm=float(base_mm), frame=frame,
-                      holes=(_hanging_hole(solid, hole_diameter_mm),), printable=printable)
+                      holes=(_hanging_hole(solid, hole_diameter_mm),), printable=printable, cut_mm=cut)
     _check_fits(solid, printer)
     progress("sizing the solid", 1.0)
     return solid
@@ -218,6 +240,29 @@ def _checked_relief(relief) -> np.ndarray:
     if lo < -1e-6 or hi > 1 + 1e-6:
         raise FabError("relief", f"relief values run from {lo:g} to {hi:g}; they must lie in [0, 1]")
     return relief.astype(np.float32)
+
+
+def _checked_footprint(footprint, shape) -> np.ndarray:
+    footprint = np.asarray(footprint, bool)
+    if footprint.shape != shape:
+        raise FabError("relief", f"the footprint ({footprint.shape}) and the relief map ({shape}) differ in size")
+    if not footprint.any():
+        raise FabError("relief", "the footprint is empty: nothing to print")
+    return footprint
+
+
+def signed_distance_mm(material: np.ndarray, pitch_mm: float) -> np.ndarray:
+    """Per node: distance to the cut between material and none, positive on the material (mm). The
+    cut lies halfway between a material node and its empty neighbour, smoothed over a node so that
+    it runs straight where the nodes make a staircase; the grid's outside counts as material, so
+    the rectangle's own sides stay where they are."""
+    import cv2
+
+    inside = cv2.distanceTransform(np.pad(material, 1, constant_values=True).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    outside = cv2.distanceTransform(np.pad(~material, 1, constant_values=True).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    signed = np.where(material, inside[1:-1, 1:-1] - 0.5, 0.5 - outside[1:-1, 1:-1]).astype(np.float32)
+    signed = cv2.GaussianBlur(signed, (0, 0), 1.0, borderType=cv2.BORDER_REPLICATE)
+    return signed.astype(np.float64) * pitch_mm
 
 
 def _check_positive(name: str, value, allow_zero: bool = False) -> None:

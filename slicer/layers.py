@@ -37,6 +37,7 @@ class Raster:
     surface_mm: np.ndarray | None = None  # the bilinear surface alone (no frame, no holes), edges replicated
     frame: object = None
     holes: tuple = ()
+    cut_mm: np.ndarray | None = None  # a cut-out's signed distance to the cut (mm, + on material), like surface_mm
 
     def level_field_mm(self, z_mm: float, px: np.ndarray, py: np.ndarray) -> np.ndarray:
         """A continuous field whose zero level is the edge of the cross-section at ``z_mm`` (positive
@@ -45,6 +46,8 @@ class Raster:
         to a fraction of a pixel wherever they come from. 2-D coordinates are rays: each row's
         samples lie on a straight line, so its first and last sample bound it."""
         g = sample(self.surface_mm, px, py) - np.float32(z_mm)
+        if self.cut_mm is not None:  # a cut-out: its edge everywhere (a distance, like the others)
+            g = np.minimum(g, sample(self.cut_mm, px, py))
         if np.ndim(px) == 2 and np.shape(px)[1] > 1 and not self.holes:
             # Each row is a ray (samples along a straight line). Rays far from the footprint's edge
             # see the surface alone: the edge terms are worked out only for rays where they can
@@ -149,14 +152,15 @@ def raster_resolution_mm(solid: Solid, target_mm: float = 0.1) -> float:
     return solid.pitch_mm / k
 
 
-def bilinear_mm(solid: Solid, x_mm: np.ndarray, y_mm: np.ndarray) -> np.ndarray:
-    """The solid's surface height (frame and holes ignored) at object coordinates, exact bilinear."""
+def bilinear_mm(solid: Solid, x_mm: np.ndarray, y_mm: np.ndarray, grid: np.ndarray | None = None) -> np.ndarray:
+    """The solid's surface height (frame and holes ignored; or another node ``grid``, e.g. the
+    cut) at object coordinates, exact bilinear."""
     c = np.clip(np.asarray(x_mm, np.float64) / solid.pitch_mm, 0, solid.cols - 1)
     r = np.clip((solid.rows - 1) - np.asarray(y_mm, np.float64) / solid.pitch_mm, 0, solid.rows - 1)
     c0 = np.minimum(np.floor(c).astype(np.intp), solid.cols - 2)
     r0 = np.minimum(np.floor(r).astype(np.intp), solid.rows - 2)
     tc, tr = c - c0, r - r0
-    t = solid.top_mm
+    t = solid.top_mm if grid is None else grid
     return ((t[r0, c0] * (1 - tc) + t[r0, c0 + 1] * tc) * (1 - tr)
             + (t[r0 + 1, c0] * (1 - tc) + t[r0 + 1, c0 + 1] * tc) * tr)
 
@@ -171,6 +175,8 @@ def surface_mm(solid: Solid, x_mm: np.ndarray, y_mm: np.ndarray) -> np.ndarray:
         edge = np.minimum(np.minimum(x, solid.width_mm - x), np.minimum(y, solid.depth_mm - y))
         h = np.where(edge < solid.frame.width_mm, np.maximum(h, solid.frame.top_mm), h)
     off = (x < 0) | (x > solid.width_mm) | (y < 0) | (y > solid.depth_mm)
+    if solid.cut_mm is not None:
+        off |= bilinear_mm(solid, x, y, solid.cut_mm) < 0
     for hole in solid.holes:
         off |= (x - hole.center_x_mm) ** 2 + (y - hole.center_y_mm) ** 2 < hole.radius_mm ** 2
     return np.where(off, OUTSIDE, h)
@@ -190,9 +196,12 @@ def rasterize(solid: Solid, res_mm: float | None = None) -> Raster:
     r = (solid.rows - 1) - y / solid.pitch_mm
     r0 = np.minimum(np.floor(r).astype(np.intp), solid.rows - 2)
     tr = (r - r0)[:, None]
-    t = np.asarray(solid.top_mm, np.float64)
-    rows_i = t[r0] * (1 - tr) + t[r0 + 1] * tr
-    bilinear = (rows_i[:, c0] * (1 - tc) + rows_i[:, c0 + 1] * tc).astype(np.float32)
+    def separable(grid):
+        t = np.asarray(grid, np.float64)
+        rows_i = t[r0] * (1 - tr) + t[r0 + 1] * tr
+        return (rows_i[:, c0] * (1 - tc) + rows_i[:, c0 + 1] * tc).astype(np.float32)
+
+    bilinear = separable(solid.top_mm)
     h = bilinear
     xx = x[None, :]
     yy = y[:, None]
@@ -201,11 +210,16 @@ def rasterize(solid: Solid, res_mm: float | None = None) -> Raster:
         h = np.where(edge < solid.frame.width_mm, np.maximum(h, solid.frame.top_mm), h)
     for hole in solid.holes:
         h = np.where((xx - hole.center_x_mm) ** 2 + (yy - hole.center_y_mm) ** 2 < hole.radius_mm ** 2, OUTSIDE, h)
+    cut = None
+    if solid.cut_mm is not None:  # a cut-out: no material where the cut's field is negative
+        cut_px = separable(solid.cut_mm)
+        h = np.where(cut_px < 0, OUTSIDE, h)
+        cut = np.ascontiguousarray(np.pad(cut_px, 1, mode="edge"))
     padded = np.full((n_rows + 2, n_cols + 2), OUTSIDE, np.float32)
     padded[1:-1, 1:-1] = h
     # C order: OpenCV copies any other layout on every call (the column gather above leaves it in F order).
     surface = np.ascontiguousarray(np.pad(bilinear, 1, mode="edge"))
-    return Raster(padded, float(res), solid.width_mm, solid.depth_mm, surface, solid.frame, tuple(solid.holes))
+    return Raster(padded, float(res), solid.width_mm, solid.depth_mm, surface, solid.frame, tuple(solid.holes), cut)
 
 
 @dataclass(frozen=True)

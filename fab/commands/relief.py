@@ -33,14 +33,20 @@ def register(sub) -> None:
                         "positive: dark is thick, 0.8 to 3 mm unless --base-mm/--relief-mm say otherwise)")
     maps = p.add_argument_group("relief parameters (override --params; `fab relief -h` lists them all)")
     for name, (meaning, unit) in _flag_params().items():
+        about = meaning.replace("%", "%%") + (f" [{unit}]" if unit else "")
+        if name == "cutout":
+            maps.add_argument("--cutout", dest="param_cutout", action="store_const", const=1,
+                              help="no background at all beyond --background-depth: a cut-out relief (D_final.png's alpha is 0 there)")
+            continue
         kind = integer() if name in ("bins", "reference_width_px") else real()
         maps.add_argument(f"--{name.replace('_', '-')}", dest=f"param_{name}", type=kind, metavar="N" if name in ("bins", "reference_width_px") else "V",
-                          help=meaning.replace("%", "%%") + (f" [{unit}]" if unit else ""))
+                          help=about)
     pr = p.add_argument_group("the print (with --profile the maps are made printable: D_printable.png, printability.png)")
     pr.add_argument("--profile", metavar="NAME|FILE", help="printer profile the relief will be printed on (`fab profiles`)")
     pr.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a profile value (repeatable)")
     pr.add_argument("--width-mm", type=real(0, 2000, unit="mm", above=True), default=100.0, help="width of the print (default: %(default)s)")
     pr.add_argument("--relief-mm", type=real(0, 1000, unit="mm"), help="height of D_final = 1 above the base (default: 3; lithophane 2.2)")
+    pr.add_argument("--relief-layers", type=real(0, 10000, above=True), metavar="N", help="instead of --relief-mm: that height in layers (--layer-mm or the profile's)")
     pr.add_argument("--base-mm", type=real(0, 1000, unit="mm", above=True), help="thickness of the base (default: 2; lithophane 0.8, its thinnest)")
     pr.add_argument("--layer-mm", type=real(0, 10, unit="mm", above=True), help="layer height (default: the profile's)")
     pr.add_argument("--no-printer-aware", dest="printer_aware", action="store_false",
@@ -55,40 +61,66 @@ def _flag_params() -> dict:
 
 
 def _params_from_args(args):
-    """--params FILE, then the single-parameter flags over it."""
-    from fab.relief.params import ReliefParams
+    """--params FILE, then the single-parameter flags over it (a flag for β or γ, in any spelling,
+    replaces the file's spelling of it; two spellings of one given as flags are an error)."""
+    from fab.errors import FabError
+    from fab.relief.params import HEIGHT_SPELLINGS, ReliefParams
 
     params = ReliefParams.load(args.params) if args.params else ReliefParams()
     given = {name: getattr(args, f"param_{name}") for name in _flag_params() if getattr(args, f"param_{name}", None) is not None}
-    if given:
-        params = ReliefParams.from_mapping({**{f: getattr(params, f) for f in params.describe() if getattr(params, f) is not None}, **given},
-                                           source="--" + next(iter(given)).replace("_", "-"))
-    return params
+    if not given:
+        return params
+    base = {f: getattr(params, f) for f in params.describe() if getattr(params, f) is not None}
+    for spellings in HEIGHT_SPELLINGS:
+        flags = [name for name in spellings if name in given]
+        if len(flags) > 1:
+            raise FabError(" ".join("--" + f.replace("_", "-") for f in flags), "give one of these, not both: they set the same weight")
+        if flags:
+            for name in spellings:
+                base.pop(name, None)
+        elif params.spelled_as(spellings[0]):
+            base.pop(spellings[0], None)  # the file's printer spelling decides, its unitless value is derived
+    return ReliefParams.from_mapping({**base, **given}, source="--" + next(iter(given)).replace("_", "-"))
+
+
+def _printer(args):
+    """The --profile's printer (with --set), or None."""
+    if not args.profile:
+        return None
+    import profiles
+
+    printer_overrides, _ = profiles.parse_overrides(args.set)
+    return profiles.load_printer(args.profile, printer_overrides)
+
+
+def _layer_mm(args):
+    """--layer-mm, checked against the profile; else the profile's; None without either."""
+    from fab.solid import _checked_layer
+
+    printer = _printer(args)
+    return _checked_layer(printer, args.layer_mm) if printer is not None else args.layer_mm
 
 
 def _geometry(args, cols: int):
     """The print's geometry for a map ``cols`` wide, or None (no --profile, or --no-printer-aware)."""
     if not args.profile or not args.printer_aware:
         return None
-    import profiles
-
     from fab.errors import FabError
     from fab.relief.printable import geometry_for
-    from fab.solid import _checked_layer
 
-    printer_overrides, _ = profiles.parse_overrides(args.set)
-    printer = profiles.load_printer(args.profile, printer_overrides)
     for flag, value in (("--width-mm", args.width_mm), ("--relief-mm", args.relief_mm), ("--base-mm", args.base_mm)):
         if not value > 0:
             raise FabError(flag, f"{value!r} mm: must be more than zero")
-    layer = _checked_layer(printer, args.layer_mm)
-    return geometry_for(printer, cols, args.width_mm, args.relief_mm, args.base_mm, layer)
+    return geometry_for(_printer(args), cols, args.width_mm, args.relief_mm, args.base_mm, _layer_mm(args))
 
 
 def _sizes(args) -> None:
-    """--relief-mm and --base-mm default to the relief's 3 on 2 mm, or the lithophane's 0.8 to 3 mm."""
+    """--relief-mm (or --relief-layers) and --base-mm default to the relief's 3 on 2 mm, or the
+    lithophane's 0.8 to 3 mm."""
     relief_mm, base_mm = (2.2, 0.8) if args.lithophane else (3.0, 2.0)
-    args.relief_mm = relief_mm if args.relief_mm is None else args.relief_mm
+    from fab.commands.solid_options import relief_from_args
+
+    args.relief_mm = relief_from_args(args, relief_mm, _layer_mm(args) if args.relief_layers is not None else None)
     args.base_mm = base_mm if args.base_mm is None else args.base_mm
 
 
@@ -109,13 +141,14 @@ def run(args) -> int:
     from fab.progress import TextProgress
     from fab.relief.io import write_relief_outputs
     from fab.relief.params import ReliefParams
+    from fab.relief.heights import PrintHeights, target_mm
     from fab.relief.pipeline import compute_relief, focal_depth_at, normalize_depth
 
     _sizes(args)
     if args.lithophane:
         return _lithophane(args)
     params = _params_from_args(args)
-    if params.alpha == 0 and params.beta == 0 and params.gamma == 0:
+    if params.alpha == 0 and params.beta == 0 and params.gamma == 0 and not (params.spelled_as("beta") or params.spelled_as("gamma")):
         import sys
 
         print("fab: warning: alpha = beta = gamma = 0: the relief is flat (nothing is blended)", file=sys.stderr)
@@ -125,6 +158,9 @@ def run(args) -> int:
             params = dataclasses.replace(params, focal_depth=args.focal_depth)
         except ValueError as err:
             raise FabError("--focal-depth", str(err)) from None
+    heights = PrintHeights(args.relief_mm, _layer_mm(args))
+    for weight in ("beta", "gamma"):  # a height that cannot be converted stops here, before any work
+        target_mm(params, weight, heights)
     progress = TextProgress()
     try:
         depth = _load(args, progress)
@@ -132,7 +168,8 @@ def run(args) -> int:
             depth01 = normalize_depth(depth.depth, depth.valid_mask)
             params = dataclasses.replace(params, focal_depth=focal_depth_at(depth01, *focus))
         geometry = _geometry(args, depth.depth.shape[1])
-        maps = compute_relief(depth.image_gray, depth.depth, params, depth.valid_mask, progress=progress, printer=geometry)
+        maps = compute_relief(depth.image_gray, depth.depth, params, depth.valid_mask, progress=progress, printer=geometry,
+                              heights=heights)
         progress("writing outputs", None)
         written = write_relief_outputs(depth, maps, params, Path(args.out))
     finally:

@@ -32,6 +32,15 @@ def to_png16(image: np.ndarray, full_scale: float = 1.0) -> np.ndarray:
     return np.clip(np.asarray(image, dtype=np.float64) * scale + 0.5, 0, 65535).astype(np.uint16)
 
 
+def with_footprint(image16: np.ndarray, footprint: np.ndarray | None) -> np.ndarray:
+    """A 16-bit relief PNG's pixels: grey alone, or with a cut-out's footprint as its alpha (0 = no
+    material), the way `fab mesh` and `fab slice` read it (``read_relief``)."""
+    if footprint is None:
+        return image16
+    alpha = np.where(footprint, np.uint16(65535), np.uint16(0))
+    return np.dstack([image16, image16, image16, alpha])
+
+
 def _imwrite(path: Path, image: np.ndarray) -> None:
     if not cv2.imwrite(str(path), image):
         raise FabError(path, "could not be written (is the folder writable?)")
@@ -44,10 +53,15 @@ def write_relief_outputs(depth: Depth, maps: ReliefMaps, params: ReliefParams, o
     shaded render shows the printable relief (what will print), and params.toml gets a [print]
     table with every size in mm and layers beside the pixels."""
     used = dataclasses.replace(params, focal_depth=maps.focal_depth)
+    used = maps.params.replace(focal_depth=maps.focal_depth) if maps.params is not None else used
+    params = used  # β and γ as they came to from heights on the print
     detail_scale = abs(params.beta) + abs(params.gamma)
     printable = maps.printable
     shown = printable.relief if printable is not None else maps.final
+    footprint = maps.footprint
     shaded = render.shaded(shown)
+    if footprint is not None:
+        shaded[~footprint] = 0  # the cut-out: nothing there
     sheet = render.contact_sheet(
         [
             ("photo", render.to_u8(depth.image_gray)),
@@ -62,11 +76,11 @@ def write_relief_outputs(depth: Depth, maps: ReliefMaps, params: ReliefParams, o
         _imwrite(out.path("D_orig.png"), to_png16(maps.orig))
         _imwrite(out.path("D_base.png"), to_png16(maps.base, params.d_max))
         _imwrite(out.path("D_detail.png"), to_png16(maps.detail, detail_scale))
-        _imwrite(out.path("D_final.png"), to_png16(maps.final))
+        _imwrite(out.path("D_final.png"), with_footprint(to_png16(maps.final), footprint))
         toml = used.to_toml() + (print_table(used, printable.geometry, maps) if printable is not None else "")
         out.path(PARAMS_FILE).write_text(f"# source: {depth.source}\n" + toml)
         if printable is not None:
-            _imwrite(out.path(PRINTABLE_FILE), to_png16(np.nan_to_num(printable.relief)))
+            _imwrite(out.path(PRINTABLE_FILE), with_footprint(to_png16(np.nan_to_num(printable.relief)), footprint))
             _imwrite(out.path(PRINTABILITY_FILE), render.printability(printable))
         _imwrite(out.path(SHADED_FILE), shaded)
         _imwrite(out.path(SHEET_FILE), sheet)
@@ -76,6 +90,12 @@ def write_relief_outputs(depth: Depth, maps: ReliefMaps, params: ReliefParams, o
 def read_relief_map(path) -> np.ndarray:
     """A relief map (16/8-bit PNG such as D_final.png, float TIFF or .npy) as float32 in [0, 1],
     larger = higher; NaN where an alpha channel is 0 (outside the footprint)."""
+    return read_relief(path)[0]
+
+
+def read_relief(path) -> tuple[np.ndarray, np.ndarray | None]:
+    """(``read_relief_map``, the footprint): where an alpha channel is 0 there is no material (a
+    cut-out relief, bool False); None when the whole rectangle is material."""
     path = Path(path)
     if not path.is_file():
         raise FabError(path, "no such file")
@@ -92,7 +112,10 @@ def read_relief_map(path) -> np.ndarray:
     if image.ndim == 3:
         if image.shape[2] == 4:
             alpha = image[..., 3]
-        image = cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_BGR2GRAY) if image.shape[2] >= 3 else image[..., 0]
+        if image.shape[2] >= 3 and (image[..., 0] == image[..., 1]).all() and (image[..., 0] == image[..., 2]).all():
+            image = np.ascontiguousarray(image[..., 0])  # grey written as colour: exact, no weighting
+        else:
+            image = cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_BGR2GRAY) if image.shape[2] >= 3 else image[..., 0]
     if image.ndim != 2:
         raise FabError(path, f"is not a 2-D relief map (shape {image.shape})")
     if image.dtype == np.uint16:
@@ -109,9 +132,13 @@ def read_relief_map(path) -> np.ndarray:
             relief = (relief - lo) / (hi - lo) if hi > lo else np.zeros_like(relief)
     else:
         raise FabError(path, f"pixel type {image.dtype} is not a relief map")
-    if alpha is not None:
-        relief[alpha == 0] = np.nan
-    return relief.astype(np.float32)
+    footprint = None
+    if alpha is not None and (alpha == 0).any():
+        footprint = alpha != 0
+        if not footprint.any():
+            raise FabError(path, "its alpha channel is 0 everywhere: nothing to print")
+        relief[~footprint] = np.nan
+    return relief.astype(np.float32), footprint
 
 
 def print_table(params: ReliefParams, geometry, maps: ReliefMaps) -> str:

@@ -37,8 +37,18 @@ _MEANING = {
     "reference_width_px": ("image width the *_px sizes are given for; they scale with the real width", "px"),
     "background_depth": ("depth beyond which (farther) everything is flat background; unset = no background", "depth"),
     "background_height": ("height of that background in D_final (0 = the base)", "fraction"),
+    "cutout": ("1 = no background at all beyond background_depth: a cut-out relief (alpha 0 in D_final.png)", "0/1"),
+    "detail_mm": ("β given as the height β·I_contrast rises on the print (instead of beta)", "mm"),
+    "detail_layers": ("β given as that height in layers (instead of beta)", "layers"),
+    "edge_mm": ("γ given as the height γ·E rises on the print (negative: incised; instead of gamma)", "mm"),
+    "edge_layers": ("γ given as that height in layers (instead of gamma)", "layers"),
 }
 
+# The printer's spellings of β and γ: (unitless field, its mm field, its layers field).
+HEIGHT_SPELLINGS = (("beta", "detail_mm", "detail_layers"), ("gamma", "edge_mm", "edge_layers"))
+_OPTIONAL = ("focal_depth", "background_depth", "detail_mm", "detail_layers", "edge_mm", "edge_layers")
+
+_WHOLE = ("bins", "reference_width_px", "cutout")
 _SPATIAL = ("window_px", "photo_window_px", "edge_sigma_px", "dof_mu_px", "coc_max_px", "smooth_sigma_px")
 
 
@@ -65,11 +75,16 @@ class ReliefParams:
     reference_width_px: int = 640
     background_depth: Optional[float] = None
     background_height: float = 0.0
+    cutout: int = 0
+    detail_mm: Optional[float] = None
+    detail_layers: Optional[float] = None
+    edge_mm: Optional[float] = None
+    edge_layers: Optional[float] = None
 
     def __post_init__(self):
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in ("focal_depth", "background_depth") and value is None:
+            if f.name in _OPTIONAL and value is None:
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"{f.name} must be a number, not {value!r}")
@@ -79,6 +94,16 @@ class ReliefParams:
             raise ValueError(f"spread_k must lie in [0, 1], not {self.spread_k}")
         if self.focal_depth is not None and not 0.0 <= self.focal_depth <= 1.0:
             raise ValueError(f"focal_depth must lie in [0, 1] (0 = farthest, 1 = nearest), not {self.focal_depth}")
+        if self.cutout not in (0, 1):
+            raise ValueError(f"cutout must be 0 or 1, not {self.cutout}")
+        if self.cutout and self.background_depth is None:
+            raise ValueError("cutout needs background_depth (the depth beyond which nothing is printed)")
+        for unitless, in_mm, in_layers in HEIGHT_SPELLINGS:
+            if getattr(self, in_mm) is not None and getattr(self, in_layers) is not None:
+                raise ValueError(f"give {unitless} as {in_mm} or as {in_layers}, not both")
+        for name in ("detail_mm", "detail_layers"):
+            if getattr(self, name) is not None and getattr(self, name) < 0:
+                raise ValueError(f"{name} must not be negative, not {getattr(self, name)}")
         for name in ("background_depth", "background_height"):
             value = getattr(self, name)
             if value is not None and not 0.0 <= value <= 1.0:
@@ -118,7 +143,11 @@ class ReliefParams:
             if value is None:
                 lines.append(f"# {name} ={comment}")
                 continue
-            if isinstance(value, int) and not isinstance(value, bool) and name in ("bins", "reference_width_px"):
+            derived_from = self.spelled_as(name)
+            if derived_from:  # the printer's spelling decides; the unitless value is what it came to
+                lines.append(f"# {name} = {float(value)!r}  # from {derived_from} on this print{comment}")
+                continue
+            if name in _WHOLE:
                 text = str(int(value))
             else:
                 text = repr(float(value))
@@ -132,7 +161,7 @@ class ReliefParams:
         for key, value in data.items():
             if key not in known:
                 raise FabError(source, f"unknown parameter '{key}' (known: {', '.join(known)})")
-            if key in ("bins", "reference_width_px"):
+            if key in _WHOLE:
                 if isinstance(value, float) and value.is_integer():
                     value = int(value)
                 if not isinstance(value, int) or isinstance(value, bool):
@@ -140,6 +169,10 @@ class ReliefParams:
             elif isinstance(value, int) and not isinstance(value, bool):
                 value = float(value)
             values[key] = value
+        for unitless, in_mm, in_layers in HEIGHT_SPELLINGS:
+            given = [k for k in (unitless, in_mm, in_layers) if values.get(k) is not None]
+            if len(given) > 1:
+                raise FabError(source, f"give {unitless} one way: {' or '.join(given)}, not both")
         try:
             return cls(**values)
         except (TypeError, ValueError) as err:
@@ -158,6 +191,13 @@ class ReliefParams:
             raise FabError(path, f"is not valid TOML ({err})") from None
         data.pop("print", None)  # the print's sizes, written for people (fab.relief.io.print_table)
         return cls.from_mapping(data, source=path)
+
+    def spelled_as(self, unitless: str) -> Optional[str]:
+        """For beta or gamma: the printer's spelling that decides it ('detail_mm', ...), or None."""
+        for name, in_mm, in_layers in HEIGHT_SPELLINGS:
+            if name == unitless:
+                return in_mm if getattr(self, in_mm) is not None else in_layers if getattr(self, in_layers) is not None else None
+        return None
 
     def replace(self, **changes) -> "ReliefParams":
         return dataclasses.replace(self, **changes)

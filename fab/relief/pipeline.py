@@ -32,6 +32,8 @@ class ReliefMaps:
     contrast: Optional[np.ndarray] = None  # I_contrast
     edges: Optional[np.ndarray] = None  # E
     printable: Optional[object] = None  # fab.relief.printable.Printable of ``final``, with a printer
+    params: Optional[ReliefParams] = None  # the parameters used: focal depth, β and γ resolved
+    footprint: Optional[np.ndarray] = None  # bool, a cut-out relief's material (None: all of it)
 
 
 def normalize_depth(depth: np.ndarray, valid_mask: Optional[np.ndarray] = None) -> np.ndarray:
@@ -97,6 +99,7 @@ def compute_relief(
     progress: Progress = no_progress,
     maps: Optional[Callable] = None,
     printer=None,
+    heights=None,
 ) -> ReliefMaps:
     """The paper's relief maps for a photo (float [0, 1]) and its filled depth (larger = nearer).
 
@@ -104,6 +107,8 @@ def compute_relief(
     ``maps`` swaps in other implementations of the three maps (the literal reference, in tests).
     ``printer`` (a fab.relief.printable.PrintGeometry for this image's width): the γ·E edges are
     raised to a layer or dropped, and ``ReliefMaps.printable`` is the printable D_final.
+    ``heights`` (a fab.relief.heights.PrintHeights; a ``printer`` brings its own): the print's
+    vertical scale, for β and γ given in mm or layers (``detail_mm`` ...).
 
     D_final is scaled to [0, 1] by the range of the blend before the DOF: the blur only averages,
     so in-focus pixels keep the height they have without DOF.
@@ -124,6 +129,11 @@ def compute_relief(
     progress("detail map", 0.0)
     # in this thread: the photo's maps in a second one measured slower (OpenCV threads itself)
     contrast, edges = detail_inputs(image, params, width, impl)
+    if params.spelled_as("beta") or params.spelled_as("gamma"):
+        from fab.relief.heights import PrintHeights, resolve_weights
+
+        scale = PrintHeights(printer.relief_mm, printer.layer_mm) if printer is not None else heights
+        params = resolve_weights(params, d_base, contrast, edges, scale)
     d_detail = detail.detail_map(contrast, edges, params.beta, params.gamma)
     blended = np.multiply(d_base, np.float32(params.alpha))
     blended += d_detail
@@ -141,17 +151,24 @@ def compute_relief(
     progress("depth of field", 0.0)
     blurred = impl.dof(blended, orig, px("dof_mu_px"), focal, px("coc_max_px"))
     final = normalize_like(blurred, blended)
-    if params.background_depth is not None:  # beyond it, a flat background of its own height
-        final[orig < np.float32(params.background_depth)] = np.float32(params.background_height)
+    footprint = None
+    if params.background_depth is not None:  # beyond it, a flat background of its own height, or none
+        background = orig < np.float32(params.background_depth)
+        final[background] = np.float32(params.background_height)
+        if params.cutout:
+            footprint = ~background
+            if not footprint.any():
+                raise FabError("--background-depth", f"{params.background_depth:g}: the cut-out leaves nothing (every pixel is farther)")
     progress("depth of field", 1.0)
     printable = None
     if printer is not None:
         from fab.relief.printable import printable_relief
 
         progress("printer-aware relief", None)
-        printable = printable_relief(final, printer)
+        printable = printable_relief(final, printer, footprint=footprint)
     return ReliefMaps(orig=orig, base=d_base, detail=d_detail, final=final, focal_depth=float(focal), contrast=contrast,
-                      edges=edges, printable=printable)
+                      edges=edges, printable=printable, params=params.replace(focal_depth=float(focal)),
+                      footprint=footprint if printable is None else printable.footprint)
 
 
 def normalize_like(image: np.ndarray, reference: np.ndarray) -> np.ndarray:

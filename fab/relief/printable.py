@@ -180,6 +180,7 @@ class Printable:
     terraces: np.ndarray  # bool: pixels snapped onto a layer
     gain: float
     geometry: PrintGeometry
+    footprint: np.ndarray | None = None  # bool: a cut-out's material, no part narrower than a road
 
     def report(self) -> str:
         """One line: how much was removed and changed, in µm and layers."""
@@ -195,11 +196,35 @@ class Printable:
                 f"half a {g.layer_mm:g} mm layer; {snapped:.1f} % in terraces snapped to layers")
 
 
-def printable_relief(relief: np.ndarray, geometry: PrintGeometry, snap: bool = True) -> Printable:
-    """The map ``relief`` (float in [0, 1], NaN = outside) as the printer can reproduce it."""
+def printable_footprint(footprint: np.ndarray, radius_px: float) -> np.ndarray:
+    """A cut-out's material (bool) with no part narrower than a road and no gap it cannot draw
+    (binary opening and closing by the road's disc, as ``band_limit`` does to the heights)."""
+    opened = band_limit(np.asarray(footprint, np.float32), radius_px) > 0.5
+    return opened if opened.any() else np.asarray(footprint, bool).copy()
+
+
+def fill_outside(relief: np.ndarray, footprint: np.ndarray) -> np.ndarray:
+    """``relief`` with the pixels off ``footprint`` taking the nearest pixel's height on it: the cut
+    is a wall, not a cliff the band limit would wear down."""
+    _, labels = cv2.distanceTransformWithLabels((~footprint).view(np.uint8), cv2.DIST_L2, 5,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    values = np.zeros(int(labels.max()) + 1, np.float32)
+    values[labels[footprint]] = relief[footprint]
+    return values[labels]
+
+
+def printable_relief(relief: np.ndarray, geometry: PrintGeometry, snap: bool = True,
+                     footprint: np.ndarray | None = None) -> Printable:
+    """The map ``relief`` (float in [0, 1], NaN = outside) as the printer can reproduce it.
+    ``footprint`` (bool, a cut-out relief's material): heights beyond it are taken from the
+    subject's edge, and the footprint itself loses what is narrower than a road."""
     relief = np.asarray(relief, dtype=np.float32)
     unknown = ~np.isfinite(relief)
     filled = np.where(unknown, np.float32(0.0), relief) if unknown.any() else relief
+    if footprint is not None:
+        footprint = np.asarray(footprint, bool) & ~unknown
+        filled = fill_outside(filled, footprint)
+        footprint = printable_footprint(footprint, geometry.road_radius_px + BILINEAR_MARGIN_PX)
     radius = geometry.road_radius_px + BILINEAR_MARGIN_PX
     limited = band_limit(filled, radius)
     restored, gain = restore_detail(filled, limited, sigma_px=geometry.road_radius_px)
@@ -214,8 +239,12 @@ def printable_relief(relief: np.ndarray, geometry: PrintGeometry, snap: bool = T
         for image in (out, removed, changed):
             image[unknown] = np.nan
         terraces &= ~unknown
+    if footprint is not None:  # what is cut away is not reported (its heights only shape the walls)
+        for image in (removed, changed):
+            image[~footprint] = np.nan
+        terraces &= footprint
     return Printable(relief=out.astype(np.float32), removed=removed, changed=changed, terraces=terraces,
-                     gain=float(gain), geometry=geometry)
+                     gain=float(gain), geometry=geometry, footprint=footprint)
 
 
 def printable_edges(edges: np.ndarray, gamma: float, edge_height_mm_per_unit: float, layer_mm: float) -> np.ndarray:

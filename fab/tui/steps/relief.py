@@ -156,6 +156,12 @@ class ReliefStep(Step):
         if view.cursor is None:
             view.action_move(0, 0)
 
+    def print_heights(self):
+        """The print's vertical scale (the Mesh step's relief, the Slice step's layer), for β and γ
+        given in mm or layers."""
+        from fab.relief.heights import PrintHeights
+        return PrintHeights(float(self.app.settings.get("mesh", {}).get("relief_mm", 3.0)), self.app.layer_mm())
+
     # -- previews and the full maps -------------------------------------------------------------
     latencies_s: list = []  # change → new previews on screen, for benchmarks/tui.py
 
@@ -167,10 +173,11 @@ class ReliefStep(Step):
         from fab.relief.pipeline import compute_relief as compute
         params = self.app.params
         image, d, mask, factor = shrink(depth, PREVIEW_MAX_PX)
+        heights = self.print_heights()
 
         def work(progress):
             t0 = time.perf_counter()
-            maps = compute(image, d, params, valid_mask=mask, progress=progress)
+            maps = compute(image, d, params, valid_mask=mask, progress=progress, heights=heights)
             return maps, time.perf_counter() - t0, d.shape
 
         def done(result):
@@ -198,9 +205,11 @@ class ReliefStep(Step):
         from fab.relief.io import write_relief_outputs as write
         params = self.app.params
         out_dir = self.app.out_dir / "relief"
+        heights = self.print_heights()
 
         def work(progress):
-            maps = compute(depth.image_gray, depth.depth, params, valid_mask=depth.valid_mask, progress=progress)
+            maps = compute(depth.image_gray, depth.depth, params, valid_mask=depth.valid_mask, progress=progress,
+                           heights=heights)
             written = write(depth, maps, params, out_dir)
             return maps, written
 
