@@ -43,7 +43,9 @@ def target_mm(params: ReliefParams, unitless: str, heights: PrintHeights | None)
     if spelling.endswith("_layers"):
         if heights.layer_mm is None:
             raise FabError(flag, "a height in layers needs the layer height: give --profile or --layer-mm")
-        return value * heights.layer_mm
+        value *= heights.layer_mm
+    if abs(value) > heights.relief_mm:
+        raise FabError(flag, f"{abs(value):g} mm is more than the whole relief ({heights.relief_mm:g} mm)")
     return value
 
 

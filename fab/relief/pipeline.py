@@ -130,10 +130,12 @@ def compute_relief(
     # in this thread: the photo's maps in a second one measured slower (OpenCV threads itself)
     contrast, edges = detail_inputs(image, params, width, impl)
     if params.spelled_as("beta") or params.spelled_as("gamma"):
+        # solved on the maps as they are, so that the unitless β and γ written down give this relief
+        # again; raising the edges below (printer-aware) then takes ~1-2 % off every height
         from fab.relief.heights import PrintHeights, resolve_weights
 
-        scale = PrintHeights(printer.relief_mm, printer.layer_mm) if printer is not None else heights
-        params = resolve_weights(params, d_base, contrast, edges, scale)
+        heights = PrintHeights(printer.relief_mm, printer.layer_mm) if printer is not None else heights
+        params = resolve_weights(params, d_base, contrast, edges, heights)
     d_detail = detail.detail_map(contrast, edges, params.beta, params.gamma)
     blended = np.multiply(d_base, np.float32(params.alpha))
     blended += d_detail
