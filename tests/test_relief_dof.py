@@ -175,3 +175,33 @@ def test_fast_and_coarse_grid_dof_against_the_literal_on_a_crop_of_the_sample(mo
         error = np.abs(out - literal) / span
         assert error.mean() < 0.01 and np.percentile(error, 99) < 0.06 and error.max() < 0.2, (name, error.mean(), error.max())
     assert np.abs(grid - fast).max() > 1e-4  # the grid path did run
+
+
+def test_the_coc_closing_is_the_literal_one_and_keeps_wide_sharp_regions():
+    from fab.relief.reference import closing_literal
+
+    rng = np.random.default_rng(3)
+    coc = (rng.random((17, 23)) * 8).astype(np.float32)
+    np.testing.assert_array_equal(dof.closed_coc(coc), closing_literal(coc, dof.THIN_FOCUS_PX / 2))
+    step = np.zeros((12, 20), np.float32)
+    step[:, 10:] = 6.0
+    np.testing.assert_array_equal(dof.closed_coc(step), step)  # a sharp region's edge stays where it is
+
+
+@pytest.mark.parametrize("implementation", [dof.dof, dof_literal])
+@pytest.mark.parametrize("line_px", [1, 2])
+def test_a_depth_edge_crossing_focus_leaves_no_sharp_ridge_along_it(implementation, line_px):
+    """Background behind focus on the left, foreground in front on the right, and between them the
+    depth map passing through focus in ``line_px`` columns: those blur with their neighbours
+    instead of standing as a sharp line that takes nothing from behind (the dotted ridge of issue 13)."""
+    rows, cols = 14, 30
+    depth = np.full((rows, cols), 0.3, np.float32)  # behind focus 0.5: CoC 8 px
+    depth[:, 15 + line_px:] = 0.7  # in front: CoC 8 px
+    depth[:, 15:15 + line_px] = 0.5  # the edge's pixels, in focus
+    relief = np.where(depth < 0.5, 0.2, np.where(depth > 0.5, 0.9, 0.55)).astype(np.float32)
+    out = implementation(relief, depth, 40.0, 0.5, 8.0)
+    row = out[rows // 2, 8:24]
+    # one smooth rise from background to foreground: no kink where the line is (without the
+    # closing the line jumps by 0.23 of the relief between its neighbours' 0.02 and 0.12 steps)
+    assert np.all(np.diff(row) >= -1e-6)
+    assert np.abs(np.diff(row, 2)).max() < 0.06, np.round(row, 3)

@@ -183,3 +183,15 @@ def test_fab_relief_cutout_travels_in_the_alpha_to_mesh_and_slice(inputs):
     volume_cm3 = float(res.stdout.split(" cm³")[0].split()[-1])
     assert volume_cm3 == pytest.approx(solid_volume_mm3(rasterize(make_solid(relief, UM2, width_mm=30.0, footprint=footprint,
                                                                              printer_aware=True))) / 1000, abs=0.06)
+
+
+def test_every_relief_parameter_is_a_flag():
+    import argparse
+
+    from fab.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices["relief"]
+    options = {opt for action in sub._actions for opt in action.option_strings}
+    missing = [name for name in ReliefParams.describe() if "--" + name.replace("_", "-") not in options]
+    assert not missing
+    assert {"--relief-mm", "--relief-layers", "--layer-mm", "--cutout"} <= options

@@ -1,6 +1,7 @@
 """DOF (section 6): each pixel's value spread evenly over its circle of confusion, fast.
 
-CoC = μ·|D_orig - focalDepth| (diameter, px), capped at ``coc_max_px``. Pixel p spreads value/n_p
+CoC = μ·|D_orig - focalDepth| (diameter, px), capped at ``coc_max_px``, with sharp lines thinner
+than THIN_FOCUS_PX between blurred pixels closed (fab's choice, against dotted ridges). Pixel p spreads value/n_p
 over the n_p pixels within radius CoC/2; the output at q is what q received divided by the weight
 it received. No leaking: what a pixel behind the focal plane spreads onto a pixel whose circle of
 confusion is a share s of its own is weighted by a ramp, 0 below s = 1/4, 1 above 3/4 (a clearly
@@ -39,6 +40,12 @@ GRID_WIDTH_PX = 640
 LEAK_FROM = 0.25
 LEAK_FULL = 0.75
 SHARPER = 0.5  # the ramp's middle
+# Sharp lines narrower than this (px) between blurred pixels are blurred too: the CoC map is closed
+# (grey dilation, then erosion) by a disc of this diameter. Where a depth edge crosses the focal
+# depth the depth map passes through focus in a pixel or two, and those pixels, kept sharp and
+# spared the background behind them, printed as a dotted ridge along the edge. A closing leaves
+# every sharp region wider than the disc as it is, to its edge: nothing leaks onto it.
+THIN_FOCUS_PX = 5
 
 
 def leak_weight(receiver_radius_px, source_radius_px: float) -> np.ndarray:
@@ -55,6 +62,15 @@ def coc_diameter_px(depth, mu_px: float, focal_depth: float, coc_max_px: float) 
     np.abs(coc, out=coc)
     coc *= np.float32(mu_px)
     return np.minimum(coc, np.float32(coc_max_px), out=coc)
+
+
+def closed_coc(coc: np.ndarray) -> np.ndarray:
+    """The CoC map with sharp lines narrower than THIN_FOCUS_PX between blurred pixels filled in
+    (a grey closing by that disc; the image's edge replicated)."""
+    r = THIN_FOCUS_PX // 2
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    disc = (yy * yy + xx * xx <= (THIN_FOCUS_PX / 2) ** 2).astype(np.uint8)
+    return cv2.morphologyEx(np.asarray(coc, np.float32), cv2.MORPH_CLOSE, disc, borderType=cv2.BORDER_REPLICATE)
 
 
 def layer_radii(max_radius_px: float) -> list[float]:
@@ -90,7 +106,7 @@ def dof(relief: np.ndarray, depth: np.ndarray, mu_px: float, focal_depth: float,
     """The DOF-blurred ``relief`` (float32, same shape) for depths ``depth`` (larger = nearer)."""
     relief = np.asarray(relief, dtype=np.float32)
     depth = np.asarray(depth, dtype=np.float32)
-    radius = coc_diameter_px(depth, mu_px, focal_depth, coc_max_px)
+    radius = closed_coc(coc_diameter_px(depth, mu_px, focal_depth, coc_max_px))
     radius *= np.float32(0.5)
     max_radius = float(radius.max()) if radius.size else 0.0
     if max_radius <= 0.0:

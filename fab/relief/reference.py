@@ -14,7 +14,7 @@ import math
 import cv2
 import numpy as np
 
-from fab.relief.dof import LEAK_FROM, LEAK_FULL
+from fab.relief.dof import LEAK_FROM, LEAK_FULL, THIN_FOCUS_PX
 
 
 def window_radius(window_px) -> int:
@@ -115,13 +115,15 @@ def dof_literal(relief, depth, mu_px, focal_depth, coc_max_px, pixels=None):
 
     Every pixel p spreads value/n over the n pixels within radius CoC(p)/2; the result at q is the
     received value divided by the received weight (what the paper's pseudo-code means; it clears
-    the output inside the per-pixel function). No leaking: what a pixel behind the focal plane
+    the output inside the per-pixel function). The CoC map is first closed by a disc of
+    dof.THIN_FOCUS_PX (fab's choice, as in dof.py: sharp lines that thin are blurred). No leaking: what a pixel behind the focal plane
     spreads onto a pixel whose circle of confusion is a share s of its own is weighted by the ramp
     from 0 at s = dof.LEAK_FROM to 1 at dof.LEAK_FULL (fab's choice, as in dof.py).
     """
     relief = np.asarray(relief, dtype=np.float64)
     rows, cols = relief.shape
     coc = np.minimum(np.float32(mu_px) * np.abs(np.asarray(depth, np.float32) - np.float32(focal_depth)), np.float32(coc_max_px))
+    coc = closing_literal(coc, THIN_FOCUS_PX / 2)
     behind = np.asarray(depth) < focal_depth
     discs = {}
 
@@ -148,6 +150,22 @@ def dof_literal(relief, depth, mu_px, focal_depth, coc_max_px, pixels=None):
             den[qy, qx] += weight
     with np.errstate(invalid="ignore", divide="ignore"):
         return (num / den).astype(np.float32)
+
+
+def closing_literal(image, radius_px):
+    """Grey closing: per pixel the largest value over the disc (dy² + dx² ≤ radius²), then the
+    smallest of those over the disc; outside the image, the nearest edge pixel."""
+    rows, cols = image.shape
+    r = int(math.floor(radius_px))
+    disc = [(dy, dx) for dy in range(-r, r + 1) for dx in range(-r, r + 1) if dy * dy + dx * dx <= radius_px * radius_px]
+
+    def over_disc(a, pick):
+        out = np.empty_like(a)
+        for y, x in every_pixel(a.shape):
+            out[y, x] = pick(a[min(rows - 1, max(0, y + dy)), min(cols - 1, max(0, x + dx))] for dy, dx in disc)
+        return out
+
+    return over_disc(over_disc(image, max), min)
 
 
 def literal_maps():
