@@ -172,7 +172,7 @@ def make_solid(
     if footprint is not None:
         footprint = _checked_footprint(footprint, relief.shape)
         relief = np.where(footprint, relief, np.float32(np.nan))
-    filled = _fill_unknown(relief)
+    filled = fill_unknown(relief)
     inner = _resample(filled, inner_rows, inner_cols)
     inner_footprint = None if footprint is None else _resample(footprint.astype(np.float32), inner_rows, inner_cols) >= 0.5
     printable = None
@@ -280,7 +280,7 @@ def _checked_layer(printer, layer_mm) -> float:
     return float(layer_mm)
 
 
-def _fill_unknown(relief: np.ndarray) -> np.ndarray:
+def fill_unknown(relief: np.ndarray) -> np.ndarray:
     """Unknown (non-finite) pixels take the value of the nearest known pixel."""
     import cv2
 

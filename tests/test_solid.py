@@ -7,7 +7,7 @@ import pytest
 
 import profiles
 from fab.errors import FabError
-from fab.solid import MIN_RELIEF_LAYERS, _fill_unknown, make_solid, solid_warnings
+from fab.solid import MIN_RELIEF_LAYERS, fill_unknown, make_solid, solid_warnings
 
 UM2 = profiles.load_printer("ultimaker2")
 GO = profiles.load_printer("ultimaker2_go")
@@ -81,7 +81,7 @@ def test_unknown_pixels_are_filled_from_the_nearest_known_pixel():
     relief = rng.random((40, 50)).astype(np.float32)
     relief[rng.random((40, 50)) < 0.4] = np.nan
     relief[10:25, 5:30] = np.nan
-    filled = _fill_unknown(relief)
+    filled = fill_unknown(relief)
     known = np.argwhere(np.isfinite(relief))
     for r, c in np.argwhere(~np.isfinite(relief))[::7]:
         d2 = ((known - (r, c)) ** 2).sum(axis=1)

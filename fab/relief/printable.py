@@ -206,11 +206,9 @@ def printable_footprint(footprint: np.ndarray, radius_px: float) -> np.ndarray:
 def fill_outside(relief: np.ndarray, footprint: np.ndarray) -> np.ndarray:
     """``relief`` with the pixels off ``footprint`` taking the nearest pixel's height on it: the cut
     is a wall, not a cliff the band limit would wear down."""
-    _, labels = cv2.distanceTransformWithLabels((~footprint).view(np.uint8), cv2.DIST_L2, 5,
-                                                labelType=cv2.DIST_LABEL_PIXEL)
-    values = np.zeros(int(labels.max()) + 1, np.float32)
-    values[labels[footprint]] = relief[footprint]
-    return values[labels]
+    from fab.solid import fill_unknown
+
+    return fill_unknown(np.where(footprint, relief, np.float32(np.nan)))
 
 
 def printable_relief(relief: np.ndarray, geometry: PrintGeometry, snap: bool = True,
