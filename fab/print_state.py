@@ -30,6 +30,10 @@ class Interrupted:
     reason: str
     lines_acked: int  # job commands the printer had acknowledged
     lines_total: int
+    # kept by the TUI's job server while it prints (state "printing"): where to find it
+    port: str = ""
+    socket: str = ""
+    pid: int = 0
 
 
 def state_path() -> Path:

@@ -443,6 +443,10 @@ class JobControl:
         start = gcode.MachineState(marlin1=self.profile.link.dialect == "um2")
         return gcode.state_after((jl.command for jl in self.file.lines[: max(index, 0)]), start)
 
+    def resume_point(self) -> tuple:
+        """Where a resume would go on if the job stopped now: (job line, layer), both 0-based."""
+        return self._resume_point()
+
     def _resume_point(self):
         """The oldest job line the printer may have acknowledged without executing it, and its layer.
         A resume goes on there, within the layer: it lays again at most the lines the printer can

@@ -10,6 +10,8 @@ def isolated(tmp_path, monkeypatch):
     """Config and log under tmp_path; outputs and the file tree in their own folders there."""
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
     monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path / "run"))  # the job server's socket
+    (tmp_path / "run").mkdir()
     (tmp_path / "photos").mkdir()
     return tmp_path
 

@@ -41,7 +41,7 @@ class StepTabs(TabbedContent):
 
 
 class QuitScreen(ModalScreen[str]):
-    """Ctrl+Q during a print: quitting would end the print, so ask first (Esc: keep printing)."""
+    """Ctrl+Q during a print: ask first. b leaves it printing in its job server, y cancels it."""
 
     DEFAULT_CSS = """
     QuitScreen { align: center middle; }
@@ -49,18 +49,22 @@ class QuitScreen(ModalScreen[str]):
                             background: $surface; }
     QuitScreen Label { width: 1fr; }
     """
-    BINDINGS = [Binding("y", "answer('cancel')", "Cancel print and quit"),
-                Binding("escape,n", "answer(None)", "Keep printing")]
+    BINDINGS = [Binding("b", "answer('background')", "Keep printing, quit"),
+                Binding("y", "answer('cancel')", "Cancel print and quit"),
+                Binding("escape,n", "answer(None)", "Stay")]
 
-    def __init__(self, progress: str):
+    def __init__(self, progress: str, simulated: bool = False):
         super().__init__()
         self.progress = progress
+        self.simulated = simulated
 
     def compose(self) -> ComposeResult:
         with Vertical():
             yield Label("A print is running" + (f" ({self.progress})" if self.progress else "") + ".")
-            yield Label("Quitting fab ends it: the heaters go off and the head lifts clear.")
-            yield Label("y: cancel the print and quit · Esc or n: keep printing")
+            yield Label("b: quit and keep it printing in the background; fab shows it again when reopened"
+                        + (" (the simulated printer, though, ends with fab)" if self.simulated else ""))
+            yield Label("y: cancel the print (heaters off, head lifted clear) and quit")
+            yield Label("Esc or n: stay in fab")
         yield Footer()
 
     def action_answer(self, answer: str | None) -> None:
@@ -292,14 +296,14 @@ class FabApp(App):
         step = self.query_one(PrintStep)
         if step.printing():
             if not isinstance(self.screen, QuitScreen):
-                self.push_screen(QuitScreen(step.progress_line()), self._quit_answered)
+                self.push_screen(QuitScreen(step.progress_line(), step.simulator is not None), self._quit_answered)
             return
         step.stop_everything()
         self.exit()
 
     def _quit_answered(self, answer: str | None) -> None:
-        if answer == "cancel":
-            self.query_one(PrintStep).stop_everything()
+        if answer in ("cancel", "background"):
+            self.query_one(PrintStep).stop_everything(background=answer == "background")
             self.exit()
 
     def _fatal_error(self) -> None:

@@ -239,6 +239,8 @@ class PrintStep(Step):
         self.travels = False
         self._traffic_seen = {}
         self._printed_on = None  # the port the job printed on
+        self._kept_line: int | None = None  # the resume line kept on disk, when no server holds the job
+        self.server = None  # the job server process this TUI started
 
     def body(self) -> ComposeResult:
         with Horizontal(classes="step-body"):
@@ -282,6 +284,86 @@ class PrintStep(Step):
                             ("#pr-bed-chart", self.app.printer.limits.max_bed_c)):
             self.query_one(chart, TemperatureChart).high_c = float(high)
         self.call_after_refresh(self.reset_controls)
+        self.call_after_refresh(self.attach_or_offer)
+
+    # -- a print that outlived an earlier fab -----------------------------------------------------
+    @guarded
+    def attach_or_offer(self) -> None:
+        """On start: the print an earlier fab left running is shown (attached to its job server);
+        one whose server has died since is offered for resume from the state kept on disk."""
+        from printer.server import RemoteJob, socket_path
+
+        remote = RemoteJob(socket_path())
+        remote.on_event = self._post(remote)
+        try:
+            remote.connect(timeout_s=1.0, alive=lambda: False)
+        except (OSError, ConnectionError):
+            self._offer_kept("the print stopped while fab was closed")
+            return
+        path = Path(remote.hello["file"])
+        if not self._load_printed(path, remote.hello.get("info", {}).get("profile")):
+            remote.detach()
+            return
+        self.job = remote
+        remote.job = self.gcode_job
+        from fab.tui.monitor import JobClock
+
+        start = max(remote.acked_index + 1, 0)
+        self.clock = JobClock(self.gcode_job, start, time.monotonic())
+        self._printed_on = remote.port
+        self._write(f"attached to the print of {path.name} on {remote.port}, started by an earlier fab")
+        self.show_info(f"the print of {path.name} went on while fab was closed: attached to it")
+        self.show_state(remote.state, remote.reason)
+        t = remote.temperatures
+        self.show_temperatures(t.hotend_c, t.hotend_target_c, t.bed_c, t.bed_target_c)
+        if remote.acked_index >= 0:
+            line = self.gcode_job.lines[min(remote.acked_index, len(self.gcode_job.lines) - 1)]
+            fraction = self.gcode_job.fraction_done(remote.acked_index)
+            self.progress_fraction = fraction
+            self.show_progress(fraction, line.layer, self.gcode_job.layer_count)
+        if remote.state in RESUMABLE and remote.resume_layer is not None:
+            self.offer_resume(remote.resume_layer, f"printer {remote.state}")
+        self.app.action_goto("print")
+
+    def _load_printed(self, path: Path, profile: str | None) -> bool:
+        """The G-code of a print of an earlier fab: read (its layers too), or False if it cannot be."""
+        from printer.gcode import read_job
+
+        try:
+            text = path.read_text(encoding="utf-8", errors="replace")
+        except OSError as err:
+            self.show_error(f"the print kept from an earlier fab names {path}, which cannot be read ({err.strerror})")
+            return False
+        if profile and profile != self.app.printer_name:
+            self.app.set_printer(profile)
+        self.gcode_job, self.print_path = read_job(text.splitlines()), path
+        self.query_one("#pr-file", Label).update(f"file: {path.name}")
+        self._read_layers(text)
+        return True
+
+    def _offer_kept(self, why: str) -> None:
+        """The resume point kept on disk (a job server that died, or a print that stopped while no
+        fab was attached) is offered on r; nothing if there is none or its file has changed."""
+        from fab import print_state
+        from fab.errors import FabError
+
+        try:
+            kept = print_state.load()
+        except FabError as err:
+            self.show_error(err)
+            return
+        if kept is None or not Path(kept.file).exists():
+            return
+        if print_state.file_sha256(kept.file) != kept.sha256:
+            self.show_error(f"{Path(kept.file).name} has changed since its print stopped: print it again (s)")
+            return
+        if self.gcode_job is None or self.print_path != Path(kept.file):
+            if not self._load_printed(Path(kept.file), kept.profile):
+                return
+        self._kept_line = kept.resume_line
+        self.show_state(kept.state if kept.state != "printing" else "disconnected", why)
+        self.offer_resume(kept.resume_layer, why)
+        self.app.action_goto("print")
 
     async def reset_controls(self) -> None:
         holder = self.query_one("#pr-controls-holder")
@@ -449,7 +531,6 @@ class PrintStep(Step):
     def _start_print(self, path: Path) -> None:
         from printer.gcode import read_job
         from printer.preflight import require_ok
-        from printer.stream import PrintJob
 
         from fab.errors import FabError
         from fab.tui.monitor import JobClock
@@ -477,11 +558,35 @@ class PrintStep(Step):
         self.query_one("#pr-file", Label).update(f"file: {Path(path).name}")
         self._write(f"printing {path} on {port}")
         self.clock = JobClock(job, 0, time.monotonic())
-        self.job = PrintJob(port, profile, job, on_event=None)
-        self.job.on_event = self._post(self.job)
         self._printed_on = port
-        self.job.start()
+        self._serve(Path(path), port, job)
         self._read_layers(text)
+
+    def _serve(self, path: Path, port: str, job, from_line: int | None = None) -> None:
+        """The print in a process of its own (fab.tui.background), which this TUI attaches to: it
+        goes on if the TUI goes. FabError, and the old job left as it was, if it cannot start."""
+        from printer.server import RemoteJob, socket_path
+
+        from fab.errors import FabError
+        from fab.tui import background
+
+        old = self.job
+        if isinstance(old, RemoteJob) and old.connected:
+            old.quit()  # an ended job's server: let it go
+            old.detach()
+        sock = socket_path()
+        process = background.start(path, self.app.printer_name, port, self.app.out_dir, socket=sock,
+                                   from_line=from_line)
+        remote = RemoteJob(sock, job=job)
+        remote.on_event = self._post(remote)
+        try:
+            remote.connect(alive=lambda: process.poll() is None)
+        except (OSError, ConnectionError) as err:
+            log_path = self.app.out_dir / "print-server.log"
+            said = log_path.read_text(errors="replace").strip().splitlines()[-1:] if log_path.exists() else []
+            raise FabError(path, f"the print could not start ({said[0] if said else err}); see {log_path}") from None
+        self.server = process
+        self.job = remote
 
     def _read_layers(self, text: str) -> None:
         from fab.tui.toolpaths import bounds_mm, from_gcode
@@ -568,8 +673,10 @@ class PrintStep(Step):
         failed attempt leaves the offer as it was."""
         from fab.tui.monitor import JobClock
 
+        from printer.server import RemoteJob
+
         layer = self.resume_layer
-        if layer is None or self.job is None:
+        if layer is None or self.gcode_job is None:
             return
         if self.printing():
             self.show_error("the job is running")
@@ -581,11 +688,15 @@ class PrintStep(Step):
         self._resume_attempt = layer
         self.query_one("#pr-offer", Label).update(f"resuming in layer {layer + 1} on {port} …")
         self._write(f"resuming in layer {layer + 1} on {port}")
-        offered = self.job.resume_line  # within the layer: the first line the printer may not have run
+        # within the layer: the first line the printer may not have run
+        offered = self._kept_line if self.job is None or not self.job.connected else self.job.resume_line
         start = offered if offered is not None else self.gcode_job.layer_start(layer)
         self.clock = JobClock(self.gcode_job, start, time.monotonic())
         self._printed_on = port
-        self.job.resume_from(line=start, port=port)
+        if isinstance(self.job, RemoteJob) and self.job.connected:
+            self.job.resume_from(line=start, port=port)
+        else:  # its job server has gone (it died, or ended while no fab was attached): a new one
+            self._serve(self.print_path, port, self.gcode_job, from_line=start)
 
     # -- the console's keys ---------------------------------------------------------------------
     def _idle_only(self, what: str) -> bool:
@@ -770,6 +881,9 @@ class PrintStep(Step):
                 self.clock.resumed(now)
         self.show_state(state, event.reason)
         self._write(f"[{state}]" + (f" {event.reason}" if event.reason else ""))
+        if state == "disconnected" and not getattr(self.job, "connected", True):
+            self._offer_kept("the job server ended during the print")
+            return
         if state == "printing":
             self.clear_error("job")
             if self._resume_attempt is not None:  # the resume took
@@ -778,7 +892,7 @@ class PrintStep(Step):
                 self.query_one("#pr-offer", Label).update("")
                 self.refresh_bindings()
         if state in TERMINAL:
-            self._save_traffic()
+            self.app.wrote([self.app.out_dir / "print-traffic.log"])  # the job server wrote it
             self.armed = None
             self._tick()
         if state == "done":
@@ -808,16 +922,6 @@ class PrintStep(Step):
         pending, self._pending_progress = self._pending_progress, None
         if pending is not None:
             self.handle_event(*pending)
-
-    def _save_traffic(self) -> None:
-        """The session's traffic, for when something went wrong (out/print-traffic.log)."""
-        from fab.outputs import write_atomic
-
-        traffic = list(self.job.traffic)
-        t0 = traffic[0][0] if traffic else 0.0
-        text = "".join(f"{t_s - t0:10.3f} {direction} {line}\n" for t_s, direction, line in traffic)
-        path = write_atomic(self.app.out_dir / "print-traffic.log", text)
-        self.app.wrote([path])
 
     def show_temperatures(self, hotend_c, hotend_target_c, bed_c, bed_target_c) -> None:
         now = time.monotonic()
@@ -903,22 +1007,29 @@ class PrintStep(Step):
             f"layer {layer + 1}/{len(self.layer_paths)} · z {paths.z_mm:.2f} mm"
             + (f" · head at X {head[0]:.1f} Y {head[1]:.1f}" if head else "") + " · t travels")
 
-    def stop_everything(self) -> None:
-        """On quit: a running print is cancelled (heaters off), the console closed, the simulator
-        stopped."""
-        if self.printing():
-            try:
+    def stop_everything(self, background: bool = False) -> None:
+        """On quit: a running print goes on in its job server (``background``) or is cancelled
+        (heaters off); the console is closed and the simulator stopped (but for a print in the
+        background: it lives in this process and ends with it)."""
+        printing = self.printing()
+        try:
+            if printing and background:
+                self.job.detach()
+            elif printing:
                 self.job.cancel()
                 self.job.wait(10)
-            except Exception:
-                log.exception("cancelling the print job")
+            if self.job is not None and getattr(self.job, "connected", False):
+                self.job.quit()  # an ended job's server has nothing left to do
+                self.job.detach()
+        except Exception:
+            log.exception("leaving the print job")
         if self.console is not None:
             try:
                 self.console.close()
             except Exception:
                 log.exception("closing the console")
             self.console = None
-        if self.simulator is not None:
+        if self.simulator is not None and not (printing and background):
             try:
                 self.simulator.stop()
             except Exception:
