@@ -703,3 +703,6 @@ def _merged(old: Temperatures, new: Temperatures) -> Temperatures:
     return Temperatures(*(b if b is not None else a for a, b in zip(
         (old.hotend_c, old.hotend_target_c, old.bed_c, old.bed_target_c),
         (new.hotend_c, new.hotend_target_c, new.bed_c, new.bed_target_c))))
+
+
+merged_temperatures = _merged  # the console's control merges reports the same way (fab.tui.console)

@@ -64,13 +64,15 @@ def _from_control(name: str):
 
 
 class PrintJob:
-    """See the module docstring; the keyword arguments are ``JobControl``'s."""
+    """See the module docstring; the keyword arguments are ``JobControl``'s. ``control``: another
+    machine with JobControl's inputs and its ``TERMINAL`` states to run instead (the TUI's console)."""
 
     def __init__(self, port: str, profile, gcode_lines: Iterable[str], on_event: Optional[Callable] = None,
-                 *, log_file: Optional[TextIO] = None, **control_options):
+                 *, log_file: Optional[TextIO] = None, control=None, **control_options):
         self.port = port
         job = gcode_lines if isinstance(gcode_lines, gcode.Job) else gcode.read_job(gcode_lines)
-        self.control = JobControl(job, profile, **control_options)
+        self.control = control if control is not None else JobControl(job, profile, **control_options)
+        self._terminal = getattr(self.control, "TERMINAL", TERMINAL)
         self.on_event = on_event or (lambda event: None)
         self.log_file = log_file
         self.traffic: deque = deque(maxlen=TAIL_LINES)
@@ -174,7 +176,7 @@ class PrintJob:
     def _loop(self) -> None:
         """Commands in, bytes out, bytes in, events out, until the job has ended (I/O errors end it)."""
         ctl, ser = self.control, self._serial
-        while ctl.state not in TERMINAL:
+        while ctl.state not in self._terminal:
             events = []
             while not self._controls.empty():
                 events += ctl.command(self._with_board_reset(self._controls.get()), time.monotonic())

@@ -1,192 +1,172 @@
-"""The printer console's own connection while no job prints: temperatures polled, commands typed or
-sent by keys (jog, home, heat), the replies in a traffic log like ``PrintJob.traffic``.
+"""The printer console's connection while no job prints: temperatures polled, commands typed or
+sent by keys (jog, home, heat), the replies in the traffic log.
 
-It stands on the sans-I/O ``printer.protocol.Protocol`` alone, as ``printer.stream.PrintJob`` does,
-and reports with PrintJob's own event classes, so the Print step shows both the same way. A print
-does not run over this connection: the Print step closes it and hands the port to a PrintJob, whose
-opening the port resets the printer as a USB print always starts (Cura does the same); the job's
-G-code heats as it says.
+``ConsoleControl`` is its sans-I/O state machine (``printer.job.JobControl``'s interface, so that
+``printer.stream.PrintJob``'s one serial loop runs it too); ``Console`` is that loop with it. It
+reports with the job's own event classes, so the Print step shows both the same way. A print does
+not run over this connection: the Print step closes it and hands the port to the print's job server,
+whose opening the port resets the printer as a USB print always starts (Cura does the same); the
+job's G-code heats as it says.
 """
 
 from __future__ import annotations
 
-import queue
-import threading
-import time
-from collections import deque
+from dataclasses import dataclass
 from typing import Callable, Optional
 
-import serial
-
-from printer import protocol
-from printer.stream import PrinterMessage, StateChanged, TemperatureUpdate
+from printer import gcode, protocol
+from printer.job import EmergencyStop, Manual, PrinterMessage, StateChanged, TrafficLine, merged_temperatures
+from printer.stream import PrintJob
 
 BOOT_WAIT_S = 3.0
 
 
-class Console:
-    """``Console(port, profile, on_event).start()``; ``send(line)``; ``close()``. States:
-    connecting, ready, closed, failed, disconnected (as ``StateChanged`` events)."""
+class Close:
+    """Let go of the port (what is queued and not sent yet is dropped)."""
 
-    def __init__(self, port: str, profile, on_event: Optional[Callable] = None, *, poll_s: float = 2.0,
-                 boot_wait_s: float = BOOT_WAIT_S, timeout_s: float = 5.0):
-        self.port = port
+
+@dataclass(frozen=True)
+class ConsoleSettings:
+    poll_s: float = 2.0  # M105 this often (Marlin 2: M155 auto-reports at this interval)
+    boot_wait_s: float = BOOT_WAIT_S  # boards that do not reset on open never say `start`
+    timeout_s: float = 5.0
+
+
+class ConsoleControl:
+    """States: new → connecting → ready → closed; failed, disconnected, halted end it too. Inputs:
+    ``open``, ``receive_data``, ``tick``, ``command`` (``Manual``, ``Close``, ``EmergencyStop``),
+    ``port_lost``, ``fail``; out: ``StateChanged``, ``Temperatures``, ``Position``,
+    ``PrinterMessage``, ``TrafficLine``."""
+
+    TERMINAL = ("closed", "failed", "disconnected", "halted")
+
+    def __init__(self, profile, **settings):
         self.profile = profile
-        self.on_event = on_event or (lambda event: None)
-        self.poll_s = poll_s
-        self.boot_wait_s = boot_wait_s
-        self.timeout_s = timeout_s
+        self.settings = ConsoleSettings(**settings)
+        self.file = gcode.read_job([])
         self.state = "new"
-        self.traffic: deque = deque(maxlen=20_000)
-        self.temperatures = TemperatureUpdate(None, None, None, None)
+        self.reason = ""
+        self.resume_line = self.resume_layer = None
+        self.acked_index = -1
+        self.started_s: Optional[float] = None
+        self.temperatures = protocol.Temperatures(None, None, None, None)
         self.position: Optional[protocol.Position] = None
-        self._commands: queue.Queue = queue.Queue()
-        self._closing = threading.Event()
-        self._closed = threading.Event()
-        self._thread: Optional[threading.Thread] = None
-        self._rx_partial = b""
+        self.protocol: Optional[protocol.Protocol] = None
+        self.wants_board_reset = False  # an emergency stop here is M112 alone
+        self._port = ""
+        self._boot_deadline_s = 0.0
+        self._next_poll_s = 0.0
+        link = profile.link
+        self._auto_report = link.dialect == "marlin2"  # the UM2's firmware only answers M105
 
-    # -- any thread -----------------------------------------------------------------------------
-    def start(self) -> None:
-        self._thread = threading.Thread(target=self._run, name="printer-console", daemon=True)
-        self._thread.start()
+    total = 0
+
+    def _to(self, state: str, reason: str = "") -> list:
+        self.state, self.reason = state, reason
+        return [StateChanged(state, reason)]
+
+    # -- inputs ---------------------------------------------------------------------------------
+    def open(self, port: str, now_s: float, from_line: int = 0) -> list:
+        link = self.profile.link
+        self._port = port
+        self.protocol = protocol.Protocol(
+            link.rx_buffer_bytes, link.command_slots, baud=link.baud, timeout_s=self.settings.timeout_s,
+            resend_ok=True if link.dialect == "um2" else None, max_in_flight=1, echo_lines=True)
+        self._boot_deadline_s = now_s + self.settings.boot_wait_s
+        return self._to("connecting", f"opening {port}")
+
+    def tick(self, now_s: float) -> list:
+        if self.state == "connecting" and now_s >= self._boot_deadline_s:
+            return self._ready(now_s)
+        return []
+
+    def data_to_send(self, now_s: float) -> bytes:
+        if self.state != "ready":
+            return b""
+        proto = self.protocol
+        if now_s >= self._next_poll_s:
+            self._next_poll_s = now_s + self.settings.poll_s * (5 if self._auto_report else 1)  # a probe now and then
+            if proto.queued == 0 and proto.in_flight == 0:
+                proto.queue("M105", "poll")
+        return proto.data_to_send(now_s)
+
+    def receive_data(self, data: bytes, now_s: float) -> list:
+        if self.protocol is None or self.state in self.TERMINAL:
+            return []
+        out: list = []
+        for ev in self.protocol.receive_data(data, now_s) + self.protocol.tick(now_s):
+            out += self._on_protocol_event(ev, now_s)
+            if self.state in self.TERMINAL:
+                break
+        return out
+
+    def command(self, command, now_s: float) -> list:
+        if isinstance(command, Close):
+            return self._to("closed") if self.state not in self.TERMINAL else []
+        if isinstance(command, Manual) and self.state == "ready":
+            line = gcode.strip(command.line)
+            if line:
+                self.protocol.queue(line, "manual")
+        return []  # EmergencyStop: the M112 has gone out already; the printer's halt follows
+
+    def port_lost(self, reason: str, now_s: float) -> list:
+        return self._to("disconnected", reason) if self.state not in self.TERMINAL else []
+
+    def fail(self, reason: str, now_s: float) -> list:
+        if "cannot open the port" in reason:
+            reason = reason.replace("the port", self._port, 1)
+        return self._to("failed", reason) if self.state not in self.TERMINAL else []
+
+    # -- the machinery --------------------------------------------------------------------------
+    def _ready(self, now_s: float) -> list:
+        self.protocol.begin(now_s)
+        if self._auto_report:
+            self.protocol.queue(f"M155 S{max(1, round(self.settings.poll_s))}", "auto-report")
+        self.started_s = now_s
+        self._next_poll_s = 0.0
+        return self._to("ready", f"connected to {self._port}")
+
+    def _on_protocol_event(self, ev, now_s: float) -> list:
+        if isinstance(ev, protocol.Received):
+            return [TrafficLine("<-", ev.text)]
+        if self.state == "connecting":
+            return self._ready(now_s) if isinstance(ev, protocol.PrinterReset) else []  # its boot banner
+        if isinstance(ev, protocol.Temperatures):
+            self.temperatures = merged_temperatures(self.temperatures, ev)
+            return [self.temperatures]
+        if isinstance(ev, protocol.Position):
+            self.position = ev
+            return [ev]
+        if isinstance(ev, protocol.PrinterReset):
+            self.protocol.begin(now_s)  # it rebooted: start numbering again
+            return [PrinterMessage("the printer reset")]
+        if isinstance(ev, protocol.PrinterHalted):
+            return [PrinterMessage(ev.text)] + self._to("halted", f"the printer stopped itself: {ev.text}")
+        if isinstance(ev, protocol.LinkLost):
+            return self._to("failed", ev.text)
+        return []
+
+
+class Console(PrintJob):
+    """``Console(port, profile, on_event).start()``; ``send(line)``; ``close()``: PrintJob's serial
+    loop with a ``ConsoleControl`` (one serial loop in the project)."""
+
+    def __init__(self, port: str, profile, on_event: Optional[Callable] = None, **settings):
+        super().__init__(port, profile, [], on_event, control=ConsoleControl(profile, **settings))
+
+    position = property(lambda self: self.control.position)
 
     def send(self, line: str) -> None:
-        self._commands.put(line)
+        self.send_manual(line)
 
     def close(self, timeout_s: float = 5.0) -> None:
-        """Let go of the port (what is queued and not sent yet is dropped)."""
-        self._closing.set()
+        self._controls.put(Close())
         if self._thread is not None:
             self._thread.join(timeout_s)
 
     @property
     def alive(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
-
-    # -- the connection's thread ---------------------------------------------------------------
-    def _emit(self, event) -> None:
-        try:
-            self.on_event(event)
-        except Exception as err:  # the UI's trouble must not take the connection down
-            self._log("!!", f"on_event failed: {type(err).__name__}: {err}")
-
-    def _set_state(self, state: str, reason: str = "") -> None:
-        self.state = state
-        self._emit(StateChanged(state, reason))
-
-    def _log(self, direction: str, text: str) -> None:
-        self.traffic.append((time.monotonic(), direction, text))
-
-    def _run(self) -> None:
-        try:
-            self._session()
-        except Exception as err:
-            self._set_state("failed", f"internal error: {type(err).__name__}: {err}")
-        finally:
-            self._closed.set()
-
-    def _session(self) -> None:
-        link = self.profile.link
-        self._set_state("connecting", f"opening {self.port}")
-        try:
-            ser = serial.serial_for_url(self.port, baudrate=link.baud, timeout=0.02, write_timeout=5)
-        except (serial.SerialException, OSError, ValueError) as err:
-            self._set_state("failed", f"cannot open {self.port} ({err}); is the printer connected, "
-                                      "and is no other program using it?")
-            return
-        proto = protocol.Protocol(link.rx_buffer_bytes, link.command_slots, baud=link.baud, timeout_s=self.timeout_s,
-                           resend_ok=True if link.dialect == "um2" else None, max_in_flight=1)
-        try:
-            deadline = time.monotonic() + self.boot_wait_s
-            booted = False
-            while time.monotonic() < deadline and not booted and not self._closing.is_set():
-                data = self._read(ser)
-                if data is None:
-                    return
-                booted = any(isinstance(ev, protocol.PrinterReset) for ev in proto.receive_data(data, time.monotonic()))
-            proto.begin(time.monotonic())
-            # Marlin 2 reports temperatures by itself (M155); the UM2's firmware only answers M105
-            auto_report = link.dialect == "marlin2"
-            if auto_report:
-                proto.queue(f"M155 S{max(1, round(self.poll_s))}", "auto-report")
-            self._set_state("ready", f"connected to {self.port}")
-            next_poll = 0.0
-            while not self._closing.is_set():
-                now = time.monotonic()
-                while True:
-                    try:
-                        line = self._commands.get_nowait()
-                    except queue.Empty:
-                        break
-                    proto.queue(line, "manual")
-                if now >= next_poll:
-                    next_poll = now + self.poll_s * (5 if auto_report else 1)  # a probe now and then
-                    if proto.queued == 0 and proto.in_flight == 0:
-                        proto.queue("M105", "poll")
-                data = proto.data_to_send(now)
-                if data and not self._write(ser, data):
-                    return
-                chunk = self._read(ser)
-                if chunk is None:
-                    return
-                now = time.monotonic()
-                for ev in (proto.receive_data(chunk, now) if chunk else []) + proto.tick(now):
-                    if not self._on_protocol_event(ev, proto):
-                        return
-            self._set_state("closed", "")
-        finally:
-            try:
-                ser.close()
-            except Exception:
-                pass
-
-    def _on_protocol_event(self, ev, proto) -> bool:
-        """False when the connection is over."""
-        if isinstance(ev, protocol.Temperatures):
-            t = self.temperatures
-            self.temperatures = TemperatureUpdate(
-                ev.hotend_c if ev.hotend_c is not None else t.hotend_c,
-                ev.hotend_target_c if ev.hotend_target_c is not None else t.hotend_target_c,
-                ev.bed_c if ev.bed_c is not None else t.bed_c,
-                ev.bed_target_c if ev.bed_target_c is not None else t.bed_target_c)
-            self._emit(self.temperatures)
-        elif isinstance(ev, protocol.Position):
-            self.position = ev
-            self._emit(ev)
-        elif isinstance(ev, protocol.PrinterReset):
-            proto.begin(time.monotonic())  # it rebooted: start numbering again
-            self._emit(PrinterMessage("the printer reset"))
-        elif isinstance(ev, protocol.PrinterHalted):
-            self._emit(PrinterMessage(ev.text))
-            self._set_state("halted", f"the printer stopped itself: {ev.text}")
-            return False
-        elif isinstance(ev, protocol.LinkLost):
-            self._set_state("failed", ev.text)
-            return False
-        return True
-
-    def _read(self, ser) -> Optional[bytes]:
-        try:
-            data = ser.read(max(ser.in_waiting, 1))
-        except (serial.SerialException, OSError) as err:
-            self._set_state("disconnected", f"the printer went away ({err})")
-            return None
-        self._rx_partial += data
-        *lines, self._rx_partial = self._rx_partial.split(b"\n")
-        for line in lines:
-            self._log("<-", line.rstrip(b"\r").decode("ascii", "backslashreplace"))
-        return data
-
-    def _write(self, ser, data: bytes) -> bool:
-        try:
-            ser.write(data)
-        except (serial.SerialException, OSError) as err:
-            self._set_state("disconnected", f"writing to the printer failed ({err})")
-            return False
-        for line in data.decode("ascii", "replace").splitlines():
-            self._log("->", line)
-        return True
 
 
 # -- what the console's keys send (G-code as data, one table) -----------------------------------------

@@ -660,7 +660,7 @@ class PrintStep(Step):
             if self.printing():
                 self.job.emergency_stop()
             elif self.console is not None:
-                self.console.send("M112")
+                self.console.emergency_stop()  # M112 at once, ahead of anything queued
 
     def check_action(self, action: str, parameters) -> bool | None:
         if action == "resume_from_layer":
