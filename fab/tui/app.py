@@ -40,6 +40,21 @@ class StepTabs(TabbedContent):
         event.prevent_default()
 
 
+class StepFooter(Footer):
+    """The footer, laid out again only when the keys it shows change. Textual's own rebuilds
+    itself at every focus change; moving from one field to the next (Enter in a form) then cost
+    the screen a new layout while the relief preview was being computed."""
+
+    _shown: tuple | None = None
+
+    def bindings_changed(self, screen) -> None:
+        shown = tuple((b.key, b.description, b.action, enabled, tooltip)
+                      for _, b, enabled, tooltip in screen.active_bindings.values() if b.show)
+        if shown != self._shown or not self._bindings_ready:
+            self._shown = shown if screen.app.app_focus else None  # unfocused, it does not rebuild
+            super().bindings_changed(screen)
+
+
 class QuitScreen(ModalScreen[str]):
     """Ctrl+Q during a print: ask first. b leaves it printing in its job server, y cancels it."""
 
@@ -136,7 +151,7 @@ class FabApp(App):
                        "print": PrintStep}[name]
                 with TabPane(f"F{i + 1} {TITLES[name]}", id=name):
                     yield cls(**({"start_dir": self.start_dir} if name == "input" else {}), id=f"step-{name}")
-        yield Footer(compact=True)
+        yield StepFooter(compact=True)
 
     async def on_mount(self) -> None:
         await self.query_one(SliceStep).reset_params(self.printer)

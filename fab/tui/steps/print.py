@@ -278,6 +278,7 @@ class PrintStep(Step):
 
     def on_mount(self) -> None:
         self._pending_progress = None
+        self._charts = list(self.query(TemperatureChart))
         self.set_interval(0.1, self._draw_progress)
         self.set_interval(0.2, self._tick)
         for chart, high in (("#pr-hotend-chart", self.app.printer.limits.max_hotend_c),
@@ -642,8 +643,14 @@ class PrintStep(Step):
         if self.armed is None and not label.has_class("-empty"):
             label.update("")
             label.add_class("-empty")
-        for chart in self.query(TemperatureChart):
-            chart.refresh()
+        self._refresh_charts()
+
+    def _refresh_charts(self) -> None:
+        """The charts' time axis moves on: drawn again while this step is on screen (a query of the
+        whole app five times a second cost the other steps' previews their time)."""
+        if self.app.current == "print":
+            for chart in self._charts:
+                chart.refresh()
 
     @guarded
     def action_confirm(self) -> None:
@@ -931,8 +938,7 @@ class PrintStep(Step):
         if bed_c is not None:
             self.query_one("#pr-bed-chart", TemperatureChart).history.add(now, bed_c, bed_target_c)
             self.query_one("#pr-bed", Label).update(f"bed     {bed_c:6.1f} / {bed_target_c or 0:.0f} °C")
-        for chart in self.query(TemperatureChart):
-            chart.refresh()
+        self._refresh_charts()
 
     def show_progress(self, fraction: float, layer: int | None, layers: int | None) -> None:
         self.query_one("#pr-bar", ProgressBar).update(total=100, progress=100 * fraction)
