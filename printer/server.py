@@ -26,6 +26,7 @@ import json
 import os
 import selectors
 import socket
+import sys
 import threading
 import time
 from collections import deque
@@ -124,8 +125,9 @@ def socket_path() -> str:
 # -- the server -------------------------------------------------------------------------------------
 
 class JobServer:
-    """Serves ``job`` (a PrintJob, started or not) on ``path``; ``on_state(job)`` after every state
-    change and at most every ``keep_s`` while it prints (the job kept on disk)."""
+    """Serves ``job`` (a PrintJob, started or not; or a ``printer.hosts.job.HostJob``, which has no
+    pause, manual lines or resume: those are refused with a message) on ``path``; ``on_state(job)``
+    after every state change and at most every ``keep_s`` while it prints (the job kept on disk)."""
 
     def __init__(self, job, path: str, *, info: Optional[dict] = None, on_state: Optional[Callable] = None,
                  keep_s: float = 2.0):
@@ -199,7 +201,15 @@ class JobServer:
         try:
             self.on_state(self.job)
         except Exception as err:  # the disk is full, say: the print goes on
-            self.job._log("!!", f"keeping the job's state failed: {type(err).__name__}: {err}")
+            self._note(f"keeping the job's state failed: {type(err).__name__}: {err}")
+
+    def _note(self, text: str) -> None:
+        """Into the session's log (a PrintJob's), else onto stderr (the server's own log)."""
+        log = getattr(self.job, "_log", None)
+        if log is not None:
+            log("!!", text)
+        else:
+            print(text, file=sys.stderr, flush=True)
 
     def _pump(self) -> bool:
         """The job's events to the clients; True if its state changed."""
@@ -233,6 +243,8 @@ class JobServer:
         return items[start:]
 
     def _send_traffic(self, seen):
+        if not hasattr(self.job, "send_manual"):
+            return seen  # a host's HTTP replies (its status, twice a second) are no printer's words
         new = self._replies(seen)
         if not new:
             return seen
@@ -244,9 +256,10 @@ class JobServer:
     def _hello(self) -> bytes:
         job = self.job
         tail = [list(e) for e in self._replies() if e[1] == "<-" and e[2].strip() != "ok"][-HELLO_TRAFFIC_LINES:]
-        return encode("hello", EVENTS, file=self.info.get("file"), port=job.port, profile=self.info.get("profile"),
-                      pid=os.getpid(), state=job.state, reason=job.reason, resume_line=job.resume_line,
-                      resume_layer=job.resume_layer, acked_index=job.acked_index, total=job.total,
+        return encode("hello", EVENTS, file=self.info.get("file"), port=getattr(job, "port", self.info.get("url")),
+                      profile=self.info.get("profile"), pid=os.getpid(), state=job.state, reason=job.reason,
+                      resume_line=getattr(job, "resume_line", None), resume_layer=job.resume_layer,
+                      acked_index=job.acked_index, total=job.total,
                       temperatures=[getattr(job.temperatures, name) for name in EVENTS["temperatures"]], traffic=tail, info=self.info)
 
     def _accept(self) -> None:
@@ -271,12 +284,16 @@ class JobServer:
             try:
                 kind, fields = decode(line, COMMANDS)
             except WireError as err:
-                self.job._log("!!", f"a client's line ignored: {err}")
+                self._note(f"a client's line ignored: {err}")
                 continue
             self._command(kind, fields)
 
     def _command(self, kind: str, fields: dict) -> None:
         job = self.job
+        if kind in ("pause", "resume", "manual", "resume_from") and not hasattr(job, "send_manual"):
+            self._broadcast(event_line(PrinterMessage(f"a print host does its own {kind.replace('_', ' ')}: "
+                                                      "use its own page for that")))
+            return
         if kind == "pause":
             job.pause(park=bool(fields["park"]))
         elif kind == "resume":

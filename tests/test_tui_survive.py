@@ -147,3 +147,53 @@ async def test_the_eta_leaves_a_pause_out(isolated, gcode):
         step.job.cancel()
         await wait_for(pilot, lambda: step.state == "cancelled", timeout_s=30)
         await pilot.press("ctrl+q")
+
+
+@async_test
+async def test_a_print_host_as_the_target_its_url_and_key_remembered_the_key_never_logged(isolated, gcode):
+    import socket
+    import stat
+
+    from textual.widgets import Input, Select
+
+    from printer.hosts import keys
+
+    with socket.socket() as s:  # a port nothing listens on: the host cannot be reached
+        s.bind(("127.0.0.1", 0))
+        url = f"http://127.0.0.1:{s.getsockname()[1]}"
+    secret = "K3Y-0F-THE-H0ST-1234567890"
+    app = make_app(isolated)
+    async with app.run_test(size=(100, 32)) as pilot:
+        app.gcode_path, app.gcode_flavor = gcode, "usb"
+        app.action_goto("print")
+        step = app.step("print")
+        await pilot.pause()
+        assert not step.query_one("#pr-host-row").display  # only for a host
+        step.query_one("#pr-port", Select).value = "octoprint"
+        await pilot.pause()
+        assert step.query_one("#pr-host-row").display and step.query_one("#pr-key-row").display
+        await pilot.press("c")  # the host holds the printer: no console of fab's
+        await wait_for(pilot, lambda: "holds the printer" in screen_text(app))
+        await pilot.press("s")  # no URL yet
+        await wait_for(pilot, lambda: "type OctoPrint's address" in screen_text(app))
+        step.query_one("#pr-host-url", Input).value = url
+        step.query_one("#pr-host-key", Input).value = secret
+        await pilot.press("s")
+        await wait_for(pilot, lambda: step.job is not None and step.state == "failed", timeout_s=30)
+        assert "cannot reach OctoPrint" in screen_text(app)
+        assert step.job.port == url
+        await pilot.press("ctrl+q")
+    assert keys.load(url) == secret and stat.S_IMODE(keys.path().stat().st_mode) == 0o600
+    written = [isolated / "config" / "fab" / "tui.json", *(isolated / "state").rglob("*.log"),
+               *(isolated / "out").glob("*.log")]
+    assert any(p.name == "print-traffic.log" for p in written)
+    assert url in (isolated / "config" / "fab" / "tui.json").read_text()
+    for path in written:
+        assert secret not in path.read_text(), path
+
+    again = make_app(isolated)  # the next run: the host, its URL and its key are there
+    async with again.run_test(size=(100, 32)) as pilot:
+        step = again.step("print")
+        await pilot.pause()
+        assert step.host_kind() == "octoprint" and step.query_one("#pr-host-url", Input).value == url
+        assert step.query_one("#pr-host-key", Input).value == secret and step.query_one("#pr-host-key", Input).password

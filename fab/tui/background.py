@@ -24,8 +24,10 @@ ENDED_CLEAR = ("done", "cancelled", "stopped")  # nothing to resume: the kept st
 
 
 def start(file: Path, profile: str, port: str, out_dir: Path, *, socket: str,
-          from_line: Optional[int] = None) -> subprocess.Popen:
-    """Launch the job server for ``file`` on ``port``; attach to ``socket`` next."""
+          from_line: Optional[int] = None, host: Optional[str] = None) -> subprocess.Popen:
+    """Launch the job server for ``file`` on ``port`` (with ``host``, "octoprint" or "moonraker":
+    ``port`` is the host's URL, whose API key the server reads from ``printer.hosts.keys``, never
+    from its command line, which any user can list); attach to ``socket`` next."""
     import fab
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -33,6 +35,8 @@ def start(file: Path, profile: str, port: str, out_dir: Path, *, socket: str,
                "--port", port, "--socket", socket, "--traffic-log", str(out_dir / "print-traffic.log")]
     if from_line is not None:
         command += ["--from-line", str(from_line)]
+    if host is not None:
+        command += ["--host", host]
     env = dict(os.environ)
     root = str(Path(fab.__file__).resolve().parent.parent)  # fab importable as the TUI imported it
     env["PYTHONPATH"] = os.pathsep.join(filter(None, (root, env.get("PYTHONPATH"))))
@@ -74,6 +78,8 @@ def main(argv=None) -> int:
     ap.add_argument("--socket", required=True)
     ap.add_argument("--traffic-log", type=Path, required=True)
     ap.add_argument("--from-line", type=int, default=None)
+    ap.add_argument("--host", choices=("octoprint", "moonraker"), default=None,
+                    help="--port is this print host's URL: the host streams the file")
     args = ap.parse_args(argv)
     signal.signal(signal.SIGHUP, signal.SIG_IGN)  # the terminal that started the TUI may close
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C in it is the TUI's
@@ -83,6 +89,8 @@ def main(argv=None) -> int:
     from printer.server import JobServer
     from printer.stream import PrintJob
 
+    if args.host is not None:
+        return _serve_host(args)
     profile = profiles.load_printer(args.profile)
     with open(args.file, encoding="utf-8", errors="replace") as f:
         job = gcode.read_job(f)
@@ -96,6 +104,25 @@ def main(argv=None) -> int:
         else:
             pj.resume_from(line=args.from_line)
         server.serve()
+    return 0
+
+
+def _serve_host(args) -> int:
+    """A print host streams the file: the server follows its job (HostJob) instead. Nothing is kept
+    on disk for a resume: the host keeps its own job, and fab's resume is for its serial prints."""
+    from printer.hosts import client_for
+    from printer.hosts.job import HostJob
+    from printer.server import JobServer
+
+    hj = HostJob(client_for(args.host, args.port), args.file.name, args.file.read_bytes())
+    server = JobServer(hj, args.socket, info={"file": str(args.file), "profile": args.profile, "url": args.port,
+                                              "host": args.host, "from_line": None})
+    hj.start()
+    try:
+        server.serve()
+    finally:
+        with open(args.traffic_log, "w") as log_file:  # requests and replies, never the key (no headers)
+            log_file.writelines(f"{t_s:.4f} {direction} {text}\n" for t_s, direction, text in list(hj.traffic))
     return 0
 
 

@@ -1,8 +1,10 @@
-"""Serial ports the printer may be on, as pyserial lists them, plus the simulated printer."""
+"""Serial ports the printer may be on, as pyserial lists them, plus the simulated printer; and the print hosts."""
 
 from __future__ import annotations
 
 SIMULATED = "simulated"
+# print hosts that own the printer and stream the file themselves (printer.hosts): the URL below the list
+HOSTS = {"octoprint": "OctoPrint (URL and API key below)", "moonraker": "Moonraker (URL below)"}
 
 
 def list_ports() -> list[tuple[str, str]]:

@@ -241,6 +241,7 @@ class PrintStep(Step):
         self._printed_on = None  # the port the job printed on
         self._kept_line: int | None = None  # the resume line kept on disk, when no server holds the job
         self.server = None  # the job server process this TUI started
+        self._on_host: str | None = None  # the print host the job runs on, if it does
 
     def body(self) -> ComposeResult:
         with Horizontal(classes="step-body"):
@@ -249,6 +250,13 @@ class PrintStep(Step):
                     yield Label("port")
                     yield Select(self._port_options(), compact=True, value=self._remembered_port(), allow_blank=False,
                                  id="pr-port")
+                with Horizontal(classes="pr-row", id="pr-host-row"):
+                    yield Label("URL")
+                    yield Input(self.app.settings.get("host_url", ""), compact=True, placeholder="http://octopi.local",
+                                id="pr-host-url")
+                with Horizontal(classes="pr-row", id="pr-key-row"):
+                    yield Label("API key")
+                    yield Input(self._remembered_key(), password=True, compact=True, id="pr-host-key")
                 yield Label("", id="pr-state")
                 yield Label("", id="pr-file")
                 yield Label("hot end  –", id="pr-hotend", classes="pr-temp")
@@ -279,6 +287,7 @@ class PrintStep(Step):
     def on_mount(self) -> None:
         self._pending_progress = None
         self._charts = list(self.query(TemperatureChart))
+        self._show_host_rows()
         self.set_interval(0.1, self._draw_progress)
         self.set_interval(0.2, self._tick)
         for chart, high in (("#pr-hotend-chart", self.app.printer.limits.max_hotend_c),
@@ -307,6 +316,7 @@ class PrintStep(Step):
             return
         self.job = remote
         remote.job = self.gcode_job
+        self._on_host = remote.hello.get("info", {}).get("host")
         from fab.tui.monitor import JobClock
 
         start = max(remote.acked_index + 1, 0)
@@ -373,7 +383,44 @@ class PrintStep(Step):
 
     # -- ports ----------------------------------------------------------------------------------
     def _port_options(self):
-        return ports.list_ports()
+        return ports.list_ports() + [(label, kind) for kind, label in ports.HOSTS.items()]
+
+    def host_kind(self) -> str | None:
+        """"octoprint" or "moonraker" when the target chosen is a print host, else None."""
+        value = self.query_one("#pr-port", Select).value
+        return value if value in ports.HOSTS else None
+
+    def _show_host_rows(self) -> None:
+        kind = self.host_kind()
+        self.query_one("#pr-host-row").display = kind is not None
+        self.query_one("#pr-key-row").display = kind == "octoprint"
+
+    def _host_url(self) -> str:
+        """The print host's URL as typed (remembered), its API key kept (mode 0600, never logged)."""
+        from printer.hosts import keys
+
+        from fab.errors import FabError
+
+        url = self.query_one("#pr-host-url", Input).value.strip().rstrip("/")
+        name = ports.HOSTS[self.host_kind()].split()[0]
+        if not url.startswith(("http://", "https://")):
+            raise FabError("URL", f"type {name}'s address below the port, as http://host:port")
+        key = self.query_one("#pr-host-key", Input).value.strip()
+        if key:
+            keys.save(url, key)
+        elif self.host_kind() == "octoprint" and not keys.load(url):
+            raise FabError("API key", "OctoPrint needs an API key (its Settings → API, or an application "
+                                      "key): type it below the URL")
+        if self.app.settings.get("host_url") != url:
+            self.app.settings["host_url"] = url
+            self.app.remember()
+        return url
+
+    def _remembered_key(self) -> str:
+        from printer.hosts import keys
+
+        url = self.app.settings.get("host_url")
+        return (keys.load(url) or "") if url else ""
 
     def _remembered_port(self):
         port = self.app.settings.get("port", ports.SIMULATED)
@@ -392,6 +439,7 @@ class PrintStep(Step):
         if event.select.id == "pr-port":
             self.app.settings["port"] = event.value
             self.app.remember()
+            self._show_host_rows()
 
     def _pick_port(self) -> str:
         """The port to open now: the simulated printer's current one, the chosen device while it is
@@ -401,6 +449,8 @@ class PrintStep(Step):
 
         select = self.query_one("#pr-port", Select)
         chosen = select.value
+        if chosen in ports.HOSTS:
+            return self._host_url()
         if chosen == ports.SIMULATED:
             return self._start_simulator(self.app.printer)
         devices = [d for _, d in self._port_options() if d != ports.SIMULATED]
@@ -435,6 +485,9 @@ class PrintStep(Step):
         return None
 
     def _send(self, lines: list[str], *, echo: bool = True) -> bool:
+        if self._on_host is not None and self.printing():
+            self.show_error(f"{ports.HOSTS[self._on_host].split()[0]} takes no lines from fab: use its own terminal")
+            return False
         link = self.link()
         if link is None:
             self.show_error("not connected: c connects to the printer")
@@ -466,6 +519,10 @@ class PrintStep(Step):
             return
         if self.console is not None and self.console.alive:
             self.show_info(f"connected to {self.console.port}")
+            return
+        if self.host_kind() is not None:
+            self.show_error(f"{ports.HOSTS[self.host_kind()].split()[0]} holds the printer: its own page has the "
+                            "console; s prints through it")
             return
         self._open_console()
 
@@ -560,10 +617,10 @@ class PrintStep(Step):
         self._write(f"printing {path} on {port}")
         self.clock = JobClock(job, 0, time.monotonic())
         self._printed_on = port
-        self._serve(Path(path), port, job)
+        self._serve(Path(path), port, job, host=self.host_kind())
         self._read_layers(text)
 
-    def _serve(self, path: Path, port: str, job, from_line: int | None = None) -> None:
+    def _serve(self, path: Path, port: str, job, from_line: int | None = None, host: str | None = None) -> None:
         """The print in a process of its own (fab.tui.background), which this TUI attaches to: it
         goes on if the TUI goes. FabError, and the old job left as it was, if it cannot start."""
         from printer.server import RemoteJob, socket_path
@@ -577,7 +634,7 @@ class PrintStep(Step):
             old.detach()
         sock = socket_path()
         process = background.start(path, self.app.printer_name, port, self.app.out_dir, socket=sock,
-                                   from_line=from_line)
+                                   from_line=from_line, host=host)
         remote = RemoteJob(sock, job=job)
         remote.on_event = self._post(remote)
         try:
@@ -588,6 +645,7 @@ class PrintStep(Step):
             raise FabError(path, f"the print could not start ({said[0] if said else err}); see {log_path}") from None
         self.server = process
         self.job = remote
+        self._on_host = host
 
     def _read_layers(self, text: str) -> None:
         from fab.tui.toolpaths import bounds_mm, from_gcode
@@ -609,6 +667,9 @@ class PrintStep(Step):
     @guarded
     def action_pause_resume(self) -> None:
         if self.job is None:
+            return
+        if self._on_host is not None and self.printing():
+            self.show_error(f"pausing is {ports.HOSTS[self._on_host].split()[0]}'s own: use its page (x cancels here)")
             return
         if self.state == "paused":
             self.job.resume()
@@ -917,6 +978,8 @@ class PrintStep(Step):
             self.set_timer(0.3, self._reconnect_after_job)
 
     def _reconnect_after_job(self) -> None:
+        if self._on_host is not None or self.host_kind() is not None:
+            return  # the host holds the printer
         if self.printing() or self.console is not None or self.job is None or self.job.state not in TERMINAL:
             return
         try:
