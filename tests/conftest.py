@@ -43,5 +43,8 @@ def assert_one_line_error(result, *fragments):
 
 @pytest.fixture(autouse=True)
 def _own_profile_folder(tmp_path_factory, monkeypatch):
-    """Each test sees an empty user profile folder, never the machine's own (subprocesses too)."""
+    """Each test sees an empty user profile folder, never the machine's own (subprocesses too); nor
+    the machine's kept print job or running job server (fab.print_state, printer.server)."""
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path_factory.mktemp("xdg")))
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path_factory.mktemp("xdg-state")))
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path_factory.mktemp("xdg-run")))

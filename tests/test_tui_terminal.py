@@ -72,7 +72,9 @@ def terminal(tmp_path):
     def start(width=100, height=30):
         (tmp_path / "photos").mkdir(exist_ok=True)
         pythonpath = os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))
+        (tmp_path / "run").mkdir(exist_ok=True)
         env = {"XDG_CONFIG_HOME": tmp_path / "config", "XDG_STATE_HOME": tmp_path / "state",
+               "XDG_RUNTIME_DIR": tmp_path / "run",  # the job server's socket: this test's own
                "PYTHONPATH": pythonpath, "TERM": "xterm-256color"}
         command = [sys.executable, "-m", "fab", "tui", "-o", str(tmp_path / "out"), "--dir", str(tmp_path / "photos"),
                    "--sim-time-scale", "1000"]
@@ -132,3 +134,44 @@ def test_the_sample_flow_typed_into_a_real_terminal(terminal, tmp_path):
     out = tmp_path / "out"
     assert "alpha = 2.0" in (out / "relief" / "params.toml").read_text()
     assert (out / "mesh" / "relief.stl").stat().st_size > 0 and (out / "relief-usb.gcode").stat().st_size > 0
+
+
+@needs_tmux
+def test_a_print_goes_on_when_its_terminal_is_killed_and_a_new_fab_shows_it(terminal, tmp_path):
+    """The TUI's process killed with its terminal mid-print; the printer (simulated, on a pty of this
+    test's own, as a USB printer would be) keeps being fed by the job server; a new fab attaches."""
+    import json
+
+    import profiles
+    from printer.simulator import Simulator
+    from tests.test_tui_print import ramp_gcode
+
+    (tmp_path / "photos").mkdir()
+    gcode = ramp_gcode(tmp_path / "photos", 12.0)
+    simulator = Simulator(profiles.load_printer("ultimaker2"), time_scale=2000.0, baud=19200)
+    port = simulator.start()
+    (tmp_path / "config" / "fab").mkdir(parents=True)
+    (tmp_path / "config" / "fab" / "tui.json").write_text(json.dumps({"port": port}))  # as a last run left it
+    try:
+        term = terminal(100, 30)
+        term.wait_for("ramp-12mm.gcode", timeout_s=30)
+        term.keys("Down", "Enter")  # the file to F5
+        term.wait_for("s prints it")
+        term.keys("s")
+        term.wait_until(lambda screen: "PRINTING" in screen and "layer 2/" in screen, "the print under way")
+        term.close()  # the terminal goes, and fab with it (SIGHUP)
+        executed = len(simulator.executed)
+        time.sleep(1.0)
+        assert len(simulator.executed) > executed  # still fed
+        term = terminal(100, 30)
+        term.wait_for("attached to the print of ramp-12mm.gcode", timeout_s=30)
+        screen = term.wait_until(lambda screen: "PRINTING" in screen or "DONE" in screen, "the print's state")
+        assert "layer" in screen, screen
+        screen = term.wait_for("DONE", timeout_s=60)
+        assert "100 %" in screen
+        term.keys("C-q")
+        term.wait_for("FAB-EXITED 0", timeout_s=20)
+    finally:
+        simulator.stop()
+    job_lines = len(gcode.read_text().splitlines())
+    assert len(simulator.executed) > job_lines / 2  # the whole file's commands went out, not a part

@@ -383,7 +383,15 @@ class PrintStep(Step):
 
     # -- ports ----------------------------------------------------------------------------------
     def _port_options(self):
-        return ports.list_ports() + [(label, kind) for kind, label in ports.HOSTS.items()]
+        """pyserial's ports, the simulated printer, the hosts; and the port remembered from the last
+        run if it is there but unlisted (a udev link such as /dev/serial/by-id/…, a pty)."""
+        import os
+
+        options = ports.list_ports() + [(label, kind) for kind, label in ports.HOSTS.items()]
+        remembered = self.app.settings.get("port")
+        if remembered and remembered not in {d for _, d in options} and os.path.exists(remembered):
+            options.insert(0, (remembered, remembered))
+        return options
 
     def host_kind(self) -> str | None:
         """"octoprint" or "moonraker" when the target chosen is a print host, else None."""
@@ -453,7 +461,7 @@ class PrintStep(Step):
             return self._host_url()
         if chosen == ports.SIMULATED:
             return self._start_simulator(self.app.printer)
-        devices = [d for _, d in self._port_options() if d != ports.SIMULATED]
+        devices = [d for _, d in self._port_options() if d != ports.SIMULATED and d not in ports.HOSTS]
         if chosen in devices:
             return chosen
         if len(devices) == 1:
