@@ -40,6 +40,9 @@ async def connect_at_print_step(pilot, gcode_path, until: str = "printing", time
     app.gcode_path, app.gcode_flavor = gcode_path, "usb"
     app.action_goto("print")
     step = app.step("print")
+    # the key must reach the Print step, not the step left (a loaded machine switches late)
+    await wait_for(pilot, lambda: app.current == "print" and app.focused is not None
+                   and step in app.focused.ancestors_with_self)
     await pilot.press("s")
     await wait_for(pilot, lambda: step.state == until, timeout_s=timeout_s)
     return step

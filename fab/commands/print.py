@@ -176,6 +176,16 @@ def _resume_line(args, job, path: Path):
         raise FabError(path, "has changed since its print was interrupted: use --resume-layer N to choose the layer")
     if kept.profile != args.profile:
         raise FabError("--profile", f"the interrupted print ran with --profile {kept.profile}, not {args.profile}")
+    if kept.state == "printing" and kept.socket:
+        from printer.job import TERMINAL
+        from printer.server import RemoteJob
+
+        running = RemoteJob.attach(kept.socket)
+        if running is not None:
+            running.detach()
+            if running.state not in TERMINAL:
+                raise FabError(path, f"fab's job server is printing it now, on {running.port} (open fab to see "
+                                     "it); --resume is for a print that stopped")
     return kept.resume_line
 
 

@@ -306,7 +306,7 @@ class PrintStep(Step):
         remote = RemoteJob(socket_path())
         remote.on_event = self._post(remote)
         try:
-            remote.connect(timeout_s=1.0, alive=lambda: False)
+            remote.connect(timeout_s=3.0, alive=lambda: False)
         except (OSError, ConnectionError):
             self._offer_kept("the print stopped while fab was closed")
             return
@@ -352,6 +352,11 @@ class PrintStep(Step):
         self._read_layers(text)
         return True
 
+    def _server_alive(self, pid: int) -> bool:
+        if self.server is not None and self.server.pid == pid:
+            return self.server.poll() is None  # this fab's own child: reaped if it died
+        return _job_server_runs(pid)
+
     def _offer_kept(self, why: str) -> None:
         """The resume point kept on disk (a job server that died, or a print that stopped while no
         fab was attached) is offered on r; nothing if there is none or its file has changed."""
@@ -364,6 +369,11 @@ class PrintStep(Step):
             self.show_error(err)
             return
         if kept is None or not Path(kept.file).exists():
+            return
+        if kept.state == "printing" and kept.pid and self._server_alive(kept.pid):
+            # its server lives but did not answer (a loaded machine): a second one must not open the port
+            self.show_error(f"the job server of {Path(kept.file).name} (process {kept.pid}) runs but does not "
+                            "answer: reopen fab in a moment to attach to it")
             return
         if print_state.file_sha256(kept.file) != kept.sha256:
             self.show_error(f"{Path(kept.file).name} has changed since its print stopped: print it again (s)")
@@ -641,6 +651,13 @@ class PrintStep(Step):
             old.quit()  # an ended job's server: let it go
             old.detach()
         sock = socket_path()
+        other = RemoteJob.attach(sock) if not (isinstance(old, RemoteJob) and old.connected) else None
+        if other is not None:
+            other.detach()
+            if other.state not in TERMINAL:  # one printer, one job: another fab's print runs
+                raise FabError(path, f"another fab's print runs ({Path(other.hello['file']).name} on {other.port}): "
+                                     "reopen fab to attach to it, or wait for it to end")
+            # an ended job's server lingers a moment: the new one takes the socket over
         process = background.start(path, self.app.printer_name, port, self.app.out_dir, socket=sock,
                                    from_line=from_line, host=host)
         remote = RemoteJob(sock, job=job)
@@ -1112,6 +1129,25 @@ class PrintStep(Step):
             except Exception:
                 log.exception("stopping the simulator")
             self.simulator = None
+
+
+def _job_server_runs(pid: int) -> bool:
+    """Whether process ``pid`` is a job server still (after a restart the number may be another's)."""
+    import os
+
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return b"fab.tui.background" in f.read()
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc (macOS): whether it exists at all
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
 
 
 def _after(traffic, last) -> list:
