@@ -45,7 +45,7 @@ def start(file: Path, profile: str, port: str, out_dir: Path, *, socket: str,
                                 env=env, start_new_session=True, close_fds=True)
 
 
-def keeper(file: Path, profile: str, socket: str):
+def keeper(file: Path, profile: str, socket: str, from_line: int = 0):
     """The ``on_state`` of the server: the job's state into the ``fab.print_state`` file."""
     from fab import print_state
 
@@ -56,8 +56,8 @@ def keeper(file: Path, profile: str, socket: str):
         if state in ENDED_CLEAR or (state in ("reset", "disconnected", "halted", "failed") and job.resume_line is None):
             print_state.clear(file)
             return
-        if state in ("new", "connecting") and job.acked_index < 0:
-            return  # nothing printed yet: an older kept state (the one resumed) stays as it is
+        if job.acked_index < from_line:
+            return  # nothing printed in this session yet: the kept state (the one resumed) stays as it is
         if job.resume_line is not None:
             line, layer = job.resume_line, job.resume_layer
         else:  # still printing: where a resume would go on if this process died now
@@ -98,7 +98,7 @@ def main(argv=None) -> int:
         pj = PrintJob(args.port, profile, job, log_file=log_file)
         server = JobServer(pj, args.socket, info={"file": str(args.file), "profile": args.profile,
                                                   "from_line": args.from_line},
-                           on_state=keeper(args.file, args.profile, args.socket), keep_s=KEEP_S)
+                           on_state=keeper(args.file, args.profile, args.socket, args.from_line or 0), keep_s=KEEP_S)
         if args.from_line is None:
             pj.start()
         else:
