@@ -478,6 +478,10 @@ class JobControl:
         start = gcode.MachineState(marlin1=dialect == "um2", e_apart=dialect == "prusa")
         return gcode.state_after((jl.command for jl in self.file.lines[: max(index, 0)]), start)
 
+    def resume_point(self) -> tuple:
+        """Where a resume would go on if the job stopped now: (job line, layer), both 0-based."""
+        return self._resume_point()
+
     def _resume_point(self):
         """The oldest job line the printer may have acknowledged without executing it, and its layer.
         A resume goes on there, within the layer: it lays again at most the lines the printer can
@@ -807,3 +811,6 @@ def _merged(old: Temperatures, new: Temperatures) -> Temperatures:
     return Temperatures(*(b if b is not None else a for a, b in zip(
         (old.hotend_c, old.hotend_target_c, old.bed_c, old.bed_target_c),
         (new.hotend_c, new.hotend_target_c, new.bed_c, new.bed_target_c))))
+
+
+merged_temperatures = _merged  # the console's control merges reports the same way (fab.tui.console)

@@ -239,6 +239,9 @@ class PrintStep(Step):
         self.travels = False
         self._traffic_seen = {}
         self._printed_on = None  # the port the job printed on
+        self._kept_line: int | None = None  # the resume line kept on disk, when no server holds the job
+        self.server = None  # the job server process this TUI started
+        self._on_host: str | None = None  # the print host the job runs on, if it does
 
     def body(self) -> ComposeResult:
         with Horizontal(classes="step-body"):
@@ -247,6 +250,13 @@ class PrintStep(Step):
                     yield Label("port")
                     yield Select(self._port_options(), compact=True, value=self._remembered_port(), allow_blank=False,
                                  id="pr-port")
+                with Horizontal(classes="pr-row", id="pr-host-row"):
+                    yield Label("URL")
+                    yield Input(self.app.settings.get("host_url", ""), compact=True, placeholder="http://octopi.local",
+                                id="pr-host-url")
+                with Horizontal(classes="pr-row", id="pr-key-row"):
+                    yield Label("API key")
+                    yield Input(self._remembered_key(), password=True, compact=True, id="pr-host-key")
                 yield Label("", id="pr-state")
                 yield Label("", id="pr-file")
                 yield Label("hot end  –", id="pr-hotend", classes="pr-temp")
@@ -276,12 +286,105 @@ class PrintStep(Step):
 
     def on_mount(self) -> None:
         self._pending_progress = None
+        self._charts = list(self.query(TemperatureChart))
+        self._show_host_rows()
         self.set_interval(0.1, self._draw_progress)
         self.set_interval(0.2, self._tick)
         for chart, high in (("#pr-hotend-chart", self.app.printer.limits.max_hotend_c),
                             ("#pr-bed-chart", self.app.printer.limits.max_bed_c)):
             self.query_one(chart, TemperatureChart).high_c = float(high)
         self.call_after_refresh(self.reset_controls)
+        self.call_after_refresh(self.attach_or_offer)
+
+    # -- a print that outlived an earlier fab -----------------------------------------------------
+    @guarded
+    def attach_or_offer(self) -> None:
+        """On start: the print an earlier fab left running is shown (attached to its job server);
+        one whose server has died since is offered for resume from the state kept on disk."""
+        from printer.server import RemoteJob, socket_path
+
+        remote = RemoteJob(socket_path())
+        remote.on_event = self._post(remote)
+        try:
+            remote.connect(timeout_s=3.0, alive=lambda: False)
+        except (OSError, ConnectionError):
+            self._offer_kept("the print stopped while fab was closed")
+            return
+        path = Path(remote.hello["file"])
+        if not self._load_printed(path, remote.hello.get("info", {}).get("profile")):
+            remote.detach()
+            return
+        self.job = remote
+        remote.job = self.gcode_job
+        self._on_host = remote.hello.get("info", {}).get("host")
+        from fab.tui.monitor import JobClock
+
+        start = max(remote.acked_index + 1, 0)
+        self.clock = JobClock(self.gcode_job, start, time.monotonic())
+        self._printed_on = remote.port
+        self._write(f"attached to the print of {path.name} on {remote.port}, started by an earlier fab")
+        self.show_info(f"the print of {path.name} went on while fab was closed: attached to it")
+        self.show_state(remote.state, remote.reason)
+        t = remote.temperatures
+        self.show_temperatures(t.hotend_c, t.hotend_target_c, t.bed_c, t.bed_target_c)
+        if remote.acked_index >= 0:
+            line = self.gcode_job.lines[min(remote.acked_index, len(self.gcode_job.lines) - 1)]
+            fraction = self.gcode_job.fraction_done(remote.acked_index)
+            self.progress_fraction = fraction
+            self.show_progress(fraction, line.layer, self.gcode_job.layer_count)
+        if remote.state in RESUMABLE and remote.resume_layer is not None:
+            self.offer_resume(remote.resume_layer, f"printer {remote.state}")
+        self.app.action_goto("print")
+
+    def _load_printed(self, path: Path, profile: str | None) -> bool:
+        """The G-code of a print of an earlier fab: read (its layers too), or False if it cannot be."""
+        from printer.gcode import read_job
+
+        try:
+            text = path.read_text(encoding="utf-8", errors="replace")
+        except OSError as err:
+            self.show_error(f"the print kept from an earlier fab names {path}, which cannot be read ({err.strerror})")
+            return False
+        if profile and profile != self.app.printer_name:
+            self.app.set_printer(profile)
+        self.gcode_job, self.print_path = read_job(text.splitlines()), path
+        self.query_one("#pr-file", Label).update(f"file: {path.name}")
+        self._read_layers(text)
+        return True
+
+    def _server_alive(self, pid: int) -> bool:
+        if self.server is not None and self.server.pid == pid:
+            return self.server.poll() is None  # this fab's own child: reaped if it died
+        return _job_server_runs(pid)
+
+    def _offer_kept(self, why: str) -> None:
+        """The resume point kept on disk (a job server that died, or a print that stopped while no
+        fab was attached) is offered on r; nothing if there is none or its file has changed."""
+        from fab import print_state
+        from fab.errors import FabError
+
+        try:
+            kept = print_state.load()
+        except FabError as err:
+            self.show_error(err)
+            return
+        if kept is None or not Path(kept.file).exists():
+            return
+        if kept.state == "printing" and kept.pid and self._server_alive(kept.pid):
+            # its server lives but did not answer (a loaded machine): a second one must not open the port
+            self.show_error(f"the job server of {Path(kept.file).name} (process {kept.pid}) runs but does not "
+                            "answer: reopen fab in a moment to attach to it")
+            return
+        if print_state.file_sha256(kept.file) != kept.sha256:
+            self.show_error(f"{Path(kept.file).name} has changed since its print stopped: print it again (s)")
+            return
+        if self.gcode_job is None or self.print_path != Path(kept.file):
+            if not self._load_printed(Path(kept.file), kept.profile):
+                return
+        self._kept_line = kept.resume_line
+        self.show_state(kept.state if kept.state != "printing" else "disconnected", why)
+        self.offer_resume(kept.resume_layer, why)
+        self.app.action_goto("print")
 
     async def reset_controls(self) -> None:
         holder = self.query_one("#pr-controls-holder")
@@ -290,7 +393,52 @@ class PrintStep(Step):
 
     # -- ports ----------------------------------------------------------------------------------
     def _port_options(self):
-        return ports.list_ports()
+        """pyserial's ports, the simulated printer, the hosts; and the port remembered from the last
+        run if it is there but unlisted (a udev link such as /dev/serial/by-id/…, a pty)."""
+        import os
+
+        options = ports.list_ports() + [(label, kind) for kind, label in ports.HOSTS.items()]
+        remembered = self.app.settings.get("port")
+        if remembered and remembered not in {d for _, d in options} and os.path.exists(remembered):
+            options.insert(0, (remembered, remembered))
+        return options
+
+    def host_kind(self) -> str | None:
+        """"octoprint" or "moonraker" when the target chosen is a print host, else None."""
+        value = self.query_one("#pr-port", Select).value
+        return value if value in ports.HOSTS else None
+
+    def _show_host_rows(self) -> None:
+        kind = self.host_kind()
+        self.query_one("#pr-host-row").display = kind is not None
+        self.query_one("#pr-key-row").display = kind == "octoprint"
+
+    def _host_url(self) -> str:
+        """The print host's URL as typed (remembered), its API key kept (mode 0600, never logged)."""
+        from printer.hosts import keys
+
+        from fab.errors import FabError
+
+        url = self.query_one("#pr-host-url", Input).value.strip().rstrip("/")
+        name = ports.HOSTS[self.host_kind()].split()[0]
+        if not url.startswith(("http://", "https://")):
+            raise FabError("URL", f"type {name}'s address below the port, as http://host:port")
+        key = self.query_one("#pr-host-key", Input).value.strip()
+        if key:
+            keys.save(url, key)
+        elif self.host_kind() == "octoprint" and not keys.load(url):
+            raise FabError("API key", "OctoPrint needs an API key (its Settings → API, or an application "
+                                      "key): type it below the URL")
+        if self.app.settings.get("host_url") != url:
+            self.app.settings["host_url"] = url
+            self.app.remember()
+        return url
+
+    def _remembered_key(self) -> str:
+        from printer.hosts import keys
+
+        url = self.app.settings.get("host_url")
+        return (keys.load(url) or "") if url else ""
 
     def _remembered_port(self):
         port = self.app.settings.get("port", ports.SIMULATED)
@@ -309,6 +457,7 @@ class PrintStep(Step):
         if event.select.id == "pr-port":
             self.app.settings["port"] = event.value
             self.app.remember()
+            self._show_host_rows()
 
     def _pick_port(self) -> str:
         """The port to open now: the simulated printer's current one, the chosen device while it is
@@ -318,9 +467,11 @@ class PrintStep(Step):
 
         select = self.query_one("#pr-port", Select)
         chosen = select.value
+        if chosen in ports.HOSTS:
+            return self._host_url()
         if chosen == ports.SIMULATED:
             return self._start_simulator(self.app.printer)
-        devices = [d for _, d in self._port_options() if d != ports.SIMULATED]
+        devices = [d for _, d in self._port_options() if d != ports.SIMULATED and d not in ports.HOSTS]
         if chosen in devices:
             return chosen
         if len(devices) == 1:
@@ -352,6 +503,9 @@ class PrintStep(Step):
         return None
 
     def _send(self, lines: list[str], *, echo: bool = True) -> bool:
+        if self._on_host is not None and self.printing():
+            self.show_error(f"{ports.HOSTS[self._on_host].split()[0]} takes no lines from fab: use its own terminal")
+            return False
         link = self.link()
         if link is None:
             self.show_error("not connected: c connects to the printer")
@@ -383,6 +537,10 @@ class PrintStep(Step):
             return
         if self.console is not None and self.console.alive:
             self.show_info(f"connected to {self.console.port}")
+            return
+        if self.host_kind() is not None:
+            self.show_error(f"{ports.HOSTS[self.host_kind()].split()[0]} holds the printer: its own page has the "
+                            "console; s prints through it")
             return
         self._open_console()
 
@@ -449,7 +607,6 @@ class PrintStep(Step):
     def _start_print(self, path: Path) -> None:
         from printer.gcode import read_job
         from printer.preflight import require_ok
-        from printer.stream import PrintJob
 
         from fab.errors import FabError
         from fab.tui.monitor import JobClock
@@ -477,11 +634,43 @@ class PrintStep(Step):
         self.query_one("#pr-file", Label).update(f"file: {Path(path).name}")
         self._write(f"printing {path} on {port}")
         self.clock = JobClock(job, 0, time.monotonic())
-        self.job = PrintJob(port, profile, job, on_event=None)
-        self.job.on_event = self._post(self.job)
         self._printed_on = port
-        self.job.start()
+        self._serve(Path(path), port, job, host=self.host_kind())
         self._read_layers(text)
+
+    def _serve(self, path: Path, port: str, job, from_line: int | None = None, host: str | None = None) -> None:
+        """The print in a process of its own (fab.tui.background), which this TUI attaches to: it
+        goes on if the TUI goes. FabError, and the old job left as it was, if it cannot start."""
+        from printer.server import RemoteJob, socket_path
+
+        from fab.errors import FabError
+        from fab.tui import background
+
+        old = self.job
+        if isinstance(old, RemoteJob) and old.connected:
+            old.quit()  # an ended job's server: let it go
+            old.detach()
+        sock = socket_path()
+        other = RemoteJob.attach(sock) if not (isinstance(old, RemoteJob) and old.connected) else None
+        if other is not None:
+            other.detach()
+            if other.state not in TERMINAL:  # one printer, one job: another fab's print runs
+                raise FabError(path, f"another fab's print runs ({Path(other.hello['file']).name} on {other.port}): "
+                                     "reopen fab to attach to it, or wait for it to end")
+            # an ended job's server lingers a moment: the new one takes the socket over
+        process = background.start(path, self.app.printer_name, port, self.app.out_dir, socket=sock,
+                                   from_line=from_line, host=host)
+        remote = RemoteJob(sock, job=job)
+        remote.on_event = self._post(remote)
+        try:
+            remote.connect(alive=lambda: process.poll() is None)
+        except (OSError, ConnectionError) as err:
+            log_path = self.app.out_dir / "print-server.log"
+            said = log_path.read_text(errors="replace").strip().splitlines()[-1:] if log_path.exists() else []
+            raise FabError(path, f"the print could not start ({said[0] if said else err}); see {log_path}") from None
+        self.server = process
+        self.job = remote
+        self._on_host = host
 
     def _read_layers(self, text: str) -> None:
         from fab.tui.toolpaths import bounds_mm, from_gcode
@@ -503,6 +692,9 @@ class PrintStep(Step):
     @guarded
     def action_pause_resume(self) -> None:
         if self.job is None:
+            return
+        if self._on_host is not None and self.printing():
+            self.show_error(f"pausing is {ports.HOSTS[self._on_host].split()[0]}'s own: use its page (x cancels here)")
             return
         if self.state == "paused":
             self.job.resume()
@@ -537,8 +729,14 @@ class PrintStep(Step):
         if self.armed is None and not label.has_class("-empty"):
             label.update("")
             label.add_class("-empty")
-        for chart in self.query(TemperatureChart):
-            chart.refresh()
+        self._refresh_charts()
+
+    def _refresh_charts(self) -> None:
+        """The charts' time axis moves on: drawn again while this step is on screen (a query of the
+        whole app five times a second cost the other steps' previews their time)."""
+        if self.app.current == "print":
+            for chart in self._charts:
+                chart.refresh()
 
     @guarded
     def action_confirm(self) -> None:
@@ -555,7 +753,7 @@ class PrintStep(Step):
             if self.printing():
                 self.job.emergency_stop()
             elif self.console is not None:
-                self.console.send("M112")
+                self.console.emergency_stop()  # M112 at once, ahead of anything queued
 
     def check_action(self, action: str, parameters) -> bool | None:
         if action == "resume_from_layer":
@@ -568,8 +766,10 @@ class PrintStep(Step):
         failed attempt leaves the offer as it was."""
         from fab.tui.monitor import JobClock
 
+        from printer.server import RemoteJob
+
         layer = self.resume_layer
-        if layer is None or self.job is None:
+        if layer is None or self.gcode_job is None:
             return
         if self.printing():
             self.show_error("the job is running")
@@ -581,11 +781,15 @@ class PrintStep(Step):
         self._resume_attempt = layer
         self.query_one("#pr-offer", Label).update(f"resuming in layer {layer + 1} on {port} …")
         self._write(f"resuming in layer {layer + 1} on {port}")
-        offered = self.job.resume_line  # within the layer: the first line the printer may not have run
+        # within the layer: the first line the printer may not have run
+        offered = self._kept_line if self.job is None or not self.job.connected else self.job.resume_line
         start = offered if offered is not None else self.gcode_job.layer_start(layer)
         self.clock = JobClock(self.gcode_job, start, time.monotonic())
         self._printed_on = port
-        self.job.resume_from(line=start, port=port)
+        if isinstance(self.job, RemoteJob) and self.job.connected:
+            self.job.resume_from(line=start, port=port)
+        else:  # its job server has gone (it died, or ended while no fab was attached): a new one
+            self._serve(self.print_path, port, self.gcode_job, from_line=start)
 
     # -- the console's keys ---------------------------------------------------------------------
     def _idle_only(self, what: str) -> bool:
@@ -770,6 +974,9 @@ class PrintStep(Step):
                 self.clock.resumed(now)
         self.show_state(state, event.reason)
         self._write(f"[{state}]" + (f" {event.reason}" if event.reason else ""))
+        if state == "disconnected" and not getattr(self.job, "connected", True):
+            self._offer_kept("the job server ended during the print")
+            return
         if state == "printing":
             self.clear_error("job")
             if self._resume_attempt is not None:  # the resume took
@@ -778,7 +985,7 @@ class PrintStep(Step):
                 self.query_one("#pr-offer", Label).update("")
                 self.refresh_bindings()
         if state in TERMINAL:
-            self._save_traffic()
+            self.app.wrote([self.app.out_dir / "print-traffic.log"])  # the job server wrote it
             self.armed = None
             self._tick()
         if state == "done":
@@ -796,6 +1003,8 @@ class PrintStep(Step):
             self.set_timer(0.3, self._reconnect_after_job)
 
     def _reconnect_after_job(self) -> None:
+        if self._on_host is not None or self.host_kind() is not None:
+            return  # the host holds the printer
         if self.printing() or self.console is not None or self.job is None or self.job.state not in TERMINAL:
             return
         try:
@@ -809,16 +1018,6 @@ class PrintStep(Step):
         if pending is not None:
             self.handle_event(*pending)
 
-    def _save_traffic(self) -> None:
-        """The session's traffic, for when something went wrong (out/print-traffic.log)."""
-        from fab.outputs import write_atomic
-
-        traffic = list(self.job.traffic)
-        t0 = traffic[0][0] if traffic else 0.0
-        text = "".join(f"{t_s - t0:10.3f} {direction} {line}\n" for t_s, direction, line in traffic)
-        path = write_atomic(self.app.out_dir / "print-traffic.log", text)
-        self.app.wrote([path])
-
     def show_temperatures(self, hotend_c, hotend_target_c, bed_c, bed_target_c) -> None:
         now = time.monotonic()
         if hotend_c is not None:
@@ -827,8 +1026,7 @@ class PrintStep(Step):
         if bed_c is not None:
             self.query_one("#pr-bed-chart", TemperatureChart).history.add(now, bed_c, bed_target_c)
             self.query_one("#pr-bed", Label).update(f"bed     {bed_c:6.1f} / {bed_target_c or 0:.0f} °C")
-        for chart in self.query(TemperatureChart):
-            chart.refresh()
+        self._refresh_charts()
 
     def show_progress(self, fraction: float, layer: int | None, layers: int | None) -> None:
         self.query_one("#pr-bar", ProgressBar).update(total=100, progress=100 * fraction)
@@ -903,27 +1101,53 @@ class PrintStep(Step):
             f"layer {layer + 1}/{len(self.layer_paths)} · z {paths.z_mm:.2f} mm"
             + (f" · head at X {head[0]:.1f} Y {head[1]:.1f}" if head else "") + " · t travels")
 
-    def stop_everything(self) -> None:
-        """On quit: a running print is cancelled (heaters off), the console closed, the simulator
-        stopped."""
-        if self.printing():
-            try:
+    def stop_everything(self, background: bool = False) -> None:
+        """On quit: a running print goes on in its job server (``background``) or is cancelled
+        (heaters off); the console is closed and the simulator stopped (but for a print in the
+        background: it lives in this process and ends with it)."""
+        printing = self.printing()
+        try:
+            if printing and background:
+                self.job.detach()
+            elif printing:
                 self.job.cancel()
                 self.job.wait(10)
-            except Exception:
-                log.exception("cancelling the print job")
+            if self.job is not None and getattr(self.job, "connected", False):
+                self.job.quit()  # an ended job's server has nothing left to do
+                self.job.detach()
+        except Exception:
+            log.exception("leaving the print job")
         if self.console is not None:
             try:
                 self.console.close()
             except Exception:
                 log.exception("closing the console")
             self.console = None
-        if self.simulator is not None:
+        if self.simulator is not None and not (printing and background):
             try:
                 self.simulator.stop()
             except Exception:
                 log.exception("stopping the simulator")
             self.simulator = None
+
+
+def _job_server_runs(pid: int) -> bool:
+    """Whether process ``pid`` is a job server still (after a restart the number may be another's)."""
+    import os
+
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return b"fab.tui.background" in f.read()
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc (macOS): whether it exists at all
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
 
 
 def _after(traffic, last) -> list:
