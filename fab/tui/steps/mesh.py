@@ -103,7 +103,7 @@ class MeshStep(Step):
         def work(progress):
             # the printable relief, as fab mesh and fab slice make it: the screen shows what prints
             solid = make_solid(maps.final, printer, width_mm=None if fit else width_mm, fit=fit, progress=progress,
-                               printer_aware=True, **values)
+                               printer_aware=True, footprint=maps.footprint, **values)
             mesh = relief_mesh(solid, max_error_mm(printer), progress=progress)
             picture = render(mesh.vertices, mesh.triangles, width_px=preview_px, base_mm=solid.base_mm)
             return solid, mesh, picture[..., ::-1]  # BGR → RGB
