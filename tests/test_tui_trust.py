@@ -208,11 +208,14 @@ async def test_a_confirmation_counts_down_and_clears_when_it_expires(isolated, g
         await wait_for(pilot, lambda: step.state == "paused", timeout_s=30)
         for key, words in (("x", "cancel the print?"), ("exclamation_mark", "EMERGENCY STOP")):
             await pilot.press(key)
-            await pilot.pause(0.1)
             import re
 
-            text = str(step.query_one("#pr-confirm").render())
-            assert words in text and re.search(r"press y within [123] s", text), text
+            def prompt():
+                return str(step.query_one("#pr-confirm").render())
+
+            # waited for, not slept on: at load 17 a fixed 0.1 s pause read the screen before the key
+            await wait_for(pilot, lambda: words in prompt(), timeout_s=2.5)
+            assert re.search(r"press y within [123] s", prompt()), prompt()
             await wait_for(pilot, lambda: words not in screen_text(app), timeout_s=15)
             assert "not confirmed in time" in screen_text(app)
             await pilot.press("y")
