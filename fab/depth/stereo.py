@@ -4,8 +4,8 @@ The reference is matched against every usable neighbour. For each, both photos a
 common orientation whose x axis runs along the baseline (so the neighbour always sits to the right
 and rows are epipolar lines), brought to the same exposure and white balance (from the colours at
 their shared sparse points), lightly denoised (a bilateral filter: sensor noise and JPEG blocks are
-not texture), and matched by OpenCV's StereoSGBM both ways (at twice the width when
-the whole scene spans few pixels of disparity). The search range starts from the sparse points
+not texture), and matched by OpenCV's StereoSGBM both ways at twice the width (a
+pixel of disparity is then two: finer sub-pixel steps, and half the fattening of near edges). The search range starts from the sparse points
 with a margin of their spread; where matches pile up on an end of it and more lie beyond once it
 is widened, it is widened, and matches left on an end count as saturated, not measured. A
 left-right check cleans the result, which is turned into inverse depth in the reference's grid.
@@ -167,8 +167,7 @@ def guided_median(values: np.ndarray, guide_bgr: np.ndarray, radius_px: int = 7,
 
 # A disparity range is saturated when more than this share of a view's matches sit at one end of it.
 SATURATED_SHARE = 0.005
-# Ranges up to SHORT_RANGE_PX are matched on images STRETCH times as wide.
-SHORT_RANGE_PX = 48
+# Pairs are matched on images STRETCH times as wide.
 STRETCH = 2
 # Views within this many of their own pixels of disparity of the fused value agree with it.
 AGREE_PX = 1.0
@@ -243,9 +242,12 @@ def inverse_depth_from_neighbour(ref_bgr, nb_bgr, K, R, t, disparity_range_px, b
     # Rectified reference pixels outside the rectified neighbour have nothing to match.
     inside = cv2.warpPerspective(np.ones(nb_bgr.shape[:2], np.uint8), rect.H_nb, size, flags=cv2.INTER_NEAREST) > 0
     cols = np.arange(size[0])[None, :]
-    # Short baselines give a few pixels of disparity over the whole scene, and SGBM's sub-pixel
-    # estimate is coarse: match at twice the width along the rows, where a pixel is half of one.
-    stretch = STRETCH if hi <= SHORT_RANGE_PX else 1
+    # SGBM's sub-pixel estimate is coarse, and its blocks and smoothness carry a near surface a pixel
+    # or two past its edge (into the gaps between spokes and slats): match at twice the width along
+    # the rows, where a pixel is half of one. Short baselines (a few pixels over the whole scene) were
+    # always matched so; long ones too since (the Motorcycle pair 6.11 → 5.75 % bad-2.0, fab better
+    # than plain SGBM where both measure; the hand-held sequence has short baselines, unchanged).
+    stretch = STRETCH
     # Sensor noise and JPEG blocks are matched as if they were texture: a light bilateral filter
     # (differences under ~10 grey levels, within 2 px) takes them out and keeps the photo's edges.
     # Hand-held bad-2.0 8.3–8.9 → 7.1–7.7 % on the benchmark's sequence at seeds 1–3 (10 of 10–30 chosen on
