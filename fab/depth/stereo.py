@@ -4,11 +4,12 @@ The reference is matched against every usable neighbour. For each, both photos a
 common orientation whose x axis runs along the baseline (so the neighbour always sits to the right
 and rows are epipolar lines), brought to the same exposure and white balance (from the colours at
 their shared sparse points), lightly denoised (a bilateral filter: sensor noise and JPEG blocks are
-not texture), and matched by OpenCV's StereoSGBM both ways at twice the width (a
-pixel of disparity is then two: finer sub-pixel steps, and half the fattening of near edges). The search range starts from the sparse points
-with a margin of their spread; where matches pile up on an end of it and more lie beyond once it
-is widened, it is widened, and matches left on an end count as saturated, not measured. A
-left-right check cleans the result, which is turned into inverse depth in the reference's grid.
+not texture), and matched by OpenCV's StereoSGBM both ways at twice the width (a pixel of
+disparity is then two: finer sub-pixel steps, and near edges fattened half as far). The search
+range starts from the sparse points with a margin of their spread; where matches pile up on an
+end of it and more lie beyond once it is widened, it is widened, and matches left on an end count
+as saturated, not measured. A left-right check cleans the result, which is turned into inverse
+depth in the reference's grid.
 
 Neighbours are fused per pixel: a weighted median (weight (f·B)², the inverse variance of an inverse
 depth seen over baseline B), then the weighted mean of the views within a pixel of disparity of it;
