@@ -119,7 +119,9 @@ def test_sequence_depth_scores_against_ground_truth(pair, two_view):
     m = valid & depth.valid_mask
     a, b = np.polyfit(depth.depth[m], gt[m], 1)  # SfM has no scale: disparity is affine in fab's depth
     err = np.abs(a * depth.depth + b - gt)[valid]
-    assert (err > 2).mean() < 0.12 and depth.valid_mask[valid].mean() > 0.8
+    # 6.1 % when long baselines were matched at their own width (near edges fattened into the gaps
+    # between spokes and slats), 5.75 % at twice the width
+    assert (err > 2).mean() < 0.06 and depth.valid_mask[valid].mean() > 0.8
     assert a > 0  # larger = nearer
     assert depth.confidence[depth.valid_mask].mean() > depth.confidence[~depth.valid_mask].mean()
 
