@@ -1,13 +1,13 @@
 """A print job as a state machine without I/O, threads or a clock of its own (like the protocol it
 drives, ``printer.protocol``).
 
-    control = JobControl(gcode.read_job(lines), profile)
+    control = JobControl(lines, profile)                  # G-code lines, or a gcode.Job
     events = control.open("/dev/ttyACM0", now_s)         # the port is open: wait for `start`
     wire.write(control.data_to_send(now_s))               # job lines, polls, retransmissions
     events += control.receive_data(wire.read(), now_s)    # what the printer said
     events += control.command(Pause(park=True), now_s)    # Pause, Resume, Cancel, EmergencyStop, Manual
     events += control.tick(now_s)                         # the boot wait, the emergency stop's grace
-    events += control.port_lost("unplugged", now_s)       # the transport failed
+    events += control.transport_failed("unplugged", True, now_s)  # the port failed (False: never opened)
 
 It feeds the file's lines to its ``Protocol`` a few at a time, polls temperatures, turns protocol
 events into job events and queues the park, cancel and resume sequences (``printer.sequences``).
@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from typing import NamedTuple, Optional
+from typing import Iterable, NamedTuple, Optional
 
 from printer import gcode, sequences
 from printer.protocol import (Acked, Busy, FallbackToSingleLine, Garbage, HostAction, LinkLost, Message, Position,
@@ -225,8 +225,8 @@ class JobControl:
     """See the module docstring. Times are seconds on the caller's monotonic clock; ``settings``
     are ``JobSettings``'s fields."""
 
-    def __init__(self, file: gcode.Job, profile, **settings):
-        self.file = file
+    def __init__(self, file: gcode.Job | Iterable[str], profile, **settings):
+        self.file = file if isinstance(file, gcode.Job) else gcode.read_job(file)
         self.profile = profile
         self.settings = JobSettings(**settings)
         # Lines the printer may hold without having executed them (its command slots and planner
@@ -308,6 +308,13 @@ class JobControl:
 
     def fail(self, reason: str, now_s: float) -> list:
         return self._fire("error", now_s, reason)
+
+    def transport_failed(self, error: str, opened: bool, now_s: float) -> list:
+        """The port could not be opened (``opened`` False), or failed while open (the cable came out)."""
+        if not opened:
+            return self.fail(f"cannot open the port ({error}); is the printer connected, and is no other program "
+                             "(Cura, OctoPrint) using it?", now_s)
+        return self.port_lost(f"the printer went away ({error}); reconnect and resume", now_s)
 
     def tick(self, now_s: float) -> list:
         if self.state == "connecting" and now_s >= self._boot_deadline_s:

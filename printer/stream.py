@@ -48,15 +48,38 @@ from typing import Callable, Iterable, Optional, TextIO
 
 import serial
 
-from printer import gcode
-from printer.job import (TERMINAL, Cancel, EmergencyStop, JobControl, JobProgress, Manual, Pause,  # noqa: F401
-                         PrinterMessage, Resume, StateChanged, TrafficLine)
-from printer.protocol import Temperatures  # noqa: F401  (re-exported: the event on_event gets)
+from printer.job import TERMINAL, Cancel, EmergencyStop, JobControl, Manual, Pause, Resume, TrafficLine
+# the events on_event gets, for callers that import them from here
+from printer.job import JobProgress, PrinterMessage, StateChanged  # noqa: F401
+from printer.protocol import Temperatures  # noqa: F401
 
-Progress = JobProgress  # the names callers used before the job events moved to printer.job
-TemperatureUpdate = Temperatures
 TAIL_LINES = 20_000
 LOG_FLUSH_S = 1.0
+
+
+class TrafficLog:
+    """The session's traffic: each line to ``file`` as it happens (flushed at least every
+    ``LOG_FLUSH_S``), the last ``TAIL_LINES`` in ``tail``. Callable from any thread."""
+
+    def __init__(self, file: Optional[TextIO]):
+        self.file = file
+        self.tail: deque = deque(maxlen=TAIL_LINES)
+        self._flushed_s = 0.0
+        self._lock = threading.Lock()  # the emergency stop logs its M112 from the caller's thread
+
+    def __call__(self, direction: str, text: str) -> None:
+        with self._lock:
+            now = time.monotonic()
+            self.tail.append((now, direction, text))
+            if self.file is not None:
+                self.file.write(f"{now:.4f} {direction} {text}\n")
+                if now - self._flushed_s >= LOG_FLUSH_S:
+                    self._flushed_s = now
+                    self.file.flush()
+
+    def close(self) -> None:
+        if self.file is not None:
+            self.file.flush()
 
 
 def _from_control(name: str):
@@ -69,31 +92,20 @@ class PrintJob:
     def __init__(self, port: str, profile, gcode_lines: Iterable[str], on_event: Optional[Callable] = None,
                  *, log_file: Optional[TextIO] = None, **control_options):
         self.port = port
-        job = gcode_lines if isinstance(gcode_lines, gcode.Job) else gcode.read_job(gcode_lines)
-        self.control = JobControl(job, profile, **control_options)
+        self.control = JobControl(gcode_lines, profile, **control_options)
         self.on_event = on_event or (lambda event: None)
-        self.log_file = log_file
-        self.traffic: deque = deque(maxlen=TAIL_LINES)
+        self._log = TrafficLog(log_file)
+        self.traffic = self._log.tail
         self.finished_s: Optional[float] = None
-        self._flushed_s = 0.0
         self._controls: queue.Queue = queue.Queue()
         self._thread: Optional[threading.Thread] = None
         self._serial = None
         self._write_lock = threading.Lock()
-        self._log_lock = threading.Lock()  # the emergency stop logs its M112 from the caller's thread
         self._finished = threading.Event()
 
-    job = _from_control("file")
-    profile = _from_control("profile")
-    protocol = _from_control("protocol")
-    state = _from_control("state")
-    reason = _from_control("reason")
-    resume_line = _from_control("resume_line")
-    resume_layer = _from_control("resume_layer")
-    acked_index = _from_control("acked_index")
-    temperatures = _from_control("temperatures")
-    started_s = _from_control("started_s")
-    total = _from_control("total")
+    job, profile, protocol, state, reason, resume_line, resume_layer, acked_index, temperatures, started_s, total = (
+        _from_control(name) for name in ("file", "profile", "protocol", "state", "reason", "resume_line",
+                                         "resume_layer", "acked_index", "temperatures", "started_s", "total"))
 
     # -- the API (any thread) -----------------------------------------------------------------------
 
@@ -151,25 +163,11 @@ class PrintJob:
                                                  write_timeout=10)
             self._loop()
         except (serial.SerialException, OSError, ValueError) as err:
-            if self._serial is None:
-                self._handle(ctl.fail(f"cannot open the port ({err}); is the printer connected, and is no "
-                                      "other program (Cura, OctoPrint) using it?", time.monotonic()))
-            else:
-                self._handle(ctl.port_lost(f"the printer went away ({err}); reconnect and resume", time.monotonic()))
+            self._handle(ctl.transport_failed(str(err), self._serial is not None, time.monotonic()))
         except Exception as err:  # an internal fault: stop feeding, say what happened
             self._handle(ctl.fail(f"internal error: {type(err).__name__}: {err}", time.monotonic()))
         finally:
-            with self._write_lock:
-                ser, self._serial = self._serial, None
-            if ser is not None:
-                try:
-                    ser.close()
-                except (serial.SerialException, OSError):
-                    pass
-            if self.log_file is not None:
-                self.log_file.flush()
-            self.finished_s = time.monotonic()
-            self._finished.set()
+            self._close()
 
     def _loop(self) -> None:
         """Commands in, bytes out, bytes in, events out, until the job has ended (I/O errors end it)."""
@@ -208,6 +206,18 @@ class PrintJob:
             except Exception as err:  # a broken callback must not stop the printer's feed
                 self._log("!!", f"on_event failed: {type(err).__name__}: {err}")
 
+    def _close(self) -> None:
+        with self._write_lock:
+            ser, self._serial = self._serial, None
+        try:
+            if ser is not None:
+                ser.close()
+        except (serial.SerialException, OSError):
+            pass
+        self._log.close()
+        self.finished_s = time.monotonic()
+        self._finished.set()
+
     def _write(self, data: bytes) -> None:
         with self._write_lock:
             self._serial.write(data)
@@ -215,13 +225,3 @@ class PrintJob:
                 self._serial.flush()
         for line in data.decode("ascii", "replace").splitlines():
             self._log("->", line)
-
-    def _log(self, direction: str, text: str) -> None:
-        with self._log_lock:
-            now = time.monotonic()
-            self.traffic.append((now, direction, text))
-            if self.log_file is not None:
-                self.log_file.write(f"{now:.4f} {direction} {text}\n")
-                if now - self._flushed_s >= LOG_FLUSH_S:
-                    self._flushed_s = now
-                    self.log_file.flush()

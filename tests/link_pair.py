@@ -19,7 +19,6 @@ import random
 from collections import deque
 from typing import Callable, Optional
 
-from printer import gcode
 from printer.job import TERMINAL, EmergencyStop, JobControl
 from printer.simulator import TX_BUFFER_BYTES, Faults, Firmware, _corrupt
 
@@ -68,10 +67,9 @@ class LinkPair:
         self.firmware = Firmware(profile, dialect, time_scale, self.faults, marlin_resend_ok, self.rng)
         if dialect is not None and dialect != profile.link.dialect:
             raise ValueError("the host learns the dialect from the profile: give a profile of that dialect")
-        job = lines if isinstance(lines, gcode.Job) else gcode.read_job(lines)
         control_options.setdefault("timeout_s", 1.0)
         control_options.setdefault("boot_wait_s", 1.0)
-        self.control = JobControl(job, profile, **control_options)
+        self.control = JobControl(lines, profile, **control_options)
         bytes_per_s = profile.link.baud / 10.0 if profile.link.baud else None
         self.to_printer = Wire(bytes_per_s, CHUNK_BYTES)
         self.to_host = Wire(bytes_per_s, None)
@@ -146,7 +144,7 @@ class LinkPair:
         self.disconnects += 1
         self.to_printer.clear()
         self.to_host.clear()
-        self.events += self.control.port_lost("the printer went away (cable pulled); reconnect and resume", self.now_s)
+        self.events += self.control.transport_failed("cable pulled", True, self.now_s)
 
     def _next_s(self, now: float) -> float:
         times = [self.firmware.next_event_s(now), self.to_printer.next_s(), self.to_host.next_s(),

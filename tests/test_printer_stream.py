@@ -10,7 +10,9 @@ import pytest
 import profiles
 from printer import gcode, preflight
 from printer.simulator import Faults, Simulator
-from printer.stream import PrintJob, Progress, StateChanged, TemperatureUpdate
+from printer.job import JobProgress, StateChanged
+from printer.protocol import Temperatures
+from printer.stream import PrintJob
 from tests.conftest import assert_one_line_error, run_fab
 
 UM2 = profiles.load_printer("ultimaker2")
@@ -114,11 +116,11 @@ def test_clean_print_both_dialects_progress_and_temperatures():
         try:
             assert state == "done"
             assert job_log(sim) == file_commands(lines)
-            progress = [e for e in events if isinstance(e, Progress)]
+            progress = [e for e in events if isinstance(e, JobProgress)]
             assert progress[-1].line == progress[-1].total == len(file_commands(lines))
             assert progress[-1].percent == 100.0 and progress[-1].layer_count == 2
             assert [p.line for p in progress] == sorted(p.line for p in progress)
-            temps = [e for e in events if isinstance(e, TemperatureUpdate)]
+            temps = [e for e in events if isinstance(e, Temperatures)]
             assert max(t.hotend_c or 0 for t in temps) >= 208 and max(t.bed_target_c or 0 for t in temps) == 60
             assert any(t.startswith("N1 M140 S60*") for _, d, t in job.traffic if d == "->")
         finally:
@@ -212,7 +214,7 @@ def test_pause_parks_and_resume_restores_position():
     paused, reached = threading.Event(), threading.Event()
 
     def on_event(e):
-        if isinstance(e, Progress) and e.line >= 100:
+        if isinstance(e, JobProgress) and e.line >= 100:
             reached.set()
         if isinstance(e, StateChanged) and e.state == "paused":
             paused.set()
@@ -252,7 +254,7 @@ def started_until(profile, lines, line):
     path = sim.start()
     reached = threading.Event()
     job = PrintJob(path, profile, lines, timeout_s=1.0,
-                   on_event=lambda e: isinstance(e, Progress) and e.line >= line and reached.set())
+                   on_event=lambda e: isinstance(e, JobProgress) and e.line >= line and reached.set())
     job.start()
     assert reached.wait(WAIT_S), job.reason
     return sim, job

@@ -19,7 +19,7 @@ from typing import Callable, Optional
 import serial
 
 from printer import protocol
-from printer.stream import PrinterMessage, StateChanged, TemperatureUpdate
+from printer.job import PrinterMessage, StateChanged
 
 BOOT_WAIT_S = 3.0
 
@@ -38,7 +38,7 @@ class Console:
         self.timeout_s = timeout_s
         self.state = "new"
         self.traffic: deque = deque(maxlen=20_000)
-        self.temperatures = TemperatureUpdate(None, None, None, None)
+        self.temperatures = protocol.Temperatures(None, None, None, None)
         self.position: Optional[protocol.Position] = None
         self._commands: queue.Queue = queue.Queue()
         self._closing = threading.Event()
@@ -145,7 +145,7 @@ class Console:
         """False when the connection is over."""
         if isinstance(ev, protocol.Temperatures):
             t = self.temperatures
-            self.temperatures = TemperatureUpdate(
+            self.temperatures = protocol.Temperatures(
                 ev.hotend_c if ev.hotend_c is not None else t.hotend_c,
                 ev.hotend_target_c if ev.hotend_target_c is not None else t.hotend_target_c,
                 ev.bed_c if ev.bed_c is not None else t.bed_c,
