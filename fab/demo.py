@@ -55,10 +55,10 @@ def mesh_stage(maps, out_dir: Path, progress: Progress = no_progress):
     from fab.outputs import OutputSet
     from fab.solid import make_solid
 
-    printer = profiles.load_printer("ultimaker2")
-    solid = make_solid(maps.final, printer, width_mm=100.0, relief_mm=3.0, base_mm=2.0, progress=progress,
+    profile = profiles.load_printer("ultimaker2")
+    solid = make_solid(maps.final, profile, width_mm=100.0, relief_mm=3.0, base_mm=2.0, progress=progress,
                        printer_aware=True)
-    mesh = relief_mesh(solid, default_max_error_mm(printer), progress=progress)
+    mesh = relief_mesh(solid, default_max_error_mm(profile), progress=progress)
     progress("writing the mesh", None)
     with OutputSet(out_dir) as out:
         write_mesh(mesh, out, "relief.stl")
@@ -78,9 +78,9 @@ def slice_stage(solid, out_dir: Path, progress: Progress = no_progress):
     from fab.outputs import OutputSet
     from slicer import gcode, preview
 
-    printer = profiles.load_printer("ultimaker2")
+    profile = profiles.load_printer("ultimaker2")
     material = profiles.load_material("pla")
-    result = slicer.slice_solid(solid, printer, material, slicer.SliceSettings(), progress=progress)
+    result = slicer.slice_solid(solid, profile, material, slicer.SliceSettings(), progress=progress)
     progress("writing G-code", None)
     usb_text, _ = gcode.render(result, "usb")
     sd_text, _ = gcode.render(result, "sd")
@@ -111,14 +111,14 @@ def print_stage(maps, out_dir: Path, progress: Progress = no_progress, *, width_
     from printer.stream import PrintJob
     from slicer import gcode
 
-    printer = profiles.load_printer("ultimaker2")
+    profile = profiles.load_printer("ultimaker2")
     material = profiles.load_material("pla")
-    solid = make_solid(maps.final, printer, width_mm=width_mm, relief_mm=3.0, base_mm=2.0, printer_aware=True)
-    result = slicer.slice_solid(solid, printer, material, slicer.SliceSettings(), progress=progress)
+    solid = make_solid(maps.final, profile, width_mm=width_mm, relief_mm=3.0, base_mm=2.0, printer_aware=True)
+    result = slicer.slice_solid(solid, profile, material, slicer.SliceSettings(), progress=progress)
     text, stats = gcode.render(result, "usb")
     job = pgcode.read_job(text.splitlines())
-    preflight.require_ok(job, printer, "print_demo.gcode")
-    sim = Simulator(printer, time_scale=time_scale, baud=None)
+    preflight.require_ok(job, profile, "print_demo.gcode")
+    sim = Simulator(profile, time_scale=time_scale, baud=None)
     port = sim.start()
 
     def on_event(event):
@@ -126,7 +126,7 @@ def print_stage(maps, out_dir: Path, progress: Progress = no_progress, *, width_
             progress("printing on the simulated printer", event.percent / 100.0)
 
     try:
-        pj = PrintJob(port, printer, job, on_event=on_event)
+        pj = PrintJob(port, profile, job, on_event=on_event)
         pj.start()
         state = pj.wait(600)
     finally:
@@ -136,7 +136,7 @@ def print_stage(maps, out_dir: Path, progress: Progress = no_progress, *, width_
     executed = list(sim.executed)
     with OutputSet(out_dir) as out:
         out.path("print_demo.gcode").write_text(text)
-        lines = [f"; simulated {printer.printer.display_name}, time scale {time_scale:g}: {len(executed)} commands "
+        lines = [f"; simulated {profile.printer.display_name}, time scale {time_scale:g}: {len(executed)} commands "
                  f"executed for {len(job.lines)} job lines; estimate {stats.time_s:.0f} s real, "
                  f"{stats.time_s / time_scale:.1f} s scaled",
                  "; t_s line command"]
