@@ -1,4 +1,7 @@
-"""Print jobs over a real pty to the simulated printer: the fault matrix, job control, pre-flight."""
+"""Print jobs over a real pty to the simulated printer, end to end: a clean print, a pulled cable and
+the resume on the new port, cancel and emergency stop from another thread, no reply, pre-flight.
+The fault matrix and the job's control run on the virtual clock (tests/test_printer_job.py,
+tests/test_printer_soak.py)."""
 
 import os
 import pty
@@ -10,7 +13,7 @@ import pytest
 import profiles
 from printer import gcode, preflight
 from printer.simulator import Faults, Simulator
-from printer.job import JobProgress, StateChanged
+from printer.job import JobProgress
 from printer.protocol import Temperatures
 from printer.stream import PrintJob
 from tests.conftest import assert_one_line_error, run_fab
@@ -44,18 +47,6 @@ def job_log(sim):
     return log[:-1] if log and log[-1] == "M400" else log
 
 
-def assert_each_line_once_in_order(sim, lines, dialect):
-    """Every file line ran once, in order, as the numbered line it was sent as. Marlin 2 may also
-    have run the tail of one line cut by its buffer flush (it lost its N: unchecked) before the
-    host fell back to one line in flight; the UM2 drops such a tail for its `*`."""
-    numbered = [e for e in sim.executed if e.line_number is not None]
-    log = [e.command for e in numbered if not e.command.startswith(("M110", "M105"))]
-    assert (log[:-1] if log and log[-1] == "M400" else log) == file_commands(lines)
-    tails = [e.command.split("*")[0].strip() for e in sim.executed if e.line_number is None]
-    assert len(tails) <= (1 if dialect == "marlin2" else 0), tails
-    assert set(tails) <= set(file_commands(lines)), tails
-
-
 def job_log_since(sim, n):
     log = [e.command for e in sim.executed[n:] if not e.command.startswith(("M110", "M105"))]
     return log[:-1] if log and log[-1] == "M400" else log
@@ -69,44 +60,6 @@ def run(profile, lines, faults=None, time_scale=400.0, sim_kw=None, **kw):
     job.start()
     state = job.wait(WAIT_S)
     return sim, job, state, events
-
-
-PROFILES = {"um2": UM2, "marlin2": M2}
-MATRIX = [
-    ("corrupt", dict(corrupt_byte_rate=0.001)),
-    ("corrupt", dict(corrupt_byte_rate=0.004)),
-    ("corrupt replies", dict(corrupt_reply_rate=0.003)),
-    ("corrupt replies", dict(corrupt_reply_rate=0.02)),
-    ("dropped ok", dict(drop_ok_rate=0.01)),
-    ("dropped ok", dict(drop_ok_rate=0.05)),
-    ("spurious resend", dict(spurious_resend_rate=0.01)),
-    ("spurious resend", dict(spurious_resend_rate=0.05)),
-    ("duplicated resend", dict(duplicate_resend_rate=0.5, corrupt_byte_rate=0.003)),
-    ("duplicated resend", dict(duplicate_resend_rate=1.0, corrupt_byte_rate=0.003)),
-]
-
-
-@pytest.mark.parametrize("name, fault", MATRIX, ids=[f"{n}-{list(f.values())[0]}" for n, f in MATRIX])
-def test_fault_matrix_completes_with_exact_log(name, fault):
-    dialect = "um2" if MATRIX.index((name, fault)) % 2 == 0 else "marlin2"
-    lines = relief_job()
-    sim, job, state, _ = run(PROFILES[dialect], lines, Faults(seed=7, **fault))
-    try:
-        assert state == "done", (dialect, job.state, job.reason)
-        assert_each_line_once_in_order(sim, lines, dialect)
-    finally:
-        sim.stop()
-
-
-def test_marlin_20x_resend_without_ok_with_corruption():
-    lines = relief_job()
-    sim, job, state, _ = run(M2, lines, Faults(seed=3, corrupt_byte_rate=0.004), sim_kw={"marlin_resend_ok": False})
-    try:
-        assert state == "done", job.reason
-        assert job.protocol.stats.resends > 0 and job.protocol.single_line
-        assert_each_line_once_in_order(sim, lines, "marlin2")
-    finally:
-        sim.stop()
 
 
 def test_clean_print_both_dialects_progress_and_temperatures():
@@ -127,67 +80,6 @@ def test_clean_print_both_dialects_progress_and_temperatures():
             sim.stop()
 
 
-@pytest.mark.parametrize("fault, state, words", [
-    ("kill_after", "halted", "Printer halted. kill() called!"),
-    ("thermal_runaway_after", "halted", "MAXTEMP"),
-])
-def test_kill_and_thermal_runaway_stop_safely_and_say_why(fault, state, words):
-    lines = relief_job()
-    sim, job, got, _ = run(UM2, lines, Faults(**{fault: 60}))
-    try:
-        assert got == state and words in job.reason, job.reason
-        done = job_log(sim)
-        if fault == "thermal_runaway_after":  # the UM2 still answers while "stopped": made safe, and said
-            assert "the printer answered: heaters off" in job.reason and "check the thermistor" in job.reason
-            assert job.resume_line is None  # a hardware fault: no resume
-            done = done[: done.index("M104 S0", 55)]  # then the safe sequence
-            left = iter(file_commands(lines))  # stopped, it ignored the moves still in its slots
-            assert all(any(c == f for f in left) for c in done)
-            done = done[:55]
-        else:  # killed: nothing answers any more, and the reason says what to do
-            assert "no longer answers" in job.reason and "switch the printer off" in job.reason, job.reason
-        assert done == file_commands(lines)[: len(done)] and 55 <= len(done) < len(file_commands(lines))
-        assert sim.firmware.hotend_target_c == 0 and sim.firmware.bed_target_c == 0
-    finally:
-        sim.stop()
-
-
-def test_marlin2_thermal_runaway_message():
-    sim, job, got, _ = run(M2, relief_job(), Faults(thermal_runaway_after=60))
-    try:
-        assert got == "halted" and "Thermal Runaway" in job.reason
-        assert sim.firmware.hotend_target_c == 0 and sim.firmware.killed
-    finally:
-        sim.stop()
-
-
-def test_reset_mid_print_offers_resume_and_resume_from_layer_completes():
-    lines = relief_job(moves=200, per_layer=40)
-    want = file_commands(lines)
-    sim, job, state, events = run(UM2, lines, Faults(reset_after=120))
-    try:
-        assert state == "reset" and f"printer reset — offer resume at line {job.resume_line + 1}, layer " \
-            f"{job.resume_layer + 1}" in job.reason  # counted from 1, as people read them
-        assert job.resume_line == max(job.acked_index - job.control.unexecuted_margin_lines, 0)
-        before = job_log(sim)
-        assert before == want[: len(before)]
-        n_before = len(sim.executed)
-        layer = job.resume_layer
-        start = job.job.layer_start(layer)
-        job.resume_from(layer=layer)
-        assert job.wait(WAIT_S) == "done", job.reason
-        after = job_log_since(sim, n_before)
-        # the resume sequence: heat, Z as it was, lift, home XY, wait for heat, back, then the file on
-        assert "G28 X0 Y0" in after and "M109 S210" in after and "M190 S60" in after
-        assert after[-(len(want) - start):] == want[start:]
-        st = gcode.state_after(want[:start])
-        first_job = [e for e in sim.executed[n_before:] if e.command == want[start]][0]
-        prev = sim.executed[sim.executed.index(first_job) - 1].state
-        assert (prev.x, prev.y, prev.z, prev.e) == pytest.approx((st.x, st.y, st.z, st.e))
-    finally:
-        sim.stop()
-
-
 def test_disconnect_then_resume_on_the_new_port():
     lines = relief_job(moves=200)
     want = file_commands(lines)
@@ -203,48 +95,6 @@ def test_disconnect_then_resume_on_the_new_port():
         tail = job_log_since(sim, n_before)
         assert tail[-(len(want) - line):] == want[line:]
     finally:
-        sim.stop()
-
-
-def test_pause_parks_and_resume_restores_position():
-    lines = relief_job(moves=240, heat=False)
-    want = file_commands(lines)
-    sim = Simulator(UM2, time_scale=200.0)  # ~10 ms a move: the pause lands mid-job
-    path = sim.start()
-    paused, reached = threading.Event(), threading.Event()
-
-    def on_event(e):
-        if isinstance(e, JobProgress) and e.line >= 100:
-            reached.set()
-        if isinstance(e, StateChanged) and e.state == "paused":
-            paused.set()
-
-    job = PrintJob(path, UM2, lines, on_event=on_event, timeout_s=1.0)
-    try:
-        job.start()
-        assert reached.wait(WAIT_S)
-        job.pause(park=True)
-        assert paused.wait(WAIT_S), job.state
-        fw = sim.firmware
-        assert (fw.state.x, fw.state.y) == (1.0, 222.0)  # parked clear, back left
-        k = next((i for i, (a, b) in enumerate(zip(job_log(sim), want)) if a != b), len(job_log(sim)))
-        job.resume()
-        assert job.wait(WAIT_S) == "done", job.reason
-        log = job_log(sim)
-        # the file up to the pause, the park and unpark moves, then the rest of the file, exactly
-        assert log[:k] == want[:k]
-        assert log[-(len(want) - k):] == want[k:]
-        middle = log[k: len(log) - (len(want) - k)]
-        assert middle[:2] == ["G91", "G1 E-4.5 F1500"] and "G1 X1 Y222 F9000" in middle and "M400" in middle
-        # position just before the file goes on = where the file had left it
-        first_after = [e for e in sim.executed if e.command == want[k]][-1]
-        prev = sim.executed[sim.executed.index(first_after) - 1].state
-        st = gcode.state_after(want[:k])
-        assert (prev.x, prev.y, prev.z, prev.e, prev.f) == pytest.approx((st.x, st.y, st.z, st.e, st.f))
-        assert (prev.absolute_xyz, prev.absolute_e) == (st.absolute_xyz, st.absolute_e)
-    finally:
-        job.cancel()
-        job.wait(5)
         sim.stop()
 
 
@@ -364,110 +214,3 @@ def test_fab_simulate_prints_its_pty_path():
     assert result.stdout.strip().startswith("/dev/pts/")
 
 
-# -- issue 19 end to end: never hung, never left hot, never claiming a stop that did not happen ------------
-
-
-def test_a_printer_that_talks_but_never_acknowledges_is_given_up_on():
-    """The other end of the pty answers `start` and M110, then only says `wait`, busy and
-    temperatures: bytes arrive, nothing is acknowledged. The job gives up within its bound and
-    says what to do, since the printer could not be made safe."""
-    master, slave = pty.openpty()
-    path = os.ttyname(slave)
-    stop = threading.Event()
-
-    def chatter():
-        os.write(master, b"start\n")
-        while not stop.wait(0.05):
-            data = b""
-            try:
-                while True:
-                    ready = __import__("select").select([master], [], [], 0)[0]
-                    if not ready:
-                        break
-                    data += os.read(master, 4096)
-            except OSError:
-                return
-            if b"M110 N0" in data:
-                os.write(master, b"ok\n")
-            os.write(master, b"wait\necho:busy: processing\n T:20.0 /0.0 B:20.0 /0.0 @:0 B@:0\n")
-
-    talker = threading.Thread(target=chatter, daemon=True)
-    talker.start()
-    try:
-        # no command that waits (M109, G28 ...): a printer in one may talk without an ok for up to
-        # the protocol's wait_limit_s; this one has nothing to wait for
-        lines = [c for c in relief_job(moves=5, heat=False) if c != "G28"]
-        job = PrintJob(path, UM2, lines, timeout_s=0.2, max_timeouts=3, boot_wait_s=0.5, secure_wait_s=2.0)
-        job.start()
-        assert job.wait(WAIT_S) == "failed", job.reason
-        assert "no reply from the printer" in job.reason and "switch the printer off" in job.reason, job.reason
-        assert job.acked_index == -1
-    finally:
-        stop.set()
-        talker.join(2)
-        os.close(slave)
-        os.close(master)
-
-
-def test_a_line_the_printer_cuts_is_resent_ten_times_then_the_job_stops_and_makes_it_safe():
-    """Marlin 2 cuts a line longer than its buffer (pre-flight refuses such a file; here it is
-    streamed anyway): every try is a checksum error. The resends stop at 10, the reason names the
-    line, and the printer, which still answers, gets its heaters off and the head lifted."""
-    lines = relief_job(moves=30, heat=False)
-    lines.insert(20, "M117 " + "0" * 115)
-    sim, job, state, events = run(M2, lines)
-    try:
-        assert state == "failed", job.reason
-        assert "rejected line" in job.reason and "11 times" in job.reason, job.reason
-        assert "the printer answered: heaters off, head lifted 10 mm" in job.reason, job.reason
-        assert job.protocol.stats.resends == 11
-        assert sim.firmware.hotend_target_c == 0 and sim.firmware.bed_target_c == 0
-        assert [s.state for s in events if isinstance(s, StateChanged)][-2:] == ["failing", "failed"]
-    finally:
-        sim.stop()
-
-
-@pytest.mark.parametrize("profile, words", [(UM2, "has no M108"), (M2, "M108 sent")])
-def test_cancel_during_heat_up_says_how_long_or_breaks_the_wait(profile, words):
-    lines = [c for c in relief_job(moves=40) if c not in ("M104 S210", "M140 S60", "M190 S60")]  # M109 from cold
-    sim = Simulator(profile, time_scale=20.0)
-    sim.firmware.emergency_parser = True
-    path = sim.start()
-    events = []
-    job = PrintJob(path, profile, lines, on_event=events.append, timeout_s=0.5)
-    try:
-        job.start()
-        for _ in range(1000):
-            if sim.firmware.blocked and sim.firmware.blocked[0] == "heat" and sim.firmware.hotend_c > 60:
-                break
-            threading.Event().wait(0.005)
-        job.cancel()
-        assert job.wait(WAIT_S) == "cancelled", job.reason
-        said = next(e.reason for e in events if isinstance(e, StateChanged) and e.state == "cancelling")
-        assert words in said, said
-        assert sim.firmware.hotend_target_c == 0 and sim.firmware.bed_target_c == 0
-        if profile is M2:
-            assert sim.firmware.hotend_c < 200  # the wait was broken off before the target
-        else:
-            assert "about" in said and sim.firmware.hotend_c > 205  # it heated to the target first
-    finally:
-        sim.stop()
-
-
-def test_an_emergency_stop_the_printer_never_reads_is_not_called_a_stop():
-    """Marlin 2 without EMERGENCY_PARSER at real time: stuck in M109 it reads no M112."""
-    lines = [c for c in relief_job(moves=40) if c not in ("M104 S210", "M140 S60", "M190 S60")]
-    sim = Simulator(M2, time_scale=1.0)
-    path = sim.start()
-    job = PrintJob(path, M2, lines, timeout_s=0.5)
-    try:
-        job.start()
-        for _ in range(1000):
-            if sim.firmware.blocked and sim.firmware.blocked[0] == "heat":
-                break
-            threading.Event().wait(0.005)
-        job.emergency_stop()
-        assert job.wait(WAIT_S) == "stopped"
-        assert "may still be heating" in job.reason and not sim.firmware.killed, job.reason
-    finally:
-        sim.stop()
