@@ -903,6 +903,9 @@ class PrintStep(Step):
             f"layer {layer + 1}/{len(self.layer_paths)} · z {paths.z_mm:.2f} mm"
             + (f" · head at X {head[0]:.1f} Y {head[1]:.1f}" if head else "") + " · t travels")
 
+    def on_unmount(self) -> None:
+        self.stop_everything()  # however the app ends (not only by its quit key): no thread left polling
+
     def stop_everything(self) -> None:
         """On quit: a running print is cancelled (heaters off), the console closed, the simulator
         stopped."""
