@@ -12,7 +12,9 @@ from benchmarks import slicer as bench
 
 def literal_no_spill(heights):
     """Each layer: a road's disc may sit wherever it lies wholly inside the cross-section (beyond the
-    judged grid counts as inside: nothing is judged there); the layer covers every such disc."""
+    judged grid counts as inside: nothing is judged there); the layer covers every such disc. Disc by
+    disc, one offset at a time (an explicit erosion then dilation by the disc's pixels; no distance
+    transform, which is what the bound uses)."""
     bounds, mids, k_ideal, ideal = bench.ideal_layers(heights)
     r = (bench.LINE_MM + bench.GRID_MM) / 2 / bench.GRID_MM
     n = int(math.ceil(r))
@@ -24,17 +26,18 @@ def literal_no_spill(heights):
         region = heights >= m
         if not region.any():
             break
+        # A disc centred at p fits when no pixel of the grid within it lies outside the cross-section
+        # (strictly inside the radius, as the distance transform counts it); off the grid is inside.
+        inside = np.pad(region, n, constant_values=True)
+        fits = region.copy()
+        for dy, dx in offsets:
+            if math.hypot(dy, dx) < r:
+                fits &= inside[n + dy: n + dy + rows, n + dx: n + dx + cols]
+        # ... and then covers every pixel of the grid within it
+        centres = np.pad(fits, n, constant_values=False)
         cover = np.zeros_like(region)
-        for y in range(rows):
-            for x in range(cols):
-                if not region[y, x]:
-                    continue
-                disc = [(y + dy, x + dx) for dy, dx in offsets if 0 <= y + dy < rows and 0 <= x + dx < cols]
-                # A disc fits when no pixel of the grid within it lies outside the cross-section
-                # (strictly inside the radius, as the distance transform counts it).
-                if all(region[p] for p in disc if math.hypot(p[0] - y, p[1] - x) < r):
-                    for p in disc:
-                        cover[p] = True
+        for dy, dx in offsets:
+            cover |= centres[n - dy: n - dy + rows, n - dx: n - dx + cols]
         printed = np.where(cover, b, printed)
         filled |= cover & (k_ideal == k)
     floor = float(np.abs(ideal - heights).mean())
