@@ -141,22 +141,32 @@ def test_fab_simulate_faults_reach_the_printer_and_the_executed_log_is_exact(tmp
     assert "Resend" in traffic  # the faults did happen
 
 
-@pytest.mark.parametrize("flag, words", [
-    ("--kill-after", "halted"),
-    ("--thermal-runaway-after", "halted"),
+# A killed Marlin answers nothing: the job waits out its secure wait (15 s) for the safe sequence.
+# The UM2 still answers after a thermal runaway ("stopped"), so that run ends at once; it ignores the
+# job's moves still in its slots, hence the looser check of what ran.
+@pytest.mark.parametrize("profile, flag, words", [
+    ("marlin_i3", "--kill-after", "halted"),
+    ("ultimaker2", "--thermal-runaway-after", "halted"),
 ])
-def test_printer_faults_from_fab_simulate_exit_with_the_printer_fault_status(tmp_path, job_file, state_env, flag, words):
+def test_printer_faults_from_fab_simulate_exit_with_the_printer_fault_status(tmp_path, job_file, state_env, profile,
+                                                                             flag, words):
     log = tmp_path / "executed.log"
-    sim = SimulateProcess("--profile", "marlin_i3", *FAST, flag, "60", "--executed-log", log)
+    sim = SimulateProcess("--profile", profile, *FAST, flag, "60", "--executed-log", log)
     try:
-        result = run_fab("print", job_file, "--profile", "marlin_i3", "--port", sim.paths[0], timeout=120, env=state_env)
+        result = run_fab("print", job_file, "--profile", profile, "--port", sim.paths[0], timeout=120, env=state_env)
     finally:
         sim.stop()
     assert result.returncode == EXIT_PRINTER_FAULT, (result.returncode, result.stderr)
     assert words in result.stderr.splitlines()[-1] and "Traceback" not in result.stderr
-    entries = executed_log(log)
-    assert 60 <= len(entries) < len(commands_of(job_file))
-    assert job_commands_run(entries) == commands_of(job_file)[: len(job_commands_run(entries))]
+    ran = job_commands_run(executed_log(log))
+    want = commands_of(job_file)
+    if profile == "ultimaker2":
+        ran = ran[: ran.index("M104 S0", 55)]  # then the safe sequence
+        left = iter(want)
+        assert all(any(c == f for f in left) for c in ran)  # in order, some moves skipped
+        ran = ran[:55]
+    assert 55 <= len(ran) < len(want)
+    assert ran == want[: len(ran)]
 
 
 def test_disconnect_then_resume_from_the_kept_print_on_the_new_port(tmp_path, job_file, state_env):
