@@ -89,8 +89,9 @@ async def test_the_whole_way_on_the_sample(isolated):
         assert app.slice_result.settings.layer_mm == 0.3
         gcode = out / "relief-usb.gcode"
         assert gcode.exists() and app.gcode_path == gcode
-        text = screen_text(app)
-        assert "filament" in text and f"layer 1/{app.layer_count()}" in text
+        # the step's figures are drawn after the result is in: wait for them, do not race the redraw
+        await wait_for(pilot, lambda: "filament" in screen_text(app)
+                       and f"layer 1/{app.layer_count()}" in screen_text(app), timeout_s=30)
         await pilot.press("right_square_bracket", "right_square_bracket")
         assert f"layer 3/{app.layer_count()}" in screen_text(app)
 
