@@ -40,6 +40,7 @@ what is queued when — is ``printer.job.JobControl``, without I/O.
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 import time
@@ -131,10 +132,8 @@ class PrintJob:
 
     def emergency_stop(self) -> None:
         """M112 goes out now, ahead of anything queued, from the calling thread."""
-        try:
-            self._write(b"M112\n")
-        except (serial.SerialException, OSError, AttributeError):
-            pass  # not connected (any more): the job's own stop still follows
+        with contextlib.suppress(serial.SerialException, OSError, AttributeError):  # not connected (any more):
+            self._write(b"M112\n")  # the job's own stop still follows
         self._controls.put(EmergencyStop())
 
     def resume_from(self, line: Optional[int] = None, layer: Optional[int] = None, port: Optional[str] = None) -> None:
@@ -209,11 +208,9 @@ class PrintJob:
     def _close(self) -> None:
         with self._write_lock:
             ser, self._serial = self._serial, None
-        try:
+        with contextlib.suppress(serial.SerialException, OSError):
             if ser is not None:
                 ser.close()
-        except (serial.SerialException, OSError):
-            pass
         self._log.close()
         self.finished_s = time.monotonic()
         self._finished.set()
