@@ -223,6 +223,7 @@ class PrintStep(Step):
         self.job = None  # the PrintJob of the current or last print
         self.console = None  # the connection while no job prints
         self.simulator = None
+        self._backgrounded = False  # the print was left to its job server on quitting
         self.armed: tuple[str, float, str] | None = None  # (what, deadline, text)
         self.resume_layer: int | None = None  # 0-based, as the job counts
         self._resume_attempt: int | None = None
@@ -1101,11 +1102,18 @@ class PrintStep(Step):
             f"layer {layer + 1}/{len(self.layer_paths)} · z {paths.z_mm:.2f} mm"
             + (f" · head at X {head[0]:.1f} Y {head[1]:.1f}" if head else "") + " · t travels")
 
+    def on_unmount(self) -> None:
+        # however the app ends (not only by its quit key): no thread left polling; a print left to
+        # its job server was let go already, and its simulated printer must go on
+        if not self._backgrounded:
+            self.stop_everything()
+
     def stop_everything(self, background: bool = False) -> None:
         """On quit: a running print goes on in its job server (``background``) or is cancelled
         (heaters off); the console is closed and the simulator stopped (but for a print in the
         background: it lives in this process and ends with it)."""
         printing = self.printing()
+        self._backgrounded = printing and background
         try:
             if printing and background:
                 self.job.detach()
