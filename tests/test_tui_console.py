@@ -96,6 +96,12 @@ async def test_console_keys_are_refused_while_a_job_prints(isolated):
         step = app.step("print")
         await pilot.press("s")
         await wait_for(pilot, lambda: step.state == "printing", timeout_s=30)
+        # past the file's own homing (its start code runs after the first-extrusion heat check)
+        lines = path.read_text().splitlines()
+        first_print = next(i for i, line in enumerate(lines) if line.startswith("G1") and " E" in line)
+        homes = sum(line.startswith("G28") for line in lines[:first_print])
+        await wait_for(pilot, lambda: sum(e.command.startswith("G28") for e in step.simulator.executed) >= homes,
+                       timeout_s=30)
         before = len(step.simulator.executed)
         await pilot.press("h")
         await pilot.pause()
