@@ -239,7 +239,7 @@ def _order_layers(job: Slicing, shared: _Shared, pool, ahead: dict, progress: Pr
             if j not in ahead:
                 ahead[j] = pool.submit(layer_work, job, shared, j)
         geom, (skin, fill) = ahead.pop(i).result()
-        (pts, starts, kinds, flow), pos_end = order_layer(geom, skin, fill, pos_px)
+        (pts, starts, kinds, flow, point_flow), pos_end = order_layer(geom, skin, fill, pos_px)
         retract = mark_retractions(pts, starts, geom.mask, pos_px, raster.res_mm, r.min_travel_mm,
                                    r.settings.comb_max_mm)
         via = None
@@ -249,7 +249,7 @@ def _order_layers(job: Slicing, shared: _Shared, pool, ahead: dict, progress: Pr
         pos_px = pos_end
         layer = Layer(index=i, z_mm=float(plan.z_hi_mm[i]), height_mm=float(plan.height_mm[i]), width_mm=r.width_mm,
                       points_mm=job.to_bed(pts), starts=starts, kind=kinds, retract=retract, area_mm2=geom.area_mm2,
-                      flow=flow if (flow != 1).any() else None, via_mm=via)
+                      flow=flow if (flow != 1).any() else None, via_mm=via, point_flow=point_flow)
         layers_out.append(layer)
         progress("slicing", (i + 1) / n_layers)
     return layers_out

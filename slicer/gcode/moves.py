@@ -82,6 +82,8 @@ def build_job(result) -> Job:
     seg[1:] = np.hypot(*np.diff(pts, axis=0).T)
     seg[path_first_row] = 0.0
     vol = seg * (path_w * path_h)[row_path] * flow
+    if any(layer.point_flow is not None for layer in layers):  # variable-width roads
+        vol *= np.concatenate([layer.segment_flow() for layer in layers])
     v_path = _speeds_mm_s(profile)[path_kind]
     v_path = np.where(path_layer == 0, np.minimum(v_path, profile.speeds.first_layer_mm_s), v_path)
     speed = v_path[row_path]

@@ -127,16 +127,27 @@ def gap_polylines(gap: np.ndarray, raster: L.Raster, z_mid_mm: float, w_px: floa
             lines.append(np.array([c - (0.25, 0), c + (0.25, 0)]))
     if not lines:
         return []
-    lines, widths = _centre_between_edges(lines, raster, z_mid_mm, 0.5 * w_px + 1.5)
+    lines, widths, across = _centre_between_edges(lines, raster, z_mid_mm, 0.5 * w_px + 1.5)
     out = []
-    for line, width in zip(lines, widths):
-        if len(line) > 2:
-            line = cv2.approxPolyDP(line.reshape(-1, 1, 2).astype(np.float32), max_dev_px, False).reshape(-1, 2)
+    for line, width, acr in zip(lines, widths, across):
         # A road down a strip gets the strip's width of material (within GAP_FLOW_MIN–GAP_FLOW_MAX of
-        # a road): full flow in a narrower strip would spill the surplus beside it, and a wider one
+        # a road), vertex by vertex where the strip's edges are seen on both sides (the line's median
+        # elsewhere): full flow in a narrower strip would spill the surplus beside it, and a wider one
         # would be left with gaps along its sides.
         flow = 1.0 if not math.isfinite(width) else min(GAP_FLOW_MAX, max(GAP_FLOW_MIN, width / w_px))
-        out.append((line.astype(np.float32), flow))
+        share = np.clip(np.where(np.isfinite(acr), acr / w_px, flow), GAP_FLOW_MIN, GAP_FLOW_MAX)
+        if len(line) > 2:
+            kept = cv2.approxPolyDP(line.reshape(-1, 1, 2).astype(np.float32), max_dev_px, False).reshape(-1, 2)
+            line32 = line.astype(np.float32)
+            at = np.array([int(np.flatnonzero((line32 == q).all(axis=1))[0]) for q in kept])
+            # A kept vertex stands for the traced ones halfway to its neighbours: their mean.
+            mid = np.concatenate([[0], (at[1:] + at[:-1]) // 2 + 1, [len(line)]])
+            share = np.add.reduceat(share, mid[:-1]) / np.diff(mid)
+            line = kept
+        if math.isfinite(width) and len(line) == len(share) and np.ptp(share) > 0.05:
+            out.append((line.astype(np.float32), share.astype(np.float64)))
+        else:
+            out.append((line.astype(np.float32), flow))
     return out
 
 
@@ -227,9 +238,11 @@ def _trace_skeleton(skel: np.ndarray) -> list[np.ndarray]:
 
 
 def _centre_between_edges(lines: list[np.ndarray], raster: L.Raster, z_mid_mm: float, reach_px: float,
-                          steps: int = 8) -> list[np.ndarray]:
+                          steps: int = 8):
     """Move each vertex across its polyline to midway between the cross-section's edges, where both
-    lie within ``reach_px`` (a thin feature); elsewhere (next to a wall) it stays put."""
+    lie within ``reach_px`` (a thin feature); elsewhere (next to a wall) it stays put. Returns the
+    lines, each line's median width across (NaN if under half its vertices see both edges) and each
+    vertex's width across (NaN where it does not)."""
     sizes = np.fromiter((len(ln) for ln in lines), np.intp, len(lines))
     p = np.concatenate(lines)
     first = np.cumsum(sizes) - sizes
@@ -269,4 +282,4 @@ def _centre_between_edges(lines: list[np.ndarray], raster: L.Raster, z_mid_mm: f
     hi = first + seen // 2
     median = 0.5 * (ranked[np.minimum(lo, len(p) - 1)] + ranked[np.minimum(hi, len(p) - 1)])
     widths = np.where((seen > 0) & (2 * seen >= sizes), median, np.nan).tolist()
-    return L.split_sizes(q, sizes), widths
+    return L.split_sizes(q, sizes), widths, L.split_sizes(np.where(both, a + b, np.nan), sizes)

@@ -13,13 +13,15 @@ def order_layer(geom: RegionGeometry, skin, fill, start_px: np.ndarray):
     """Order one layer's work island by island (nearest island next): inner walls, outer wall, skin,
     infill; loops start at the vertex nearest the nozzle, line groups are run from their nearer end.
 
-    Returns (points px (M, 2), starts (P+1,), kind (P,), flow (P,): share of a full road's material)
-    and the final nozzle position."""
+    Returns (points px (M, 2), starts (P+1,), kind (P,), flow (P,): share of a full road's material,
+    point flow (M,) or None: each point's share of its path's width, the segment to a point taking
+    the mean of its ends') and the final nozzle position."""
     by_island: dict[int, list] = {}
+    shares = geom.wall_flow or [[None] * len(group) for group in geom.walls]
     for k in range(len(geom.walls) - 1, -1, -1):
         kind = WALL_OUTER if k == 0 else WALL_INNER
-        for loop, lab in geom.walls[k]:
-            by_island.setdefault(lab, [[], [], [], []])[0].append((kind, loop))
+        for (loop, lab), share in zip(geom.walls[k], shares[k]):
+            by_island.setdefault(lab, [[], [], [], []])[0].append((kind, loop, share))
     for line, lab, flow in geom.gap_lines:
         by_island.setdefault(lab, [[], [], [], []])[3].append((line, flow))
     for slot, (kind, (a, b, lab)) in ((1, (SKIN, skin)), (2, (FILL, fill))):
@@ -35,15 +37,15 @@ def order_layer(geom: RegionGeometry, skin, fill, start_px: np.ndarray):
                          else gl[0][0][0]) for loops, sk, fi, gl in islands], np.float64).reshape(-1, 2)
     pos = np.asarray(start_px, np.float64)
     done = np.zeros(len(islands), bool)
-    chunks, sizes, kinds, flows = [], [], [], []
+    chunks, sizes, kinds, flows, pflows = [], [], [], [], []
     for _ in range(len(islands)):
         dd = np.hypot(*(anchors - pos).T)
         dd[done] = np.inf
         i = int(np.argmin(dd))
         done[i] = True
         loops, sk, fi, gl = islands[i]
-        pos = _emit_loops(loops, pos, chunks, sizes, kinds)
-        pos = _emit_lines(gl, pos, chunks, sizes, kinds, flows)
+        pos = _emit_loops(loops, pos, chunks, sizes, kinds, pflows)
+        pos = _emit_lines(gl, pos, chunks, sizes, kinds, flows, pflows)
         for group in (sk, fi):
             for kind, a, b in group:
                 if np.hypot(*(b[-1] - pos)) < np.hypot(*(a[0] - pos)):
@@ -51,16 +53,20 @@ def order_layer(geom: RegionGeometry, skin, fill, start_px: np.ndarray):
                 chunks.append(np.stack([a, b], axis=1).reshape(-1, 2))
                 sizes.append(np.full(len(a), 2))
                 kinds.append(np.full(len(a), KINDS.index(kind)))
+                pflows.append(None)
                 pos = b[-1]
     if not chunks:
-        return (np.zeros((0, 2)), np.zeros(1, np.intp), np.zeros(0, np.int8), np.ones(0)), pos
+        return (np.zeros((0, 2)), np.zeros(1, np.intp), np.zeros(0, np.int8), np.ones(0), None), pos
     first_path = np.cumsum([0] + [len(k) for k in kinds])  # each chunk's first path
     sizes = np.concatenate(sizes)
     starts = np.concatenate([[0], np.cumsum(sizes)])
     flow = np.ones(len(sizes))
     for c, f in flows:
         flow[first_path[c]] = f
-    return (np.concatenate(chunks), starts, np.concatenate(kinds).astype(np.int8), flow), pos
+    point_flow = None
+    if any(pf is not None for pf in pflows):
+        point_flow = np.concatenate([np.ones(len(c)) if pf is None else pf for c, pf in zip(chunks, pflows)])
+    return (np.concatenate(chunks), starts, np.concatenate(kinds).astype(np.int8), flow, point_flow), pos
 
 
 GREEDY_MAX = 48  # up to this many items in a group are ordered nearest-next; more go in bands
@@ -95,11 +101,12 @@ def _tour(anchors: np.ndarray, pos: np.ndarray, band_px: float) -> np.ndarray:
     return order
 
 
-def _emit_loops(loops, pos, chunks, sizes, kinds):
+def _emit_loops(loops, pos, chunks, sizes, kinds, pflows):
     """Loops in nearest-next order (see ``_tour``), inner walls before the outer wall, each from its
-    vertex nearest the nozzle."""
+    vertex nearest the nozzle (with its per-vertex width shares, if any, in ``pflows``)."""
     for kind in (WALL_INNER, WALL_OUTER):
-        group = [lp for k, lp in loops if k == kind]
+        group = [lp for k, lp, _ in loops if k == kind]
+        group_share = [sh for k, _, sh in loops if k == kind]
         if not group:
             continue
         kind_i = KINDS.index(kind)
@@ -109,6 +116,8 @@ def _emit_loops(loops, pos, chunks, sizes, kinds):
             lp = group[i].astype(np.float64)
             j = int(np.argmin(np.hypot(*(lp - pos).T)))
             lp = np.concatenate([lp[j:], lp[:j + 1]])
+            sh = group_share[i]
+            pflows.append(None if sh is None or (sh == 1).all() else np.concatenate([sh[j:], sh[:j + 1]]))
             chunks.append(lp)
             sizes.append([len(lp)])
             kinds.append([kind_i])
@@ -116,7 +125,7 @@ def _emit_loops(loops, pos, chunks, sizes, kinds):
     return pos
 
 
-def _emit_lines(lines, pos, chunks, sizes, kinds, flows):
+def _emit_lines(lines, pos, chunks, sizes, kinds, flows, pflows):
     """Open polylines (gap fill, with their flow) in nearest-next order (see ``_tour``), each from
     its nearer end (one path per chunk); ``flows`` gets (chunk index, flow) for those not of a full
     road's width."""
@@ -131,12 +140,17 @@ def _emit_lines(lines, pos, chunks, sizes, kinds, flows):
         tx, ty = tails[i]
         ln, flow = lines[i]
         ln = ln.astype(np.float64)
-        if (tx - px) ** 2 + (ty - py) ** 2 < (hx - px) ** 2 + (hy - py) ** 2:
+        reverse = (tx - px) ** 2 + (ty - py) ** 2 < (hx - px) ** 2 + (hy - py) ** 2
+        if reverse:
             ln = ln[::-1]
         chunks.append(ln)
+        if np.ndim(flow):  # a width per vertex
+            pflows.append(flow[::-1] if reverse else flow)
+        else:
+            pflows.append(None)
+            if flow != 1.0:
+                flows.append((len(kinds), flow))
         sizes.append([len(ln)])
         kinds.append([skin])
-        if flow != 1.0:
-            flows.append((len(kinds) - 1, flow))
         px, py = ln[-1]
     return np.array([px, py])

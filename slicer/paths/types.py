@@ -40,6 +40,16 @@ class Layer:
     area_mm2: float = 0.0  # cross-section area
     flow: np.ndarray | None = None  # per path: share of a full road's width of material (None: all full)
     via_mm: np.ndarray | None = None  # per path: (x, y) the travel to it passes first, NaN: straight (None: all)
+    point_flow: np.ndarray | None = None  # per point: share of its path's width there (None: all 1); a segment takes its ends' mean
+
+    def segment_flow(self) -> np.ndarray:
+        """Per point: the share of its path's width on the segment that ends there (1 at a path's start)."""
+        if self.point_flow is None:
+            return np.ones(len(self.points_mm))
+        f = np.ones(len(self.points_mm))
+        f[1:] = 0.5 * (self.point_flow[1:] + self.point_flow[:-1])
+        f[self.starts[:-1]] = 1.0
+        return f
 
     def path_widths_mm(self) -> np.ndarray:
         w = np.full(len(self.kind), self.width_mm)
@@ -65,3 +75,5 @@ class Layer:
             self.via_mm = np.concatenate([np.full((len(paths), 2), np.nan), self.via_mm])
         if self.flow is not None:
             self.flow = np.concatenate([[p.width_mm / self.width_mm for p in paths], self.flow])
+        if self.point_flow is not None:
+            self.point_flow = np.concatenate([np.ones(sizes.sum()), self.point_flow])
