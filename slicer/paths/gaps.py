@@ -136,18 +136,21 @@ def gap_polylines(gap: np.ndarray, raster: L.Raster, z_mid_mm: float, w_px: floa
         # would be left with gaps along its sides.
         flow = 1.0 if not math.isfinite(width) else min(GAP_FLOW_MAX, max(GAP_FLOW_MIN, width / w_px))
         share = np.clip(np.where(np.isfinite(acr), acr / w_px, flow), GAP_FLOW_MIN, GAP_FLOW_MAX)
-        if len(line) > 2:
-            kept = cv2.approxPolyDP(line.reshape(-1, 1, 2).astype(np.float32), max_dev_px, False).reshape(-1, 2)
-            line32 = line.astype(np.float32)
-            at = np.array([int(np.flatnonzero((line32 == q).all(axis=1))[0]) for q in kept])
-            # A kept vertex stands for the traced ones halfway to its neighbours: their mean.
-            mid = np.concatenate([[0], (at[1:] + at[:-1]) // 2 + 1, [len(line)]])
-            share = np.add.reduceat(share, mid[:-1]) / np.diff(mid)
-            line = kept
-        if math.isfinite(width) and len(line) == len(share) and np.ptp(share) > 0.05:
-            out.append((line.astype(np.float32), share.astype(np.float64)))
-        else:
+        if not math.isfinite(width) or np.ptp(share) <= 0.05:
+            if len(line) > 2:
+                line = cv2.approxPolyDP(line.reshape(-1, 1, 2).astype(np.float32), max_dev_px, False).reshape(-1, 2)
             out.append((line.astype(np.float32), flow))
+            continue
+        line32 = line.astype(np.float32)
+        kept = cv2.approxPolyDP(line32.reshape(-1, 1, 2), max_dev_px, False).reshape(-1, 2)
+        # Its vertices are traced points, in order (a line that visits a point twice keeps one width).
+        at = np.flatnonzero(np.isin(line32.view(np.uint64).ravel(), kept.view(np.uint64).ravel()))
+        if len(at) != len(kept):
+            out.append((kept, flow))
+            continue
+        # A kept vertex stands for the traced ones halfway to its neighbours: their mean.
+        mid = np.concatenate([[0], (at[1:] + at[:-1]) // 2 + 1, [len(line)]])
+        out.append((kept, (np.add.reduceat(share, mid[:-1]) / np.diff(mid)).astype(np.float64)))
     return out
 
 
