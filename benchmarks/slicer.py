@@ -16,6 +16,9 @@ Marlin flavour. Every G-code file is then read back and judged the same way:
   layer boundary nearest its height);
 - unfilled top skin: share of the footprint where a layer of the top 0.5 mm that should cover the
   point (the one forming the surface or one of those just under it) has no road;
+- overfill: share of the footprint printed higher than a perfect print with these layers would
+  (a road spilt beyond its layer's cross-section, onto the terrace below; the grid pixel every road
+  is drawn wider by counts here too, along every outer wall);
 - retractions (firmware G10, or a move that draws E back; readback counts them the same for every
   slicer);
 - next to them, per relief, what a print of roads as wide as the judge draws them reaches when each
@@ -368,8 +371,10 @@ def judge(gcode_path: Path, solid, heights: np.ndarray, maps: dict | None = None
     floor = float(np.abs(ideal - heights)[on].mean())
     # A point counts as filled when every layer of the top band under it has a road over it.
     unfilled = 1.0 - np.count_nonzero(top_filled & ~missing & on) / np.count_nonzero(on)
+    # Overfill: points printed higher than a perfect print would (a road spilt onto a lower terrace).
+    overfill = np.count_nonzero((printed > ideal + 1e-6) & on) / np.count_nonzero(on)
     return dict(lines=lines, short=short, moves=len(length), volume_mm3=volume, mae_mm=mae, floor_mm=floor,
-                unfilled=unfilled, retractions=mv.retractions)
+                unfilled=unfilled, overfill=overfill, retractions=mv.retractions)
 
 
 def in_top_band(bounds: np.ndarray, k_ideal: np.ndarray, k: int) -> np.ndarray:
@@ -510,7 +515,7 @@ def main(argv) -> int:
             print(f"  sliced {name} with {slicer_name} in {wall:.2f} s", flush=True)
             runs[slicer_name] = (out, wall, mem, est, reused)
         sliced.append((name, solid, runs))
-    header = f"{'relief':34} {'slicer':8} {'wall s':>8} {'MiB':>6} {'lines':>8} {'<0.5mm':>16} {'est.':>8} {'vol mm3':>9} {'top MAE':>8} {'floor':>7} {'unfilled':>8} {'retr.':>6}"
+    header = f"{'relief':34} {'slicer':8} {'wall s':>8} {'MiB':>6} {'lines':>8} {'<0.5mm':>16} {'est.':>8} {'vol mm3':>9} {'top MAE':>8} {'floor':>7} {'unfilled':>8} {'over':>6} {'retr.':>6}"
     print(header)
     for name, solid, runs in sliced:
         heights = judging_heights(solid)
@@ -520,7 +525,7 @@ def main(argv) -> int:
             rows[slicer_name] = dict(wall=wall, mem=mem, est=est, **j)
             print(f"{name:34} {slicer_name:8} {wall:8.2f} {mem:6.0f} {j['lines']:8d} "
                   f"{j['short']:7d} ({100 * j['short'] / max(j['moves'], 1):4.1f} %) {_hms(est):>8} {j['volume_mm3']:9.0f} "
-                  f"{j['mae_mm']:8.4f} {j['floor_mm']:7.4f} {100 * j['unfilled']:7.2f}% {j['retractions']:6d}"
+                  f"{j['mae_mm']:8.4f} {j['floor_mm']:7.4f} {100 * j['unfilled']:7.2f}% {100 * j['overfill']:5.2f}% {j['retractions']:6d}"
                   + ("  (reused from an earlier run)" if reused else ""), flush=True)
         _ratios(name, rows)
         _bounds(name, heights, args.bounds)
@@ -551,7 +556,8 @@ def _ratios(name, rows):
     if not fab:
         return
     parts = [f"top MAE {fab['mae_mm'] / fab['floor_mm']:.3f}× floor (target ≤ 1.10)",
-             f"unfilled {100 * fab['unfilled']:.2f} % (target < 1 %)"]
+             f"unfilled {100 * fab['unfilled']:.2f} % (target < 1 %)",
+             f"overfill {100 * fab['overfill']:.2f} % (target < 0.5 %)"]
     if peers:
         fastest = min(peers, key=lambda k: peers[k]["wall"])
         parts.insert(0, f"{peers[fastest]['wall'] / fab['wall']:.1f}× faster than {fastest} (target ≥ 20× on detailed reliefs)")

@@ -74,3 +74,16 @@ def test_unfilled_skin_counts_the_whole_top_band(tmp_path, box_solid, case, low,
     assert low <= j["unfilled"] <= high
     if not case:
         assert j["mae_mm"] == pytest.approx(j["floor_mm"], abs=0.01)
+
+
+def test_overfill_is_the_share_printed_above_the_top_a_perfect_print_gives(tmp_path, box_solid):
+    solid, heights = box_solid
+    path = tmp_path / "box.gcode"
+    path.write_text(_box())
+    assert bench.judge(path, solid, heights)["overfill"] == 0.0
+    # One more road, 0.4 mm wide and 9.6 mm long, a layer above the box's top: its area overfilled.
+    x0, y = 111.5 - 5, 111.5
+    e = sum(_road_e(0.4, h, 9.6) * 25 for h in (0.2, 0.1, 0.1)) + _road_e(0.4, 0.1, 9.6)
+    path.write_text(_box() + f"G1 Z0.5\nG0 X{x0 + 0.2:.3f} Y{y:.3f}\nG1 X{x0 + 9.8:.3f} Y{y:.3f} E{e:.5f}\n")
+    drawn = (9.6 * 0.42 + math.pi * 0.21 ** 2) / 100.0  # as judged: a grid pixel wider
+    assert bench.judge(path, solid, heights)["overfill"] == pytest.approx(drawn, rel=0.1)
