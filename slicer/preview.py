@@ -1,9 +1,11 @@
 """Previews a person looks at before spending hours on a print.
 
 - ``layer_image``: one layer's toolpaths coloured by type (outer wall red, inner wall orange, skin
-  yellow, infill green, skirt blue), travels as thin grey lines, seen from above.
+  yellow, infill green, skirt blue), travels as thin grey lines, seen from above; the legend, title
+  and a 10 mm scale bar in a column beside it.
 - ``as_printed``: the relief as it will come off the bed, every point at the top of the last layer
-  that covers it, shaded from the upper left, so the stair-stepping of the layers shows.
+  that covers it, shaded from the upper left, so the stair-stepping of the layers shows; beside it
+  the colour scale in mm and a scale bar.
 """
 
 from __future__ import annotations
@@ -52,19 +54,45 @@ def layer_image(result, index: int, px_per_mm: float = 8.0, max_px: int = 1600) 
             continue
         polys = [to_px(pts[s[j]:s[j + 1]]) for j in sel]
         cv2.polylines(img, polys, False, COLOURS_BGR[kind], thickness, cv2.LINE_AA, shift)
-    _legend(img, f"layer {index}  z = {layer.z_mm:.2f} mm")
-    return img
+    items = [(kind.lower(), colour, "box") for kind, colour in COLOURS_BGR.items()] + [("travel", TRAVEL_BGR, "line")]
+    return _with_panel(img, f"layer {index}  z = {layer.z_mm:.2f} mm", items, px_per_mm=scale)
 
 
-def _legend(img, title):
-    y = 22
-    cv2.putText(img, title, (10, y), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
-    x = 10
-    for kind, colour in COLOURS_BGR.items():
-        y2 = y + 22
-        cv2.rectangle(img, (x, y2 - 10), (x + 14, y2 + 2), colour, -1)
-        cv2.putText(img, kind.lower(), (x + 18, y2), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-        x += 30 + 9 * len(kind)
+PANEL_PX = 230  # the legend's column beside the picture (never over the toolpaths)
+FONT = cv2.FONT_HERSHEY_SIMPLEX
+
+
+def _with_panel(img, title, items=(), px_per_mm=None, colour_scale=None):
+    """``img`` with a white column on its right: the title, legend ``items`` ((label, BGR, "box" or
+    "line")), a 10 mm scale bar at ``px_per_mm``, and ``colour_scale`` = (lo mm, hi mm, colormap)."""
+    rows = max(img.shape[0], 60 + 22 * len(items) + (70 if px_per_mm else 0) + (240 if colour_scale else 0))
+    panel = np.full((rows, PANEL_PX, 3), 255, np.uint8)
+    cv2.putText(panel, title, (10, 22), FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    y = 50
+    for label, colour, style in items:
+        if style == "line":
+            cv2.line(panel, (10, y - 4), (26, y - 4), colour, 2, cv2.LINE_AA)
+        else:
+            cv2.rectangle(panel, (10, y - 10), (26, y + 2), colour, -1)
+        cv2.putText(panel, label, (34, y), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+        y += 22
+    if px_per_mm:
+        bar = int(round(10 * px_per_mm))
+        y += 14
+        cv2.line(panel, (10, y), (10 + bar, y), (0, 0, 0), 2)
+        for x in (10, 10 + bar):
+            cv2.line(panel, (x, y - 5), (x, y + 5), (0, 0, 0), 1)
+        cv2.putText(panel, "10 mm", (10, y + 22), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+        y += 40
+    if colour_scale:
+        lo, hi, cmap = colour_scale
+        ramp = cv2.applyColorMap(np.linspace(255, 0, 200).astype(np.uint8)[:, None], cmap)
+        panel[y + 10:y + 210, 10:34] = np.repeat(ramp, 24, axis=1)
+        cv2.putText(panel, f"{hi:.2f} mm", (40, y + 18), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(panel, f"{lo:.2f} mm", (40, y + 210), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    if rows > img.shape[0]:
+        img = np.vstack([img, np.full((rows - img.shape[0],) + img.shape[1:], 255, np.uint8)])
+    return np.hstack([img, panel])
 
 
 def printed_height_mm(result) -> np.ndarray:
@@ -99,11 +127,8 @@ def as_printed(result, max_px: int = 1600) -> np.ndarray:
     scale = min(1.0, max_px / max(img.shape[:2]))
     if scale < 1.0:
         img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-    title = f"as printed: {len(result.layers)} layers"
-    (tw, th), _ = cv2.getTextSize(title, cv2.FONT_HERSHEY_SIMPLEX, 0.6, 1)
-    cv2.rectangle(img, (4, 4), (16 + tw, 30), (255, 255, 255), -1)
-    cv2.putText(img, title, (10, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
-    return img
+    return _with_panel(img, f"as printed: {len(result.layers)} layers", (), px_per_mm=scale / res,
+                       colour_scale=(lo, hi, cv2.COLORMAP_VIRIDIS))
 
 
 def chosen_layers(result) -> list[int]:
