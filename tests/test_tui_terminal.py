@@ -148,7 +148,7 @@ def test_a_print_goes_on_when_its_terminal_is_killed_and_a_new_fab_shows_it(term
 
     (tmp_path / "photos").mkdir()
     gcode = ramp_gcode(tmp_path / "photos", 12.0)
-    simulator = Simulator(profiles.load_printer("ultimaker2"), time_scale=2000.0, baud=19200)
+    simulator = Simulator(profiles.load_printer("ultimaker2"), time_scale=2000.0, baud=9600)  # ~25 s: still printing when the second fab is up, also on a loaded machine
     port = simulator.start()
     (tmp_path / "config" / "fab").mkdir(parents=True)
     (tmp_path / "config" / "fab" / "tui.json").write_text(json.dumps({"port": port}))  # as a last run left it

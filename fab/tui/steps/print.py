@@ -323,6 +323,7 @@ class PrintStep(Step):
         start = max(remote.acked_index + 1, 0)
         self.clock = JobClock(self.gcode_job, start, time.monotonic())
         self._printed_on = remote.port
+        self._read_traffic()  # the replies before the attach first, so the newest line says what happened
         self._write(f"attached to the print of {path.name} on {remote.port}, started by an earlier fab")
         self.show_info(f"the print of {path.name} went on while fab was closed: attached to it")
         self.show_state(remote.state, remote.reason)
