@@ -1,4 +1,5 @@
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -6,6 +7,11 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+
+# A shell without job control starts background jobs with SIGINT ignored, and every fab the tests
+# start would inherit that: the Ctrl-C tests would then see no Ctrl-C at all.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def run_fab(*args, cwd=None, timeout=600, input=None, env=None):
