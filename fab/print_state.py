@@ -50,6 +50,13 @@ def file_sha256(path) -> str:
     return h.hexdigest()
 
 
+def of_job(job, file, profile: str, *, sha256: str, line: int, layer: int, **where) -> Interrupted:
+    """What to keep of ``job`` (a PrintJob, or one served) to resume ``file`` at ``line``/``layer``."""
+    return Interrupted(file=str(Path(file).resolve()), sha256=sha256, profile=profile, resume_line=line,
+                       resume_layer=layer, state=job.state, reason=job.reason, lines_acked=job.acked_index + 1,
+                       lines_total=job.total, **where)
+
+
 def save(kept: Interrupted) -> Path:
     path = state_path()
     path.parent.mkdir(parents=True, exist_ok=True)

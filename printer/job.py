@@ -383,7 +383,7 @@ class JobControl:
             return []
         self.state, self.reason = state, reason or ""
         if state in RESUMABLE and not self._hardware_fault:
-            self.resume_line, self.resume_layer = self._resume_point()
+            self.resume_line, self.resume_layer = self.resume_point()
         else:
             self.resume_line = self.resume_layer = None
         return [StateChanged(state, self.reason, self.resume_line, self.resume_layer)]
@@ -412,7 +412,7 @@ class JobControl:
         return [self._progress(now_s)]
 
     def _on_temperatures(self, ev: Temperatures, now_s) -> list:
-        self.temperatures = _merged(self.temperatures, ev)
+        self.temperatures = merged_temperatures(self.temperatures, ev)
         self._heat_samples = (self._heat_samples + [(now_s, self.temperatures.hotend_c, self.temperatures.bed_c)])[-2:]
         if self.state == "cancelling" and self._m108_next_s and now_s >= self._m108_next_s \
                 and now_s - self._heat_report_s < 1.5:
@@ -486,11 +486,7 @@ class JobControl:
         return gcode.state_after((jl.command for jl in self.file.lines[: max(index, 0)]), start)
 
     def resume_point(self) -> tuple:
-        """Where a resume would go on if the job stopped now: (job line, layer), both 0-based."""
-        return self._resume_point()
-
-    def _resume_point(self):
-        """The oldest job line the printer may have acknowledged without executing it, and its layer.
+        """Where a resume would go on if the job stopped now, (job line, layer), both 0-based: the oldest job line the printer may have acknowledged without executing it, and its layer.
         A resume goes on there, within the layer: it lays again at most the lines the printer can
         hold (``unexecuted_margin_lines``), where going back to the layer's start would lay the whole
         layer's part over itself again."""
@@ -661,7 +657,7 @@ class JobControl:
         return self.reason + f"; the printer stopped answering ({ESTOP_GRACE_S:.0f} s without a word)"
 
     def _printer_reset(self, now_s, arg):
-        line, layer = self._resume_point()
+        line, layer = self.resume_point()
         return f"printer reset — offer resume at line {line + 1}, layer {layer + 1}"
 
     def _printer_halted(self, now_s, text):
@@ -676,7 +672,7 @@ class JobControl:
     def _cold_extrusion(self, now_s, text):
         t = self.temperatures.hotend_c
         at = f"the hot end was last reported at {t:.0f} °C, " if t is not None else ""
-        line, layer = self._resume_point()
+        line, layer = self.resume_point()
         reason = (f"the printer refused to extrude ({text.strip()}): {at}under its minimum of "
                   f"{self.profile.limits.min_extrude_c:.0f} °C, so the moves it ran from about line {line + 1} "
                   f"(layer {layer + 1}) on, of the {self.acked_index + 1} lines it acknowledged, laid no plastic — "
@@ -813,11 +809,9 @@ _HOST_ACTIONS = {"pause": Pause(park=False), "paused": Pause(park=False), "resum
 _WAIT_REPORT = re.compile(r"T:\s*-?[\d.]+.*(?:\bW:|\bE:0\b)")  # M109/M190 reports, both dialects
 
 
-def _merged(old: Temperatures, new: Temperatures) -> Temperatures:
+def merged_temperatures(old: Temperatures, new: Temperatures) -> Temperatures:
     """A report names only some heaters (M109's lines: the hot end): the others keep their values."""
     return Temperatures(*(b if b is not None else a for a, b in zip(
         (old.hotend_c, old.hotend_target_c, old.bed_c, old.bed_target_c),
         (new.hotend_c, new.hotend_target_c, new.bed_c, new.bed_target_c))))
 
-
-merged_temperatures = _merged  # the console's control merges reports the same way (fab.tui.console)

@@ -288,7 +288,7 @@ def test_resume_point_comes_from_the_profile():
         control = JobControl(job, profile)
         assert control.unexecuted_margin_lines == slots + blocks
         control.acked_index = 100
-        line, layer = control._resume_point()
+        line, layer = control.resume_point()
         assert line == 100 - slots - blocks and job.lines[line].layer == layer
 
 

@@ -138,10 +138,8 @@ def _outcome(args, pj, state: str, path: Path, start_line: int, where: str) -> i
     why = "the printer reset" if state == "reset" else f"print {state}: {pj.reason}"
     stopped_at = f"{pj.acked_index + 1} of {pj.total} lines acknowledged"
     if _ENDINGS.get(state) == EXIT_PRINTER_FAULT and pj.resume_line is not None and pj.acked_index >= start_line:
-        print_state.save(print_state.Interrupted(
-            file=str(path.resolve()), sha256=print_state.file_sha256(path), profile=args.profile,
-            resume_line=pj.resume_line, resume_layer=pj.resume_layer, state=state, reason=pj.reason,
-            lines_acked=pj.acked_index + 1, lines_total=pj.total))
+        print_state.save(print_state.of_job(pj, path, args.profile, sha256=print_state.file_sha256(path),
+                                            line=pj.resume_line, layer=pj.resume_layer))
         raise PrintStopped(where, f"{why} ({stopped_at}); to go on from line {pj.resume_line + 1} "
                                   f"(layer {pj.resume_layer + 1}): "
                                   f"fab print {path} --resume (or --resume-layer N)", EXIT_PRINTER_FAULT)

@@ -62,10 +62,8 @@ def keeper(file: Path, profile: str, socket: str, from_line: int = 0):
             line, layer = job.resume_line, job.resume_layer
         else:  # still printing: where a resume would go on if this process died now
             line, layer = job.control.resume_point()
-        print_state.save(print_state.Interrupted(
-            file=str(file), sha256=sha256, profile=profile, resume_line=line, resume_layer=layer, state=state,
-            reason=job.reason, lines_acked=job.acked_index + 1, lines_total=job.total, port=job.port,
-            socket=socket, pid=os.getpid()))
+        print_state.save(print_state.of_job(job, file, profile, sha256=sha256, line=line, layer=layer,
+                                            port=job.port, socket=socket, pid=os.getpid()))
 
     return keep
 
